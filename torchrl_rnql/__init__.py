@@ -1,0 +1,28 @@
+"""torchrl-rnql: random neural Q-learning (OS-ELM value functions) for TorchRL.
+
+Layers, from the bottom up:
+
+* :mod:`torchrl_rnql.oselm` - the math core (random hidden layer, LSQI, recursive least squares);
+* :mod:`torchrl_rnql.modules` and :mod:`torchrl_rnql.objectives` - the TorchRL layer.
+
+The robot worlds live in the separate import package ``rnql_envs``.
+"""
+from torchrl_rnql.oselm import (
+    OSELM,
+    RandomHiddenLayer,
+    RecursiveLeastSquares,
+    lsqi,
+    secular_equation,
+    solve_secular_equation,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "OSELM",
+    "RandomHiddenLayer",
+    "RecursiveLeastSquares",
+    "lsqi",
+    "secular_equation",
+    "solve_secular_equation",
+]
