@@ -1,0 +1,282 @@
+"""The math core: LSQI (eq. 13, spec §2), recursive least squares (eq. 15-16, spec §3), OSELM."""
+import io
+
+import pytest
+import torch
+
+from torchrl_rnql import OSELM, RandomHiddenLayer, RecursiveLeastSquares, lsqi, secular_equation
+
+torch.set_num_threads(1)
+f64 = torch.float64
+
+
+def _gen(seed):
+    return torch.Generator().manual_seed(seed)
+
+
+def _problem(n, L, m=3, seed=0, rank=None):
+    g = _gen(seed)
+    H = torch.randn(n, L, generator=g, dtype=f64)
+    if rank is not None:
+        H = torch.randn(n, rank, generator=g, dtype=f64) @ torch.randn(rank, L, generator=g, dtype=f64)
+    T = torch.randn(n, m, generator=g, dtype=f64)
+    return H, T
+
+
+def _ridge(H, T, lam):
+    L = H.shape[1]
+    return torch.linalg.solve(H.T @ H + lam * torch.eye(L, dtype=f64), H.T @ T)
+
+
+# ------------------------------------------------------------------------------------- LSQI
+class TestLSQI:
+    def test_inactive_constraint_is_the_pinv_solution(self):
+        H, T = _problem(60, 10)
+        ref = torch.linalg.pinv(H) @ T
+        beta, lam = lsqi(H, T, alpha=10 * float(ref.norm()))
+        assert lam == 0.0
+        torch.testing.assert_close(beta, ref, rtol=1e-10, atol=1e-12)
+
+    @pytest.mark.parametrize("n, L", [(60, 10), (10, 40)])
+    def test_active_constraint_hits_the_bound_and_is_ridge(self, n, L):
+        H, T = _problem(n, L)
+        unconstrained = float((torch.linalg.pinv(H) @ T).norm())
+        alpha = 0.3 * unconstrained
+        beta, lam = lsqi(H, T, alpha)
+        assert lam > 0
+        assert abs(float(beta.norm()) - alpha) <= 1e-8 * alpha
+        torch.testing.assert_close(beta, _ridge(H, T, lam), rtol=1e-8, atol=1e-10)
+
+    def test_fewer_rows_than_columns_inactive_is_minimum_norm(self):
+        H, T = _problem(8, 30)
+        ref = torch.linalg.pinv(H) @ T
+        beta, lam = lsqi(H, T, alpha=1e6)
+        assert lam == 0.0
+        torch.testing.assert_close(beta, ref, rtol=1e-9, atol=1e-10)
+        torch.testing.assert_close(H @ beta, T, rtol=1e-9, atol=1e-9)  # interpolates
+
+    def test_rank_deficient(self):
+        H, T = _problem(50, 20, rank=5)
+        ref = torch.linalg.pinv(H, rtol=1e-10) @ T
+        beta, lam = lsqi(H, T, alpha=1e6)
+        assert lam == 0.0
+        torch.testing.assert_close(beta, ref, rtol=1e-7, atol=1e-9)
+        alpha = 0.1 * float(ref.norm())
+        beta, lam = lsqi(H, T, alpha)
+        assert abs(float(beta.norm()) - alpha) <= 1e-8 * alpha
+        torch.testing.assert_close(beta, _ridge(H, T, lam), rtol=1e-8, atol=1e-10)
+
+    def test_secular_equation_is_the_norm_of_the_ridge_solution(self):
+        H, T = _problem(30, 12)
+        U, s, Vh = torch.linalg.svd(H, full_matrices=False)
+        c = (s.unsqueeze(1) * (U.T @ T)).pow(2).sum(1)
+        for lam in (0.0, 0.5, 7.0):
+            assert secular_equation(lam, s, c) == pytest.approx(float(_ridge(H, T, lam).norm() ** 2), rel=1e-9)
+
+    @pytest.mark.parametrize("alpha", [0.0, -1.0, float("nan"), float("inf")])
+    def test_bad_alpha_is_an_error(self, alpha):
+        H, T = _problem(20, 5)
+        with pytest.raises(ValueError, match="alpha"):
+            lsqi(H, T, alpha)
+
+    def test_vector_target_and_tiny_alpha_terminate(self):
+        H, T = _problem(40, 10)
+        beta, lam = lsqi(H, T[:, 0], 1e-9)
+        assert beta.shape == (10,)
+        assert abs(float(beta.norm()) - 1e-9) <= 1e-8 * 1e-9
+
+    def test_nan_input_is_named(self):
+        H, T = _problem(20, 5)
+        H[3, 1] = float("nan")
+        with pytest.raises(ValueError, match=r"H contains NaN"):
+            lsqi(H, T, 1.0)
+
+
+# ---------------------------------------------------------------------- hidden layer
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
+def test_hidden_layer_formulas(activation):
+    layer = RandomHiddenLayer(4, 7, activation=activation, seed=3)
+    x = torch.rand(5, 4, generator=_gen(1), dtype=f64)
+    a, b = layer.weight, layer.bias
+    if activation == "rbf":
+        ref = torch.stack([torch.exp(-b * ((xi - a) ** 2).sum(1)) for xi in x])
+        assert bool((b >= 0).all()) and bool((b <= 1).all())
+    else:
+        z = x @ a.T + b
+        ref = torch.sigmoid(z) if activation == "sigmoid" else torch.tanh(z)
+        assert bool((b >= -1).all()) and bool((b <= 1).all())
+    assert bool((a.abs() <= 1).all())
+    torch.testing.assert_close(layer(x), ref)
+    assert [n for n, _ in layer.named_parameters()] == []  # fixed weights are buffers
+    same = RandomHiddenLayer(4, 7, activation=activation, seed=3)
+    assert torch.equal(same.weight, layer.weight) and torch.equal(same.bias, layer.bias)
+    trainable = RandomHiddenLayer(4, 7, activation=activation, seed=3, trainable=True)
+    assert {n for n, _ in trainable.named_parameters()} == {"weight", "bias"}
+
+
+def test_hidden_layer_rejects_bad_options():
+    with pytest.raises(ValueError, match="activation"):
+        RandomHiddenLayer(3, 5, activation="relu")
+    with pytest.raises(ValueError, match="num_hidden"):
+        RandomHiddenLayer(3, 0)
+
+
+# ------------------------------------------------------------ recursive = batch
+def _stream(n, d=3, m=2, seed=0):
+    g = _gen(seed)
+    X = torch.rand(n, d, generator=g, dtype=f64) * 2 - 1
+    W = torch.randn(d, m, generator=g, dtype=f64)
+    T = torch.sin(X @ W) + 0.1 * torch.randn(n, m, generator=g, dtype=f64)
+    return X, T
+
+
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
+@pytest.mark.parametrize("alpha", [None, 0.5])
+def test_recursive_equals_batch(activation, alpha):
+    L, n0 = 20, 60
+    X, T = _stream(n0 + 1000)
+    model = OSELM(3, 2, L, activation=activation, seed=1)
+    lam = model.initialize(X[:n0], T[:n0], alpha=alpha)
+    if alpha is not None:
+        assert lam > 0, "alpha must make the constraint active for this test to mean anything"
+    for i in range(n0, n0 + 1000):
+        model.partial_fit(X[i], T[i])
+    H = model.hidden(X)
+    ref = _ridge(H, T, lam)
+    scale = float(ref.abs().max())
+    assert float((model.beta - ref).abs().max()) <= 1e-8 * max(scale, 1.0)
+    # and P is the inverse of the regularised Gram matrix of every row seen
+    gram = H.T @ H + lam * torch.eye(L, dtype=f64)
+    P_ref = torch.linalg.inv(gram)
+    assert float((model.P - P_ref).norm() / P_ref.norm()) <= 1e-8
+
+
+def test_lsqi_start_works_with_fewer_rows_than_nodes():
+    X, T = _stream(300)
+    model = OSELM(3, 2, 50, activation="tanh", seed=2)
+    lam = model.initialize(X[:10], T[:10], alpha=0.2)
+    assert lam > 0
+    torch.linalg.cholesky(model.P)
+    for i in range(10, 300):
+        model.partial_fit(X[i], T[i])
+    torch.testing.assert_close(model.beta, _ridge(model.hidden(X), T, lam), rtol=1e-7, atol=1e-8)
+
+
+def test_original_start_needs_full_rank():
+    X, T = _stream(100)
+    model = OSELM(3, 2, 50, seed=2)
+    with pytest.raises(ValueError, match="singular"):
+        model.initialize(X[:10], T[:10])
+    assert not model.initialized
+
+
+@pytest.mark.parametrize("chunk", [2, 7, 50])
+def test_chunks_equal_rows_one_at_a_time(chunk):
+    X, T = _stream(400)
+    one = OSELM(3, 2, 25, activation="rbf", seed=4)
+    many = OSELM(3, 2, 25, activation="rbf", seed=4)
+    for m in (one, many):
+        m.initialize(X[:40], T[:40], alpha=1.0)
+    for i in range(40, 400):
+        one.partial_fit(X[i], T[i])
+    for i in range(40, 400, chunk):
+        many.partial_fit(X[i : i + chunk], T[i : i + chunk])
+    torch.testing.assert_close(many.beta, one.beta, rtol=1e-9, atol=1e-10)
+    torch.testing.assert_close(many.P, one.P, rtol=1e-9, atol=1e-12)
+    assert torch.equal(many.P, many.P.T)
+
+
+def test_forgetting_factor_tracks_a_drifting_target():
+    """With lambda_f < 1 old rows are discounted geometrically: the fit follows a target that jumps."""
+    X, T = _stream(1200)
+    plain = OSELM(3, 2, 20, seed=0, activation="tanh")
+    forget = OSELM(3, 2, 20, seed=0, activation="tanh", forgetting=0.98)
+    for m in (plain, forget):
+        m.initialize(X[:50], T[:50], alpha=1.0)
+        for i in range(50, 1200):
+            m.partial_fit(X[i], T[i] + (3.0 if i >= 600 else 0.0))
+    err = lambda m: float((m.predict(X[600:]) - (T[600:] + 3.0)).abs().mean())
+    assert err(forget) < 0.5 * err(plain)
+    torch.linalg.cholesky(forget.P)
+    with pytest.raises(ValueError, match="forgetting"):
+        RecursiveLeastSquares(5, forgetting=1.5)
+
+
+def test_P_stays_symmetric_positive_definite_over_1e5_updates():
+    L = 16
+    g = _gen(7)
+    rls = RecursiveLeastSquares(L)
+    H0 = torch.rand(40, L, generator=g, dtype=f64)
+    beta, _ = rls.initialize(H0, torch.randn(40, 1, generator=g, dtype=f64), alpha=0.5)
+    H = torch.rand(100_000, L, generator=g, dtype=f64)  # positive, correlated features like sigmoid nodes
+    Y = torch.randn(100_000, 1, generator=g, dtype=f64)
+    for i in range(100_000):
+        rls.update(beta, H[i : i + 1], Y[i : i + 1])
+    P = rls.P
+    assert P.dtype == f64
+    assert float((P - P.T).abs().max()) <= 1e-12 * float(P.abs().max())
+    torch.linalg.cholesky(P)
+    assert bool(torch.isfinite(beta).all())
+    assert int(rls.num_updates) == 100_000
+
+
+# ------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "x, t, match",
+    [
+        (torch.tensor([[0.1, float("nan"), 0.2]], dtype=f64), torch.zeros(1, 2, dtype=f64), "X contains NaN"),
+        (torch.zeros(1, 3, dtype=f64), torch.tensor([[float("inf"), 0.0]], dtype=f64), "T contains NaN or inf"),
+        (torch.zeros(1, 4, dtype=f64), torch.zeros(1, 2, dtype=f64), "X must have 3 columns"),
+        (torch.zeros(1, 3, dtype=f64), torch.zeros(1, 5, dtype=f64), "T must have 2 columns"),
+        (torch.zeros(2, 3, dtype=f64), torch.zeros(3, 2, dtype=f64), "rows"),
+        (torch.zeros(1, 3, dtype=torch.int64), torch.zeros(1, 2, dtype=f64), "floating-point"),
+        (torch.zeros(2, 2, 3, dtype=f64), torch.zeros(2, 2, dtype=f64), "2-D"),
+    ],
+)
+def test_bad_input_raises_and_leaves_state_untouched(x, t, match):
+    X, T = _stream(100)
+    model = OSELM(3, 2, 10, seed=0)
+    model.initialize(X[:50], T[:50], alpha=1.0)
+    model.partial_fit(X[50:60], T[50:60])
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    with pytest.raises(ValueError, match=match):
+        model.partial_fit(x, t)
+    # a chunk with one bad row among good ones is rejected whole
+    with pytest.raises(ValueError):
+        model.partial_fit(torch.cat([X[60:65], x.reshape(-1, x.shape[-1])[:, :3].to(f64) * float("nan")]), T[60:66])
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_update_before_initialize_is_an_error():
+    with pytest.raises(RuntimeError, match="before initialize"):
+        OSELM(3, 2, 10, seed=0).partial_fit(torch.zeros(3, dtype=f64), torch.zeros(2, dtype=f64))
+
+
+# -------------------------------------------------------------------- checkpoints
+def test_state_dict_round_trip_continues_bit_identically():
+    X, T = _stream(300)
+    a = OSELM(3, 2, 15, activation="rbf", seed=5, forgetting=0.995)
+    a.initialize(X[:40], T[:40], alpha=0.8)
+    for i in range(40, 150):
+        a.partial_fit(X[i], T[i])
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    b = OSELM(3, 2, 15, activation="rbf", seed=999, forgetting=0.995)  # other seed: weights come from the checkpoint
+    b.load_state_dict(torch.load(buf))
+    assert b.initialized
+    for i in range(150, 300):
+        a.partial_fit(X[i], T[i])
+        b.partial_fit(X[i], T[i])
+    assert torch.equal(a.beta, b.beta)
+    assert torch.equal(a.P, b.P)
+    assert torch.equal(a.predict(X), b.predict(X))
+
+
+def test_float32_model_keeps_float64_P():
+    X, T = _stream(100)
+    m = OSELM(3, 2, 10, seed=0, dtype=torch.float32)
+    m.initialize(X[:30].float(), T[:30].float(), alpha=1.0)
+    m.partial_fit(X[30:].float(), T[30:].float())
+    assert m.P.dtype == f64 and m.beta.dtype == torch.float32
