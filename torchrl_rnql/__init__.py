@@ -15,6 +15,8 @@ from torchrl_rnql.oselm import (
     secular_equation,
     solve_secular_equation,
 )
+from torchrl_rnql.modules import BoltzmannModule, OSELMQNet
+from torchrl_rnql.objectives import GradientUpdater, OSELMUpdater, RNQLLoss, make_bpql
 
 __version__ = "0.1.0"
 
@@ -25,4 +27,10 @@ __all__ = [
     "lsqi",
     "secular_equation",
     "solve_secular_equation",
+    "OSELMQNet",
+    "BoltzmannModule",
+    "RNQLLoss",
+    "OSELMUpdater",
+    "GradientUpdater",
+    "make_bpql",
 ]

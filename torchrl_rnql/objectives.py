@@ -1,0 +1,586 @@
+"""TorchRL objectives for random neural Q-learning.
+
+- :class:`RNQLLoss`: the TD target of eq. 14, with DQNLoss's keys, ``set_keys`` and value estimators.
+  It only evaluates; nothing in it takes a gradient.
+- :class:`OSELMUpdater`: the closed-form update of the output weights: the initialisation phase
+  (spec §2, LSQI eq. 13 or the original OS-ELM start) and the recursive least-squares phase
+  (eq. 15-16, spec §3), one transition or one chunk at a time.
+- :class:`GradientUpdater` and :func:`make_bpql`: the same ``step(td)`` interface for gradient
+  learners, so that a script switches between DQN, BPQL (spec §5) and RNQL by its network, loss and
+  update lines only.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+
+from torchrl.data.tensor_specs import TensorSpec
+from torchrl.envs.utils import step_mdp
+from torchrl.modules.tensordict_module.actors import QValueActor
+from torchrl.objectives import DQNLoss
+from torchrl.objectives.utils import distance_loss
+from torchrl.trainers import OptimizationStepper
+
+from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.oselm import RecursiveLeastSquares
+
+__all__ = ["RNQLLoss", "OSELMUpdater", "GradientUpdater", "make_bpql"]
+
+
+def _action_index(action_space: str, action: torch.Tensor, batch_shape: torch.Size) -> torch.Tensor:
+    """The index of the taken action, shape ``batch_shape`` (int64).
+
+    A one-hot action is read as its first maximal entry, which is what a TorchRL ``OneHot`` spec
+    sends to the environment (``to_numpy`` is an argmax); a greedy :class:`QValueModule` writes a
+    multi-hot action on exact ties, and the transition then belongs to that first action.
+    """
+    if action_space == "categorical":
+        return action.reshape(batch_shape).to(torch.long)
+    return action.to(torch.long).argmax(-1).reshape(batch_shape)
+
+
+class RNQLLoss(DQNLoss):
+    """TD loss of random neural Q-learning (eq. 14), for logging and prioritized replay.
+
+    RNQL does not descend a gradient: :class:`OSELMUpdater` writes the output weights in closed form.
+    This loss evaluates the same quantity as :class:`torchrl.objectives.DQNLoss` (the squared TD error
+    of the taken action) with the same tensordict keys, the same :meth:`set_keys` (nested keys
+    included) and the same :meth:`make_value_estimator` (TD0 by default:
+    ``r + gamma * (1 - terminated) * max_a' Q_target(s', a')``; a truncated transition bootstraps).
+    It also serves the updater its targets (:meth:`value_target`).
+
+    :meth:`forward` changes no parameter or state: it returns a detached ``loss`` and, exactly like
+    ``DQNLoss``, writes the per-sample squared TD error under the ``priority`` key (``"td_error"``)
+    of the input tensordict, for :class:`~torchrl.data.PrioritizedSampler`.
+
+    Args:
+        value_network (QValueActor or nn.Module): the Q-value operator, normally
+            ``QValueActor(OSELMQNet(...), spec=action_spec)``.
+
+    Keyword Args:
+        delay_value (bool): keep a target copy of the parameters (update it with
+            :class:`~torchrl.objectives.HardUpdate` / :class:`~torchrl.objectives.SoftUpdate`).
+            Defaults to ``False``: the paper bootstraps from the online network.
+        double_dqn (bool): Double-DQN targets (needs ``delay_value=True``). Defaults to ``False``.
+        action_space (str or TensorSpec, optional): ``"one-hot"`` or ``"categorical"`` (or the spec);
+            read from the value network when omitted.
+        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        use_prioritized_weights (bool or "auto"): weight the loss by ``priority_weight`` when present.
+
+    Reference: J. Yang, Y. Shi, H.-J. Rong, "Random neural Q-learning for obstacle avoidance of a
+    mobile robot in unknown environments", Advances in Mechanical Engineering 8(7), 2016.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import OneHot
+        >>> from torchrl.modules import QValueActor
+        >>> from torchrl_rnql import OSELMQNet, RNQLLoss
+        >>> spec = OneHot(3)
+        >>> actor = QValueActor(OSELMQNet(4, 3, 32, seed=0), spec=spec, in_keys=["observation"])
+        >>> loss = RNQLLoss(actor)
+        >>> loss.make_value_estimator(gamma=0.9)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(10, 4),
+        ...     "action": spec.rand((10,)),
+        ...     ("next", "observation"): torch.randn(10, 4),
+        ...     ("next", "done"): torch.zeros(10, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(10, 1, dtype=torch.bool),
+        ...     ("next", "reward"): torch.ones(10, 1),
+        ... }, [10])
+        >>> loss(data)["loss"]  # beta = 0: every TD error is the reward
+        tensor(1.)
+        >>> data["td_error"].shape
+        torch.Size([10, 1])
+    """
+
+    def __init__(
+        self,
+        value_network: QValueActor | nn.Module,
+        *,
+        delay_value: bool = False,
+        double_dqn: bool = False,
+        action_space: str | TensorSpec | None = None,
+        reduction: str | None = None,
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        super().__init__(
+            value_network,
+            loss_function="l2",
+            delay_value=delay_value,
+            double_dqn=double_dqn,
+            action_space=action_space,
+            reduction=reduction,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        if self.action_space not in ("one_hot", "categorical"):
+            raise ValueError(
+                f"RNQLLoss supports one-hot and categorical actions, got {self.action_space!r}."
+            )
+
+    @torch.no_grad()
+    def value_target(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The bootstrapped target of eq. 14, shape ``tensordict.shape``.
+
+        With TD0: ``r + gamma * max_a' Q(s', a')`` (target parameters when ``delay_value``), and ``r``
+        where ``("next", "terminated")`` is set; ``done`` without ``terminated`` (truncation)
+        bootstraps. Another estimator set with :meth:`make_value_estimator` is used as is.
+        """
+        td_copy = tensordict.clone(False)
+        next_value = None
+        if self.double_dqn:
+            step_td = step_mdp(td_copy, keep_other=False)
+            step_td_copy = step_td.clone(False)
+            with self.value_network_params.data.to_module(
+                self.value_network, preserve_module_state=False
+            ):
+                self.value_network(step_td)
+            next_action = step_td.get(self.tensor_keys.action)
+            with self.target_value_network_params.to_module(
+                self.value_network, preserve_module_state=False
+            ):
+                self.value_network(step_td_copy)
+            next_pred = step_td_copy.get(self.tensor_keys.action_value)
+            index = _action_index(self.action_space, next_action, step_td.shape)
+            next_value = next_pred.gather(-1, index.unsqueeze(-1))
+        target = self.value_estimator.value_estimate(
+            td_copy,
+            target_params=self.target_value_network_params,
+            next_value=next_value,
+        )
+        return target.reshape(tensordict.shape)
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """The detached squared TD error of the taken actions; writes ``td_error`` into ``tensordict``."""
+        td_copy = tensordict.clone(False)
+        with self.value_network_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            self.value_network(td_copy)
+        action_value = td_copy.get(self.tensor_keys.action_value)
+        action = tensordict.get(self.tensor_keys.action)
+        index = _action_index(self.action_space, action, tensordict.shape)
+        pred = action_value.gather(-1, index.unsqueeze(-1)).squeeze(-1)
+        target = self.value_target(tensordict).to(pred.dtype)
+
+        priority = (pred - target).pow(2).unsqueeze(-1)
+        if tensordict.device is not None:
+            priority = priority.to(tensordict.device)
+        tensordict.set(self.tensor_keys.priority, priority, inplace=True)
+
+        loss = distance_loss(pred, target, "l2")
+        loss = self._reduce_loss(
+            loss,
+            tensordict=tensordict,
+            weights=self._maybe_get_priority_weight(tensordict),
+        )
+        return TensorDict(loss=loss)
+
+
+def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
+    """The OSELMQNet inside a QValueActor and the tensordict key it reads."""
+    for module in value_network.modules():
+        if isinstance(module, TensorDictModule) and isinstance(module.module, OSELMQNet):
+            if len(module.in_keys) != 1:
+                raise ValueError(
+                    f"OSELMQNet must read a single observation key, got in_keys={module.in_keys}."
+                )
+            return module.module, module.in_keys[0]
+    raise TypeError(
+        "OSELMUpdater needs a value network whose Q-values come from an OSELMQNet that reads its "
+        "observation straight from the tensordict, e.g. QValueActor(OSELMQNet(...), spec=spec). "
+        "Normalise observations with an environment transform (e.g. ObservationNorm) instead of "
+        "wrapping the network."
+    )
+
+
+class OSELMUpdater(nn.Module, OptimizationStepper):
+    """Closed-form update of the output weights beta of an :class:`OSELMQNet` (RNQL).
+
+    Two phases (spec §2-3):
+
+    1. **Initialisation.** The first ``init_samples`` (N0) transitions are only stored, as hidden
+       outputs H0 (N0 x L) and targets T0 (N0 x m) with ``T0[j, a_j] = r_j`` and 0 elsewhere (a zero
+       Q prior, so the one-step target is the reward). Then beta0 and P0 are set once:
+       ``init="lsqi"`` solves min ||H0 beta - T0|| s.t. ||beta|| <= alpha (eq. 13),
+       P0 = (H0^T H0 + lam I)^-1; ``init="original"`` is the original OS-ELM start (pseudo-inverse,
+       needs N0 >= L). The caller explores with random actions meanwhile.
+    2. **Sequential.** For each transition, the TD error delta = y - Q(s, a) with y the loss's
+       :meth:`RNQLLoss.value_target`, the target row is Q(s, .) with its taken-action entry replaced
+       by Q(s, a) + eta * delta (eq. 14; untaken actions get zero error), and P and beta follow the
+       recursive least-squares update of eq. 15-16 (a chunk of k rows at once by Woodbury).
+
+    A batch is validated whole before any state changes: a missing key, a wrong shape or dtype, a
+    non-finite observation, next observation or reward, or an invalid action raises
+    :class:`ValueError` naming the key, and beta, P and the counters stay as they were.
+
+    ``step`` accepts any batch shape: a ``[1]`` batch from a ``Collector(frames_per_batch=1)`` (the
+    paper's online regime) or a replay-buffer sample (a chunk). It is also a
+    :class:`torchrl.trainers.OptimizationStepper`: ``Trainer(optimizer=None,
+    optimization_stepper=updater, ...)`` calls ``step(trainer, sub_batch)``.
+
+    Its ``state_dict`` holds P, the phase, the counters and the stored initial chunk; beta lives in
+    the loss (and the network). The loss is referenced, not owned: save ``loss.state_dict()`` too,
+    and move the loss and the updater to a device separately.
+
+    Args:
+        loss (RNQLLoss): the loss whose value network holds the :class:`OSELMQNet`.
+
+    Keyword Args:
+        init (str): ``"lsqi"`` (the paper's proposal) or ``"original"`` (OS-ELM; the ablation).
+        init_samples (int): N0, the number of transitions of the initialisation phase. Defaults to 100.
+        alpha (float): the norm bound of LSQI (eq. 13). It must be small enough to make the constraint
+            active, or LSQI equals the original start. Defaults to 1.0.
+        eta (float): the learning rate of eq. 14, in (0, 1]. Defaults to 1.0.
+        forgetting (float): the RLS forgetting factor in (0, 1]; 1.0 never forgets (the paper).
+        chunk_size (int, optional): rows per recursive update. ``None`` (default) updates a whole batch
+            as one chunk (its targets from the weights before the chunk); ``1`` updates transition by
+            transition, recomputing each target from the latest weights.
+
+    Metrics returned by :meth:`step` (0-d float64 tensors): ``td_loss`` (mean squared TD error of
+    the batch before the update), ``q_values`` (mean Q(s, a) before the update), ``lsqi_lambda``
+    (the Lagrange multiplier of the LSQI start, 0 while inactive or not yet initialised),
+    ``trace_P``, ``initialized`` (1.0 once beta0 is set), ``init_progress`` (fraction of N0 stored)
+    and ``num_updates`` (transitions absorbed by the sequential phase).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Categorical
+        >>> from torchrl.modules import QValueActor
+        >>> from torchrl_rnql import OSELMQNet, OSELMUpdater, RNQLLoss
+        >>> spec = Categorical(2)
+        >>> actor = QValueActor(OSELMQNet(3, 2, 16, seed=0), spec=spec, in_keys=["observation"])
+        >>> loss = RNQLLoss(actor)
+        >>> loss.make_value_estimator(gamma=0.9)
+        >>> updater = OSELMUpdater(loss, init_samples=8, alpha=0.5)
+        >>> def batch(n):
+        ...     return TensorDict({
+        ...         "observation": torch.rand(n, 3), "action": spec.rand((n,)),
+        ...         ("next", "observation"): torch.rand(n, 3),
+        ...         ("next", "reward"): torch.rand(n, 1),
+        ...         ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+        ...         ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+        ...     }, [n])
+        >>> updater.step(batch(8))["initialized"].item()
+        1.0
+        >>> sorted(updater.step(batch(1)).keys())
+        ['init_progress', 'initialized', 'lsqi_lambda', 'num_updates', 'q_values', 'td_loss', 'trace_P']
+    """
+
+    def __init__(
+        self,
+        loss: RNQLLoss,
+        *,
+        init: str = "lsqi",
+        init_samples: int = 100,
+        alpha: float = 1.0,
+        eta: float = 1.0,
+        forgetting: float = 1.0,
+        chunk_size: int | None = None,
+    ) -> None:
+        nn.Module.__init__(self)
+        if init not in ("lsqi", "original"):
+            raise ValueError(f"init must be 'lsqi' or 'original', got {init!r}.")
+        if init_samples < 1:
+            raise ValueError(f"init_samples must be >= 1, got {init_samples}.")
+        if not 0 < eta <= 1:
+            raise ValueError(f"eta must be in (0, 1], got {eta}.")
+        if init == "lsqi" and not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha}.")
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"chunk_size must be None or >= 1, got {chunk_size}.")
+        if not isinstance(loss, RNQLLoss):
+            raise TypeError(f"OSELMUpdater needs an RNQLLoss, got {type(loss).__name__}.")
+        # The loss is referenced, not registered: its parameters are checkpointed by the loss itself
+        # (and by a Trainer's "loss_module" entry), never twice.
+        object.__setattr__(self, "loss", loss)
+        self.net, self.observation_key = _find_oselm_net(loss.value_network)
+        self.init = init
+        self.init_samples = int(init_samples)
+        self.alpha = float(alpha)
+        self.eta = float(eta)
+        self.chunk_size = chunk_size
+        num_hidden, num_actions = self.net.beta.shape
+        if init == "original" and init_samples < num_hidden:
+            raise ValueError(
+                f"init='original' needs init_samples >= num_hidden (N0 >= L, spec §2), got "
+                f"init_samples={init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L."
+            )
+        device = self.net.beta.device
+        self.rls = RecursiveLeastSquares(num_hidden, forgetting=forgetting, device=device)
+        f64 = dict(dtype=torch.float64, device=device)
+        self.register_buffer("init_features", torch.zeros(self.init_samples, num_hidden, **f64))
+        self.register_buffer("init_targets", torch.zeros(self.init_samples, num_actions, **f64))
+        self.register_buffer("init_count", torch.zeros((), dtype=torch.int64, device=device))
+        self._beta_key = self._find_param_key(loss.value_network_params, self.net.beta)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in ("loss", "net"):
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    @staticmethod
+    def _find_param_key(params: TensorDictBase, parameter: torch.Tensor) -> NestedKey:
+        for key, value in params.items(True, True):
+            if value is parameter or (
+                value.shape == parameter.shape and value.data_ptr() == parameter.data_ptr()
+            ):
+                return key
+        raise RuntimeError("beta of the OSELMQNet is not among the loss's value-network parameters.")
+
+    @property
+    def initialized(self) -> bool:
+        """Whether the initialisation phase is over (beta0 and P0 set)."""
+        return self.rls.initialized
+
+    @property
+    def init_progress(self) -> float:
+        """Fraction of the N0 initial transitions collected so far (1.0 once initialised)."""
+        return 1.0 if self.initialized else int(self.init_count) / self.init_samples
+
+    # -- validation -------------------------------------------------------------------------------
+    def _validate(self, td: TensorDictBase) -> None:
+        """Raise ValueError naming the key if ``td`` is not a batch of valid transitions."""
+        keys = self.loss.tensor_keys
+        num_actions = self.net.num_actions
+        batch = td.shape
+
+        def get(key):
+            value = td.get(key, None)
+            if value is None:
+                raise ValueError(f"{key!r}: missing from the batch.")
+            if not isinstance(value, torch.Tensor):
+                raise ValueError(f"{key!r}: expected a tensor, got {type(value).__name__}.")
+            return value
+
+        def check_shape(key, value, allowed):
+            if tuple(value.shape) not in allowed:
+                raise ValueError(
+                    f"{key!r}: expected shape {' or '.join(str(a) for a in allowed)}, got {tuple(value.shape)}."
+                )
+
+        for key in (self.observation_key, unravel_key(("next", self.observation_key))):
+            value = get(key)
+            check_shape(key, value, [(*batch, self.net.in_features)])
+            if not value.is_floating_point():
+                raise ValueError(f"{key!r}: expected a floating dtype, got {value.dtype}.")
+            if not torch.isfinite(value).all():
+                raise ValueError(f"{key!r}: contains NaN or inf.")
+
+        reward_key = unravel_key(("next", keys.reward))
+        reward = get(reward_key)
+        check_shape(reward_key, reward, [(*batch, 1), tuple(batch)])
+        if not reward.is_floating_point():
+            raise ValueError(f"{reward_key!r}: expected a floating dtype, got {reward.dtype}.")
+        if not torch.isfinite(reward).all():
+            raise ValueError(f"{reward_key!r}: contains NaN or inf.")
+
+        for name in (keys.done, keys.terminated):
+            flag_key = unravel_key(("next", name))
+            flag = get(flag_key)
+            check_shape(flag_key, flag, [(*batch, 1), tuple(batch)])
+            if flag.dtype != torch.bool and not (
+                flag.dtype in (torch.uint8, torch.int32, torch.int64)
+                and bool(((flag == 0) | (flag == 1)).all())
+            ):
+                raise ValueError(f"{flag_key!r}: expected booleans, got dtype {flag.dtype}.")
+
+        action = get(keys.action)
+        if self.loss.action_space == "categorical":
+            check_shape(keys.action, action, [tuple(batch), (*batch, 1)])
+            if action.is_floating_point() or action.is_complex() or action.dtype == torch.bool:
+                raise ValueError(f"{keys.action!r}: expected an integer index, got dtype {action.dtype}.")
+            if bool(((action < 0) | (action >= num_actions)).any()):
+                raise ValueError(f"{keys.action!r}: action indices must lie in [0, {num_actions}).")
+        else:
+            check_shape(keys.action, action, [(*batch, num_actions)])
+            valid = ((action == 0) | (action == 1)).all() and (action.sum(-1) >= 1).all()
+            if not bool(valid):
+                raise ValueError(f"{keys.action!r}: one-hot actions must be 0/1 with at least one 1 per row.")
+
+    # -- the update ------------------------------------------------------------------------------
+    def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
+        """Absorb a batch of transitions; return the metrics (see the class docstring).
+
+        Call it as ``step(batch)``, or as a Trainer does: ``step(trainer, sub_batch)``.
+        """
+        batch = trainer_or_batch if sub_batch is None else sub_batch
+        if not isinstance(batch, TensorDictBase):
+            raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
+        if batch.batch_dims == 0:
+            batch = batch.unsqueeze(0)
+        elif batch.batch_dims > 1:
+            batch = batch.reshape(-1)
+        self._validate(batch)
+
+        f64 = dict(dtype=torch.float64, device=self.net.beta.device)
+        with torch.no_grad():
+            n = batch.shape[0]
+            start = 0
+            td_loss = torch.zeros((), dtype=torch.float64, device=self.net.beta.device)
+            q_sum = torch.zeros_like(td_loss)
+            if not self.initialized:
+                start = min(n, self.init_samples - int(self.init_count))
+                sq, q = self._store_initial(batch[:start])
+                td_loss += sq
+                q_sum += q
+            size = self.chunk_size or n
+            for lo in range(start, n, size):
+                sq, q = self._update(batch[lo : lo + size])
+                td_loss += sq
+                q_sum += q
+        return TensorDict(
+            td_loss=td_loss / n,
+            q_values=q_sum / n,
+            lsqi_lambda=torch.tensor(self.rls.lam, **f64),
+            trace_P=self.rls.P.diagonal().sum() if self.initialized else torch.zeros((), **f64),
+            initialized=torch.tensor(float(self.initialized), **f64),
+            init_progress=torch.tensor(self.init_progress, **f64),
+            num_updates=torch.tensor(float(self.rls.num_updates), **f64),
+        )
+
+    def _observation_features(self, batch: TensorDictBase) -> torch.Tensor:
+        return self.net.features(batch.get(self.observation_key))
+
+    def _store_initial(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Phase 1: store H0 rows and T0 rows (T0[j, a_j] = r_j); initialise once N0 are stored."""
+        k = batch.shape[0]
+        H = self._observation_features(batch)
+        index = _action_index(
+            self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
+        )
+        reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(k).to(torch.float64)
+        q = (H @ self.net.beta).gather(-1, index.unsqueeze(-1)).squeeze(-1)
+        T = torch.zeros(k, self.net.num_actions, dtype=torch.float64, device=H.device)
+        T.scatter_(-1, index.unsqueeze(-1), reward.unsqueeze(-1))
+        count = int(self.init_count)
+        if count + k == self.init_samples:
+            H0 = torch.cat([self.init_features[:count], H])
+            T0 = torch.cat([self.init_targets[:count], T])
+            alpha = self.alpha if self.init == "lsqi" else None
+            # initialize() validates and raises before writing anything; the stored chunk and the
+            # counter are committed only after it succeeded.
+            beta0, _ = self.rls.initialize(H0, T0, alpha=alpha)
+            self.net.beta.copy_(beta0.to(self.net.beta.dtype))
+            if self.loss.delay_value:
+                # The start replaces the zero prior as a whole: the target network starts from it.
+                self.loss.target_value_network_params.get(self._beta_key).data.copy_(self.net.beta)
+        self.init_features[count : count + k] = H
+        self.init_targets[count : count + k] = T
+        self.init_count += k
+        # Reported as the eq. 14 error of a zero prior would be: (r - Q(s, a))^2 with Q = H beta.
+        return (reward - q).pow(2).sum(), q.sum()
+
+    def _update(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Phase 2: eq. 14 targets on the taken actions only, then the recursive update (eq. 15-16)."""
+        k = batch.shape[0]
+        H = self._observation_features(batch)
+        beta = self.net.beta
+        Q = H @ beta
+        index = _action_index(
+            self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
+        ).unsqueeze(-1)
+        q = Q.gather(-1, index).squeeze(-1)
+        target = self.loss.value_target(batch).to(torch.float64).reshape(k)
+        delta = target - q
+        Y = Q.scatter(-1, index, (q + self.eta * delta).unsqueeze(-1))
+        self.rls.update(beta, H, Y)
+        return delta.pow(2).sum(), q.sum()
+
+
+class GradientUpdater(nn.Module, OptimizationStepper):
+    """One gradient step per batch, behind the same ``step(td) -> metrics`` as :class:`OSELMUpdater`.
+
+    ``step`` sums the loss's ``loss*`` entries, back-propagates, optionally clips the gradient norm
+    and steps the optimizer. It returns ``td_loss`` (the detached loss). Used for DQN and BPQL, so a
+    script's update line reads the same for every algorithm. It is a
+    :class:`torchrl.trainers.OptimizationStepper` too.
+
+    Args:
+        loss (LossModule): e.g. :class:`torchrl.objectives.DQNLoss`.
+        optimizer (torch.optim.Optimizer): over the loss's parameters.
+
+    Keyword Args:
+        max_grad_norm (float, optional): clip the gradient norm to this value. Defaults to ``None``.
+    """
+
+    def __init__(
+        self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None
+    ) -> None:
+        nn.Module.__init__(self)
+        object.__setattr__(self, "loss", loss)
+        self.optimizer = optimizer
+        self.max_grad_norm = max_grad_norm
+        self._params = [p for group in optimizer.param_groups for p in group["params"]]
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "loss":
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
+        batch = trainer_or_batch if sub_batch is None else sub_batch
+        losses = self.loss(batch)
+        total = sum(value for key, value in losses.items() if key.startswith("loss"))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.max_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm)
+        self.optimizer.step()
+        return TensorDict(td_loss=total.detach())
+
+    def state_dict(self, *args, **kwargs):
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        self.optimizer.load_state_dict(state_dict["optimizer"])
+
+
+def make_bpql(
+    value_network: QValueActor | nn.Module,
+    *,
+    lr: float = 0.1,
+    action_space: str | TensorSpec | None = None,
+) -> tuple[DQNLoss, GradientUpdater]:
+    """The BPQL baseline (spec §5): TorchRL's DQNLoss and plain SGD on every weight.
+
+    Pass a value network built on ``OSELMQNet(..., trainable_hidden=True)``; step the returned updater
+    once per collected transition (``frames_per_batch=1``), with no replay buffer and no target
+    network (``delay_value=False``).
+
+    ``lr`` is the paper's learning rate on 0.5 * (Q_new(s, a) - Q(s, a))^2. DQNLoss's ``"l2"`` loss is
+    (Q_new - Q)^2, twice that, so the optimizer gets ``lr / 2``: the step is the same.
+
+    Returns:
+        ``(loss, updater)``: a :class:`torchrl.objectives.DQNLoss` and a :class:`GradientUpdater`.
+
+    Examples:
+        >>> from torchrl.data import OneHot
+        >>> from torchrl.modules import QValueActor
+        >>> from torchrl_rnql import OSELMQNet, make_bpql
+        >>> net = OSELMQNet(4, 2, 32, seed=0, trainable_hidden=True)
+        >>> loss, updater = make_bpql(QValueActor(net, spec=OneHot(2)), lr=0.1)
+        >>> loss.make_value_estimator(gamma=0.99)
+        >>> updater.optimizer.param_groups[0]["lr"]
+        0.05
+    """
+    loss = DQNLoss(value_network, delay_value=False, loss_function="l2", action_space=action_space)
+    params = [p for p in loss.parameters() if p.requires_grad]
+    if len(params) < 2:
+        warnings.warn(
+            "BPQL trains the hidden layer too: build the network with trainable_hidden=True.",
+            stacklevel=2,
+        )
+    optimizer = torch.optim.SGD(params, lr=lr / 2)
+    return loss, GradientUpdater(loss, optimizer)
