@@ -1,4 +1,5 @@
 """The math core: LSQI (eq. 13, spec §2), recursive least squares (eq. 15-16, spec §3), OSELM."""
+import copy
 import io
 
 import pytest
@@ -238,14 +239,14 @@ def test_bad_input_raises_and_leaves_state_untouched(x, t, match):
     model = OSELM(3, 2, 10, seed=0)
     model.initialize(X[:50], T[:50], alpha=1.0)
     model.partial_fit(X[50:60], T[50:60])
-    before = {k: v.clone() for k, v in model.state_dict().items()}
+    before = copy.deepcopy(model.state_dict())
     with pytest.raises(ValueError, match=match):
         model.partial_fit(x, t)
     # a chunk with one bad row among good ones is rejected whole
     with pytest.raises(ValueError):
         model.partial_fit(torch.cat([X[60:65], x.reshape(-1, x.shape[-1])[:, :3].to(f64) * float("nan")]), T[60:66])
     for k, v in model.state_dict().items():
-        assert torch.equal(v, before[k]), k
+        assert (torch.equal(v, before[k]) if isinstance(v, torch.Tensor) else v == before[k]), k
 
 
 def test_update_before_initialize_is_an_error():

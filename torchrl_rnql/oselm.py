@@ -56,10 +56,22 @@ def _as_float_matrix(x, name: str, *, cols: Optional[int] = None) -> Tensor:
         raise ValueError(f"{name} must have {cols} columns, got shape {tuple(x.shape)}")
     if x.shape[0] == 0:
         raise ValueError(f"{name} has no rows")
-    if not bool(torch.isfinite(x).all()):
-        bad = (~torch.isfinite(x)).any(dim=1).nonzero().flatten().tolist()
-        raise ValueError(f"{name} contains NaN or inf (rows {bad[:10]}{'...' if len(bad) > 10 else ''})")
+    _check_finite(x, name)
     return x
+
+
+def _check_finite(x: Tensor, name: str) -> None:
+    """Raise ValueError if ``x`` (2-D) holds NaN or inf.
+
+    The sum of ``x`` is finite exactly when every entry is, barring overflow of the sum itself, and
+    one reduction is several times cheaper than ``isfinite(x).all()`` on the per-row hot path; the
+    exact elementwise test runs only when the sum is not finite.
+    """
+    if math.isfinite(float(x.sum())):
+        return
+    bad_rows = (~torch.isfinite(x)).any(dim=1).nonzero().flatten().tolist()
+    if bad_rows:
+        raise ValueError(f"{name} contains NaN or inf (rows {bad_rows[:10]}{'...' if len(bad_rows) > 10 else ''})")
 
 
 # --------------------------------------------------------------------------------------------
@@ -298,13 +310,28 @@ class RecursiveLeastSquares(nn.Module):
         self.num_features = int(num_features)
         self.forgetting = forgetting
         self.register_buffer("P", torch.zeros(num_features, num_features, dtype=dtype, device=device))
-        self.register_buffer("lam", torch.zeros((), dtype=torch.float64, device=device))
-        self.register_buffer("_initialized", torch.zeros((), dtype=torch.bool, device=device))
-        self.register_buffer("num_updates", torch.zeros((), dtype=torch.int64, device=device))
+        # host-side scalars: kept off the device so the per-row path never synchronises on them,
+        # and saved in the state_dict through get_extra_state()
+        self.lam = 0.0
+        self.num_updates = 0
+        self._initialized = False
 
     @property
     def initialized(self) -> bool:
-        return bool(self._initialized)
+        return self._initialized
+
+    def get_extra_state(self) -> dict:
+        return {"lam": self.lam, "num_updates": self.num_updates, "initialized": self._initialized,
+                "forgetting": self.forgetting}
+
+    def set_extra_state(self, state: dict) -> None:
+        if float(state["forgetting"]) != self.forgetting:
+            raise ValueError(
+                f"checkpoint has forgetting={state['forgetting']} but this module has forgetting={self.forgetting}"
+            )
+        self.lam = float(state["lam"])
+        self.num_updates = int(state["num_updates"])
+        self._initialized = bool(state["initialized"])
 
     # -- initialisation phase (spec §2) ------------------------------------------------------
     def initialize(self, H0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> Tuple[Tensor, float]:
@@ -349,9 +376,9 @@ class RecursiveLeastSquares(nn.Module):
             raise ValueError("P0 is not finite: H0 is too ill-conditioned; pass alpha to regularise")
         with torch.no_grad():
             self.P.copy_(P0)
-            self.lam.fill_(lam)
-            self._initialized.fill_(True)
-            self.num_updates.zero_()
+        self.lam = lam
+        self._initialized = True
+        self.num_updates = 0
         return beta0, lam
 
     # -- sequential phase (spec §3) ------------------------------------------------------------
@@ -362,49 +389,57 @@ class RecursiveLeastSquares(nn.Module):
         Every input is validated before anything is written: NaN/inf, a wrong shape or a
         non-floating dtype raises ``ValueError`` and leaves ``P`` and ``beta`` unchanged.
         """
-        if not self.initialized:
+        if not self._initialized:
             raise RuntimeError("RecursiveLeastSquares.update called before initialize()")
         L = self.num_features
         if not isinstance(beta, Tensor) or beta.ndim != 2 or beta.shape[0] != L:
             raise ValueError(f"beta must be a tensor of shape ({L}, m), got {getattr(beta, 'shape', type(beta))}")
-        H = _as_float_matrix(H, "H", cols=L).to(self.P.dtype)
-        Y = _as_float_matrix(Y, "Y", cols=beta.shape[1]).to(self.P.dtype)
+        H = _as_float_matrix(H, "H", cols=L)
+        Y = _as_float_matrix(Y, "Y", cols=beta.shape[1])
         if Y.shape[0] != H.shape[0]:
             raise ValueError(f"H has {H.shape[0]} rows but Y has {Y.shape[0]}")
+        self._apply(beta, H, Y)
+
+    def _apply(self, beta: Tensor, H: Tensor, Y: Tensor) -> None:
+        """:meth:`update` on inputs already validated (2-D, finite, matching shapes)."""
         lf = self.forgetting
-        P = self.P
-        with torch.no_grad():
-            b = beta.detach().to(P.dtype)
-            err = Y - H @ b
-            if H.shape[0] == 1:
-                h = H[0]
-                Ph = P @ h
-                denom = lf + h @ Ph
-                if not bool(torch.isfinite(denom)) or float(denom) <= 0.0:
-                    raise ValueError(f"update is numerically unsafe (lambda_f + h^T P h = {float(denom)}); P unchanged")
-                gain = Ph / denom  # = P_new h
-                g = Ph / denom.sqrt()
-                P.addr_(g, g, alpha=-1.0)
-                if lf != 1.0:
-                    P.div_(lf)
-                b.addr_(gain, err[0])
-            else:
-                PHt = P @ H.mT
-                S = H @ PHt
-                S.diagonal().add_(lf)
-                try:
-                    chol = torch.linalg.cholesky(S)
-                except RuntimeError as exc:
-                    raise ValueError(f"update is numerically unsafe ({exc}); P unchanged") from exc
-                K = torch.cholesky_solve(PHt.mT, chol).mT  # P H^T S^-1
-                P_new = P - K @ PHt.mT
-                if lf != 1.0:
-                    P_new.div_(lf)
-                P.copy_(0.5 * (P_new + P_new.mT))
-                b.add_(K @ err)
-            if b.data_ptr() != beta.data_ptr():
-                beta.copy_(b)
-            self.num_updates.add_(H.shape[0])
+        P = self._buffers["P"]
+        # Work on detached views: the in-place writes reach beta's storage without autograd
+        # recording them, which is what a closed-form update of an nn.Parameter needs.
+        dtype = P.dtype
+        H = H.detach().to(dtype)
+        Y = Y.detach().to(dtype)
+        b = beta.detach()
+        b64 = b if b.dtype == dtype else b.to(dtype)
+        if H.shape[0] == 1:
+            h = H[0]
+            Ph = torch.mv(P, h)
+            d = lf + float(torch.dot(h, Ph))
+            if not (d > 0.0 and math.isfinite(d)):
+                raise ValueError(f"update is numerically unsafe (lambda_f + h^T P h = {d}); P unchanged")
+            err = Y[0] - h @ b64
+            g = Ph * (1.0 / math.sqrt(d))
+            P.addr_(g, g, alpha=-1.0)  # g_i g_j == g_j g_i bit for bit: P stays exactly symmetric
+            if lf != 1.0:
+                P.div_(lf)
+            b64.addr_(Ph, err, alpha=1.0 / d)  # gain P_new h = P h / (lambda_f + h^T P h)
+        else:
+            err = Y - H @ b64
+            PHt = P @ H.mT
+            S = H @ PHt
+            S.diagonal().add_(lf)
+            chol, info = torch.linalg.cholesky_ex(S)
+            if int(info) != 0:
+                raise ValueError("update is numerically unsafe (lambda_f I + H P H^T is not positive definite); P unchanged")
+            K = torch.cholesky_solve(PHt.mT, chol).mT  # P H^T S^-1
+            P_new = P - K @ PHt.mT
+            if lf != 1.0:
+                P_new.div_(lf)
+            P.copy_(0.5 * (P_new + P_new.mT))
+            b64.add_(K @ err)
+        if b64 is not b:
+            b.copy_(b64)
+        self.num_updates += H.shape[0]
 
     def extra_repr(self) -> str:
         return f"num_features={self.num_features}, forgetting={self.forgetting}"
@@ -498,11 +533,14 @@ class OSELM(nn.Module):
 
     def partial_fit(self, X: Tensor, T: Tensor) -> "OSELM":
         """Learn one row (1-D ``X``) or a chunk (2-D) by recursive least squares (eq. 15-16)."""
-        H = self.hidden(X)
+        H = self.hidden(X)  # finite: X was validated and every activation is bounded
         T = _as_float_matrix(T, "T", cols=self.out_features)
         if T.shape[0] != H.shape[0]:
             raise ValueError(f"X has {H.shape[0]} rows but T has {T.shape[0]}")
-        self.rls.update(self.beta, H, T)
+        rls = self.rls
+        if not rls.initialized:
+            raise RuntimeError("OSELM.partial_fit called before initialize()")
+        rls._apply(self._buffers["beta"], H, T)
         return self
 
     def predict(self, X: Tensor) -> Tensor:
