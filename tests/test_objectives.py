@@ -1,0 +1,476 @@
+"""Tests of torchrl_rnql.objectives: RNQLLoss (eq. 14 targets), OSELMUpdater (spec §2-3), BPQL."""
+from __future__ import annotations
+
+import copy
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import Categorical, OneHot
+from torchrl.envs import GymWrapper
+from torchrl.modules import QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
+
+from torchrl_rnql import (
+    BoltzmannModule,
+    lsqi,
+    make_bpql,
+    OSELMQNet,
+    OSELMUpdater,
+    RNQLLoss,
+)
+
+OBS, ACT, HID = 3, 4, 16
+
+
+def _spec(kind: str):
+    return OneHot(ACT) if kind == "one_hot" else Categorical(ACT)
+
+
+def _actor(kind: str, *, seed: int = 0, in_key="observation", action_value_key=None, random_beta=False):
+    net = OSELMQNet(OBS, ACT, HID, seed=seed)
+    if random_beta:
+        with torch.no_grad():
+            net.beta.copy_(torch.randn(HID, ACT, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)))
+    kwargs = {} if action_value_key is None else {"action_value_key": action_value_key}
+    return QValueActor(net, spec=_spec(kind), in_keys=[in_key], **kwargs), net
+
+
+def _batch(kind: str, n: int = 5, *, seed: int = 0, keys: dict | None = None) -> TensorDict:
+    """n random transitions; ``keys`` renames observation/action/reward/done/terminated."""
+    g = torch.Generator().manual_seed(seed)
+    k = {"observation": "observation", "action": "action", "reward": "reward", "done": "done",
+         "terminated": "terminated", **(keys or {})}
+    index = torch.randint(0, ACT, (n,), generator=g)
+    action = index if kind == "categorical" else torch.nn.functional.one_hot(index, ACT)
+    td = TensorDict(batch_size=[n])
+    td[k["observation"]] = torch.rand(n, OBS, generator=g)
+    td[k["action"]] = action
+    td["next", k["observation"]] = torch.rand(n, OBS, generator=g)
+    td["next", k["reward"]] = torch.randn(n, 1, generator=g)
+    td["next", k["done"]] = torch.zeros(n, 1, dtype=torch.bool)
+    td["next", k["terminated"]] = torch.zeros(n, 1, dtype=torch.bool)
+    return td
+
+
+KINDS = ["one_hot", "categorical"]
+
+
+class TestRNQLLossKeys:
+    def test_default_keys_match_dqnloss(self):
+        actor, _ = _actor("one_hot")
+        rnql, dqn = RNQLLoss(actor), DQNLoss(actor, delay_value=False)
+        assert rnql.tensor_keys == dqn.tensor_keys
+        assert RNQLLoss.default_value_estimator == DQNLoss.default_value_estimator
+
+    @pytest.mark.parametrize("kind", KINDS)
+    @pytest.mark.parametrize(
+        "keys",
+        [
+            {"reward": "reward2", "done": "done2", "terminated": "terminated2"},
+            {"reward": ("nested", "reward"), "done": ("nested", "done"), "terminated": ("nested", "terminated")},
+            {"action": ("agent", "action")},
+        ],
+        ids=["renamed", "nested", "nested_action"],
+    )
+    def test_set_keys_renamed_and_nested(self, kind, keys):
+        actor, _ = _actor(kind, random_beta=True)
+        ref = RNQLLoss(actor)
+        ref.make_value_estimator(gamma=0.9)
+        expected = ref(_batch(kind))["loss"]
+
+        actor2, _ = _actor(kind, random_beta=True)
+        loss = RNQLLoss(actor2)
+        loss.set_keys(**keys)
+        loss.make_value_estimator(gamma=0.9)
+        td = _batch(kind, keys=keys)
+        out = loss(td)
+        torch.testing.assert_close(out["loss"], expected)
+        assert "td_error" in td.keys()
+        for name in ("reward", "done", "terminated"):
+            if name in keys:
+                assert getattr(loss.value_estimator.tensor_keys, name) == keys[name]
+
+    @pytest.mark.parametrize("kind", KINDS)
+    def test_renamed_observation_and_action_value_keys(self, kind):
+        actor, _ = _actor(kind, random_beta=True, in_key=("obs", "state"), action_value_key="q")
+        loss = RNQLLoss(actor)
+        loss.set_keys(action_value="q", priority="prio")
+        loss.make_value_estimator(gamma=0.9)
+        td = _batch(kind, keys={"observation": ("obs", "state")})
+        out = loss(td)
+        assert torch.isfinite(out["loss"]) and "prio" in td.keys()
+
+    @pytest.mark.parametrize("kind", KINDS)
+    @pytest.mark.parametrize("delay_value", [False, True])
+    def test_loss_equals_dqnloss(self, kind, delay_value):
+        actor, _ = _actor(kind, random_beta=True)
+        rnql = RNQLLoss(actor, delay_value=delay_value)
+        dqn = DQNLoss(actor, delay_value=delay_value)
+        for loss in (rnql, dqn):
+            loss.make_value_estimator(gamma=0.8)
+            if delay_value:
+                SoftUpdate(loss, eps=0.5)
+        td = _batch(kind, n=7)
+        torch.testing.assert_close(rnql(td.clone())["loss"], dqn(td.clone())["loss"].detach())
+
+
+class TestTDTarget:
+    @pytest.mark.parametrize("kind", KINDS)
+    def test_target_by_hand_terminal_vs_truncated(self, kind):
+        actor, net = _actor(kind, random_beta=True)
+        loss = RNQLLoss(actor)
+        gamma = 0.7
+        loss.make_value_estimator(gamma=gamma)
+        td = _batch(kind, n=3)
+        # row 0: ongoing; row 1: terminated (no bootstrap); row 2: truncated (done, not terminated)
+        td["next", "done"] = torch.tensor([[False], [True], [True]])
+        td["next", "terminated"] = torch.tensor([[False], [True], [False]])
+        with torch.no_grad():
+            q_next = net(td["next", "observation"]).max(-1).values
+            r = td["next", "reward"].squeeze(-1)
+            expected = torch.stack([r[0] + gamma * q_next[0], r[1], r[2] + gamma * q_next[2]])
+            torch.testing.assert_close(loss.value_target(td), expected)
+
+            index = td["action"] if kind == "categorical" else td["action"].argmax(-1)
+            pred = net(td["observation"]).gather(-1, index.unsqueeze(-1)).squeeze(-1)
+        out = loss(td)
+        torch.testing.assert_close(td["td_error"].squeeze(-1), (pred - expected).pow(2))
+        torch.testing.assert_close(out["loss"], (pred - expected).pow(2).mean())
+
+    def test_forward_has_no_side_effects_on_the_weights(self):
+        actor, net = _actor("categorical", random_beta=True)
+        loss = RNQLLoss(actor)
+        loss.make_value_estimator(gamma=0.9)
+        before = copy.deepcopy(loss.state_dict())
+        out = loss(_batch("categorical"))
+        assert not out["loss"].requires_grad
+        for key, value in loss.state_dict().items():
+            assert torch.equal(value, before[key]), key
+
+    def test_double_dqn_target(self):
+        actor, net = _actor("categorical", random_beta=True)
+        loss = RNQLLoss(actor, delay_value=True, double_dqn=True)
+        loss.make_value_estimator(gamma=0.5)
+        HardUpdate(loss, value_network_update_interval=1)
+        target_beta = torch.randn(HID, ACT, dtype=torch.float64)
+        key = next(k for k, v in loss.target_value_network_params.items(True, True) if v.shape == (HID, ACT))
+        loss.target_value_network_params.get(key).data.copy_(target_beta)
+        td = _batch("categorical", n=4)
+        with torch.no_grad():
+            h = net.features(td["next", "observation"])
+            a_star = (h @ net.beta).argmax(-1, keepdim=True)
+            expected = td["next", "reward"].squeeze(-1) + 0.5 * (h @ target_beta).gather(-1, a_star).squeeze(-1)
+        torch.testing.assert_close(loss.value_target(td), expected.float())
+
+
+def _updater(kind="categorical", *, init_samples=6, alpha=0.3, delay_value=False, **kwargs):
+    actor, net = _actor(kind)
+    loss = RNQLLoss(actor, delay_value=delay_value)
+    loss.make_value_estimator(gamma=0.9)
+    return OSELMUpdater(loss, init_samples=init_samples, alpha=alpha, **kwargs), loss, net
+
+
+METRICS = {"td_loss", "q_values", "lsqi_lambda", "trace_P", "initialized", "init_progress", "num_updates"}
+
+
+class TestOSELMUpdater:
+    @pytest.mark.parametrize("kind", KINDS)
+    @pytest.mark.parametrize("init", ["lsqi", "original"])
+    def test_initialisation_phase_one_transition_at_a_time(self, kind, init):
+        n0 = 6 if init == "lsqi" else HID + 4
+        updater, loss, net = _updater(kind, init_samples=n0, init=init)
+        data = _batch(kind, n=n0)
+        for j in range(n0):
+            metrics = updater.step(data[j : j + 1])  # a [1] batch, as a Collector gives
+            assert set(metrics.keys()) == METRICS
+            assert updater.initialized == (j == n0 - 1)
+            assert metrics["init_progress"].item() == pytest.approx((j + 1) / n0)
+        index = data["action"] if kind == "categorical" else data["action"].argmax(-1)
+        T0 = torch.zeros(n0, ACT, dtype=torch.float64)
+        T0[torch.arange(n0), index] = data["next", "reward"].squeeze(-1).double()  # T0[j, a_j] = r_j
+        H0 = net.features(data["observation"])
+        if init == "lsqi":
+            beta0, lam = lsqi(H0, T0, 0.3)
+            assert lam > 0 and metrics["lsqi_lambda"].item() == pytest.approx(lam)
+            P0 = torch.linalg.inv(H0.T @ H0 + lam * torch.eye(HID, dtype=torch.float64))
+        else:
+            beta0 = torch.linalg.pinv(H0) @ T0
+            P0 = torch.linalg.inv(H0.T @ H0)
+            assert metrics["lsqi_lambda"].item() == 0.0
+        torch.testing.assert_close(net.beta.detach(), beta0, rtol=1e-6, atol=1e-8)
+        torch.testing.assert_close(updater.rls.P, P0, rtol=1e-5, atol=1e-6)
+
+    def test_original_init_needs_enough_samples(self):
+        with pytest.raises(ValueError, match="init_samples"):
+            _updater(init="original", init_samples=HID - 1)
+
+    @pytest.mark.parametrize("kind", KINDS)
+    @pytest.mark.parametrize("eta", [1.0, 0.5])
+    def test_sequential_update_moves_only_the_taken_action(self, kind, eta):
+        updater, loss, net = _updater(kind, eta=eta)
+        updater.step(_batch(kind, n=6, seed=1))
+        td = _batch(kind, n=1, seed=2)
+        a = int(td["action"].reshape(-1)[0]) if kind == "categorical" else int(td["action"].argmax(-1))
+        with torch.no_grad():
+            h = net.features(td["observation"])[0]
+            q_old = h @ net.beta
+            y = loss.value_target(td).double()[0]
+            P = updater.rls.P.clone()
+            beta_old = net.beta.detach().clone()
+        metrics = updater.step(td)
+        assert metrics["td_loss"].item() == pytest.approx(float((y - q_old[a]) ** 2))
+        untaken = [j for j in range(ACT) if j != a]
+        torch.testing.assert_close(net.beta.detach()[:, untaken], beta_old[:, untaken], rtol=0, atol=1e-12)
+        # RLS: the new prediction moves by the gain h^T P h / (1 + h^T P h) of the eq. 14 step
+        hPh = h @ P @ h
+        q_new = h @ net.beta.detach()
+        expected = q_old[a] + hPh / (1 + hPh) * eta * (y - q_old[a])
+        torch.testing.assert_close(q_new[a], expected, rtol=1e-10, atol=1e-10)
+
+    def test_chunk_overflowing_the_initial_phase(self):
+        updater, loss, net = _updater(init_samples=6)
+        metrics = updater.step(_batch("categorical", n=10))
+        assert updater.initialized and metrics["num_updates"].item() == 4
+        assert torch.equal(updater.init_count, torch.tensor(6))
+
+    def test_chunk_size_one_equals_sequential_steps(self):
+        a, _, net_a = _updater(chunk_size=1)
+        b, _, net_b = _updater()
+        data = _batch("categorical", n=16, seed=3)
+        a.step(data)
+        b.step(data[:6])
+        for j in range(6, 16):
+            b.step(data[j : j + 1])
+        torch.testing.assert_close(net_a.beta, net_b.beta, rtol=0, atol=0)
+
+    def test_initialisation_copies_beta0_to_the_target_network(self):
+        updater, loss, net = _updater(delay_value=True)
+        HardUpdate(loss, value_network_update_interval=1000)
+        updater.step(_batch("categorical", n=6))
+        target = loss.target_value_network_params.get(updater._beta_key)
+        assert torch.equal(target, net.beta.detach()) and target.data_ptr() != net.beta.data_ptr()
+
+    @pytest.mark.parametrize("updater_cls", [HardUpdate, SoftUpdate])
+    def test_target_updaters_track_beta(self, updater_cls):
+        updater, loss, net = _updater(delay_value=True)
+        target_updater = (
+            HardUpdate(loss, value_network_update_interval=1) if updater_cls is HardUpdate
+            else SoftUpdate(loss, tau=1.0)
+        )
+        updater.step(_batch("categorical", n=8))
+        target_updater.step()
+        torch.testing.assert_close(loss.target_value_network_params.get(updater._beta_key), net.beta.detach())
+
+
+BAD = {
+    "nan_reward": lambda td: td.set(("next", "reward"), torch.full_like(td["next", "reward"], float("nan"))),
+    "inf_next_obs": lambda td: td.set(("next", "observation"), torch.full_like(td["next", "observation"], float("inf"))),
+    "obs_shape": lambda td: td.set("observation", torch.zeros(td.shape[0], OBS + 1)),
+    "obs_dtype": lambda td: td.set("observation", torch.zeros(td.shape[0], OBS, dtype=torch.long)),
+    "action_index": lambda td: td.set("action", torch.full_like(td["action"], ACT)),
+    "missing_done": lambda td: td.del_(("next", "done")),
+}
+BAD_KEY = {
+    "nan_reward": "reward", "inf_next_obs": "'next', 'observation'", "obs_shape": "observation",
+    "obs_dtype": "observation", "action_index": "action", "missing_done": "done",
+}
+
+
+class TestRejection:
+    @pytest.mark.parametrize("phase", ["init", "sequential"])
+    @pytest.mark.parametrize("bad", sorted(BAD))
+    def test_bad_batch_is_rejected_and_changes_nothing(self, phase, bad):
+        updater, loss, net = _updater(init_samples=6)
+        updater.step(_batch("categorical", n=3 if phase == "init" else 8))
+        before = (copy.deepcopy(updater.state_dict()), net.beta.detach().clone())
+        td = BAD[bad](_batch("categorical", n=2, seed=5))
+        with pytest.raises(ValueError, match=BAD_KEY[bad]):
+            updater.step(td)
+        after = updater.state_dict()
+        assert torch.equal(net.beta.detach(), before[1])
+        for key, value in before[0].items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(after[key], value), key
+            else:
+                assert after[key] == value, key
+
+    def test_invalid_one_hot_is_rejected(self):
+        updater, loss, net = _updater("one_hot")
+        td = _batch("one_hot", n=2)
+        td["action"] = torch.zeros_like(td["action"])
+        with pytest.raises(ValueError, match="action"):
+            updater.step(td)
+
+
+class ChainEnv(gym.Env):
+    """A deterministic chain: states 0..n-1 (one-hot), actions 0 = left, 1 = right.
+
+    Stepping right from n-2 reaches the goal n-1: reward 1, terminated. Every other step: reward 0.
+    Episodes start in a uniformly random non-goal state and are truncated after 20 steps.
+    Q*(s, right) = gamma^(n-2-s); Q*(s, left) = gamma * Q*(max(s-1, 0), right).
+    """
+
+    def __init__(self, n: int = 5):
+        self.n = n
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (n,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+
+    def _obs(self):
+        obs = np.zeros(self.n, dtype=np.float32)
+        obs[self.s] = 1.0
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = int(self.np_random.integers(0, self.n - 1))
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        self.s = min(self.s + 1, self.n - 1) if action == 1 else max(self.s - 1, 0)
+        goal = self.s == self.n - 1
+        return self._obs(), float(goal), goal, self.t >= 20 and not goal, {}
+
+
+def _q_star(n: int, gamma: float) -> torch.Tensor:
+    right = torch.tensor([gamma ** (n - 2 - s) for s in range(n - 1)], dtype=torch.float64)
+    left = torch.stack([gamma * right[max(s - 1, 0)] for s in range(n - 1)])
+    return torch.stack([left, right], -1)
+
+
+class TestLearnsChainMDP:
+    @pytest.mark.parametrize("categorical", [False, True], ids=["one_hot", "categorical"])
+    def test_learns_q_star_through_the_collector(self, categorical):
+        torch.manual_seed(0)
+        n, gamma = 5, 0.9
+        env = GymWrapper(ChainEnv(n), categorical_action_encoding=categorical)
+        env.set_seed(0)
+        spec = env.action_spec
+        net = OSELMQNet(n, 2, 12, seed=0)
+        actor = QValueActor(net, spec=spec, in_keys=["observation"])
+        loss = RNQLLoss(actor)
+        loss.make_value_estimator(gamma=gamma)
+        # Forgetting lets the least-squares fit drop the early, not yet propagated targets.
+        updater = OSELMUpdater(loss, init_samples=20, alpha=0.1, forgetting=0.98)
+        explore = BoltzmannModule(spec, temperature=1e3, temperature_min=1e3, decay=1.0)  # ~uniform
+        collector = Collector(env, TensorDictSequential(actor, explore), frames_per_batch=1, total_frames=1500)
+        for batch in collector:
+            updater.step(batch)
+        collector.shutdown()
+        states = torch.eye(n)[: n - 1]
+        with torch.no_grad():
+            q = net(states.double())
+        torch.testing.assert_close(q, _q_star(n, gamma), rtol=0, atol=0.02)
+
+
+class TestCheckpoint:
+    def _pipeline(self):
+        spec = OneHot(ACT)
+        net = OSELMQNet(OBS, ACT, HID, seed=0)
+        actor = QValueActor(net, spec=spec, in_keys=["observation"])
+        loss = RNQLLoss(actor, delay_value=True)
+        loss.make_value_estimator(gamma=0.9)
+        target = HardUpdate(loss, value_network_update_interval=7)
+        updater = OSELMUpdater(loss, init_samples=10, alpha=0.5)
+        explore = BoltzmannModule(spec, temperature=2.0, decay=0.99)
+        policy = TensorDictSequential(actor, explore)
+        return dict(net=net, loss=loss, target=target, updater=updater, explore=explore, policy=policy)
+
+    @staticmethod
+    def _run(p, steps, start):
+        actions = []
+        for t in range(start, start + steps):
+            g = torch.Generator().manual_seed(t)
+            td = TensorDict(observation=torch.rand(1, OBS, generator=g), batch_size=[1])
+            td = p["policy"](td)
+            td["next", "observation"] = torch.rand(1, OBS, generator=g)
+            td["next", "reward"] = torch.randn(1, 1, generator=g)
+            td["next", "done"] = td["next", "terminated"] = torch.rand(1, 1, generator=g) < 0.1
+            p["updater"].step(td)
+            p["explore"].step(1)
+            p["target"].step()
+            actions.append(td["action"])
+        return torch.cat(actions)
+
+    def test_resume_is_bit_identical(self):
+        torch.manual_seed(0)
+        a = self._pipeline()
+        self._run(a, 6, 0)  # stop inside the initialisation phase
+        buf = io.BytesIO()
+        torch.save(
+            {"loss": a["loss"].state_dict(), "updater": a["updater"].state_dict(),
+             "explore": a["explore"].state_dict(), "target": a["target"].state_dict(),
+             "rng": torch.get_rng_state()},
+            buf,
+        )
+        actions_a = self._run(a, 30, 6)
+
+        buf.seek(0)
+        state = torch.load(buf, weights_only=False)
+        torch.manual_seed(123)  # a different RNG stream, restored below
+        b = self._pipeline()
+        b["loss"].load_state_dict(state["loss"])
+        b["updater"].load_state_dict(state["updater"])
+        b["explore"].load_state_dict(state["explore"])
+        b["target"].load_state_dict(state["target"])
+        torch.set_rng_state(state["rng"])
+        actions_b = self._run(b, 30, 6)
+
+        assert torch.equal(actions_a, actions_b)
+        assert torch.equal(a["net"].beta, b["net"].beta)
+        assert torch.equal(a["updater"].rls.P, b["updater"].rls.P)
+        assert a["explore"].temperature == b["explore"].temperature
+        for (k, va), (_, vb) in zip(a["loss"].state_dict().items(), b["loss"].state_dict().items()):
+            assert torch.equal(va, vb), k
+
+
+class TestTrainer:
+    def test_usable_as_optimization_stepper(self, tmp_path):
+        from torchrl.trainers import Trainer
+
+        torch.manual_seed(0)
+        from torchrl.envs import GymEnv
+
+        env = GymEnv("CartPole-v1")
+        spec = env.action_spec
+        net = OSELMQNet(4, 2, 8, seed=0)
+        actor = QValueActor(net, spec=spec, in_keys=["observation"])
+        loss = RNQLLoss(actor)
+        loss.make_value_estimator(gamma=0.9)
+        updater = OSELMUpdater(loss, init_samples=5, alpha=0.1)
+        collector = Collector(env, TensorDictSequential(actor, BoltzmannModule(spec)),
+                              frames_per_batch=1, total_frames=30)
+        trainer = Trainer(collector=collector, total_frames=30, frame_skip=1, optim_steps_per_batch=1,
+                          loss_module=loss, optimizer=None, optimization_stepper=updater,
+                          progress_bar=False, save_trainer_file=None)
+        trainer.train()
+        assert updater.initialized and updater.rls.num_updates == 25
+
+
+class TestBPQL:
+    def test_one_sgd_step_on_half_squared_td_error(self):
+        spec = Categorical(ACT)
+        net = OSELMQNet(OBS, ACT, HID, seed=0, trainable_hidden=True)
+        with torch.no_grad():
+            net.beta.copy_(torch.randn(HID, ACT, dtype=torch.float64) * 0.1)
+        loss, updater = make_bpql(QValueActor(net, spec=spec, in_keys=["observation"]), lr=0.1)
+        loss.make_value_estimator(gamma=0.9)
+        assert isinstance(loss, DQNLoss) and not loss.delay_value
+        td = _batch("categorical", n=1)
+        # reference: 0.5 * (Q_new - Q)^2 with Q_new = target (eta = 1), target held fixed
+        ref = copy.deepcopy(net)
+        with torch.no_grad():
+            target = td["next", "reward"][0, 0] + 0.9 * ref(td["next", "observation"]).max()
+        q = ref(td["observation"].double())[0, td["action"][0]]
+        (0.5 * (target.double() - q) ** 2).backward()
+        updater.step(td)
+        for (name, p), p_ref in zip(net.named_parameters(), ref.parameters()):
+            torch.testing.assert_close(p.detach(), (p_ref - 0.1 * p_ref.grad).detach(), rtol=1e-5, atol=1e-6,
+                                       msg=name)
