@@ -195,16 +195,24 @@ class RangeSensor:
             (SimRobot's default ring: ``(-90, -45, 0, 45, 90)``).
         max_range: d_max, map units.
         body: the footprint whose edge the rays start from.
+        beam_radius: 0 (default) for ideal rays. A positive value sweeps a disc of this radius
+            along each ray (pymunk's thick segment query), so a sensor sees anything within
+            ``beam_radius`` of its ray: a cheap stand-in for the narrow cone of a real range
+            sensor, which stops thin obstacles from slipping between the rays. The reading is
+            then the distance the disc travels before it touches an obstacle.
     """
 
-    def __init__(self, angles_deg: Sequence[float], max_range: float, body: RobotBody) -> None:
+    def __init__(self, angles_deg: Sequence[float], max_range: float, body: RobotBody, beam_radius: float = 0.0) -> None:
         angles = np.asarray(angles_deg, dtype=np.float64)
         if angles.ndim != 1 or angles.size == 0 or not np.all(np.isfinite(angles)):
             raise ValueError(f"RangeSensor angles_deg must be a non-empty 1-D sequence of finite degrees, got {angles_deg!r}")
         if not (isinstance(max_range, (int, float)) and math.isfinite(max_range) and max_range > 0):
             raise ValueError(f"RangeSensor max_range must be a positive finite number, got {max_range!r}")
         self.angles_deg = tuple(float(a) for a in angles)
+        if not (isinstance(beam_radius, (int, float)) and math.isfinite(beam_radius) and beam_radius >= 0):
+            raise ValueError(f"RangeSensor beam_radius must be a non-negative finite number, got {beam_radius!r}")
         self.max_range = float(max_range)
+        self.beam_radius = float(beam_radius)
         self.body = body
         radians = np.deg2rad(angles)
         # Per sensor, in the body frame: unit direction (ux, uy) and the edge offset r.
@@ -231,13 +239,14 @@ class RangeSensor:
         reach = self.max_range
         query = space.segment_query_first
         flt = OBSTACLE_FILTER
+        radius = self.beam_radius
         out = []
         for ux, uy, offset in self._rays:
             dx = c * ux - s * uy
             dy = s * ux + c * uy
             ox = x + offset * dx
             oy = y + offset * dy
-            hit = query((ox, oy), (ox + reach * dx, oy + reach * dy), 0.0, flt)
+            hit = query((ox, oy), (ox + reach * dx, oy + reach * dy), radius, flt)
             out.append(1.0 if hit is None else hit.alpha)
         return out
 

@@ -194,15 +194,19 @@ class RobotEnv(gym.Env):
         sensor_angles: sensor directions relative to the heading, degrees
             (default ``(-90, -45, 0, 45, 90)``).
         sensor_range: d_max, map units (default 40).
+        sensor_beam_radius: 0 for ideal rays (default); a positive radius makes each sensor a
+            beam of that half-width (see :class:`~rnql_envs.robot.RangeSensor`), map units.
         speed: forward speed v, map units per step (default 2).
         actions: heading change per step of each discrete action, degrees, each in [-90, 90]
             (default ``(-30, -15, 0, 15, 30)``).
         safe_distance: d_s of the switching function (eq. 9) and the clearance of random starts,
             map units (default 15).
-        continuous: if True the action is the wheel speeds ``[w_left, w_right]`` (rad/s) in a
-            ``Box(-max_wheel_speed, max_wheel_speed)``, clipped to it, instead of ``Discrete``.
-        max_wheel_speed: bound of the continuous action, rad/s (default: the largest wheel speed
-            any discrete action needs).
+        continuous: if True the action is ``[u_left, u_right]`` in ``Box(-1, 1, (2,), float32)``
+            (clipped to it), the wheel speeds as fractions of ``max_wheel_speed``:
+            ``w = u * max_wheel_speed`` rad/s. A normalised box is what SB3 and gymnasium's
+            checker recommend. If False (default) the action is ``Discrete(len(actions))``.
+        max_wheel_speed: wheel speed of ``u = 1``, rad/s (default: the largest wheel speed any
+            discrete action needs, so every discrete action is also a continuous one).
         goal_radius: the goal is reached within this distance of its centre, map units (default 5).
         repulsive_gain: k of :func:`repulsive_potential` (default 10).
         influence_distance: d0 of :func:`repulsive_potential`, map units (default: sensor_range).
@@ -222,6 +226,7 @@ class RobotEnv(gym.Env):
         num_sensors: int | None = None,
         sensor_angles: Sequence[float] | None = None,
         sensor_range: float = 40.0,
+        sensor_beam_radius: float = 0.0,
         speed: float = 2.0,
         actions: Sequence[float] = DEFAULT_ACTIONS,
         safe_distance: float = 15.0,
@@ -279,7 +284,7 @@ class RobotEnv(gym.Env):
 
         self.drive = DifferentialDrive()
         self.body = RobotBody()
-        self.sensor = RangeSensor(angles, self.sensor_range, self.body)
+        self.sensor = RangeSensor(angles, self.sensor_range, self.body, beam_radius=_nonnegative("sensor_beam_radius", sensor_beam_radius))
         self.space = self.world.build_space()
         # The goal marker is a pymunk sensor shape with its own category: visible to anything that
         # inspects the space, invisible to rays and the collision test (pymunk 7 queries return
@@ -296,8 +301,7 @@ class RobotEnv(gym.Env):
         needed = max(max(abs(wl), abs(wr)) for wl, wr in self.wheel_speed_table)
         self.max_wheel_speed = needed if max_wheel_speed is None else _positive("max_wheel_speed", max_wheel_speed)
         if self.continuous:
-            bound = np.float32(self.max_wheel_speed)
-            self.action_space = spaces.Box(-bound, bound, shape=(2,), dtype=np.float32)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         else:
             self.action_space = spaces.Discrete(len(self.actions_deg))
         self.observation_space = self._observation_space()
@@ -461,9 +465,9 @@ class RobotEnv(gym.Env):
     def _wheel_action(self, action) -> tuple[float, float]:
         arr = np.asarray(action, dtype=np.float64)
         if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"invalid action {action!r} for {self.action_space}: expected 2 finite wheel speeds [w_left, w_right] (rad/s)")
-        bound = self.max_wheel_speed
-        return max(-bound, min(bound, float(arr[0]))), max(-bound, min(bound, float(arr[1])))
+            raise ValueError(f"invalid action {action!r} for {self.action_space}: expected 2 finite numbers [u_left, u_right] in [-1, 1]")
+        scale = self.max_wheel_speed
+        return scale * max(-1.0, min(1.0, float(arr[0]))), scale * max(-1.0, min(1.0, float(arr[1])))
 
     @property
     def ranges(self) -> list[float]:

@@ -1,0 +1,64 @@
+"""Environment step rate of every rnql_envs id beside CartPole-v1, in one run.
+
+Measures steps per second with ``gymnasium.utils.performance.benchmark_step`` (random actions,
+automatic resets) for each env built by ``gymnasium.make`` (so with gymnasium's default
+wrappers, the same as CartPole), and for the unwrapped env (the fast path of the experiments).
+The target is at least 0.2x CartPole's rate with 5 sensors.
+
+Usage::
+
+    python benchmarks/env_step.py [--seconds 5] [--worlds simple complex] [--markdown]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+
+import gymnasium as gym
+from gymnasium.utils.performance import benchmark_step
+
+import rnql_envs
+
+TARGET_RATIO = 0.2
+
+
+def measure(make, seconds: float, repeats: int) -> float:
+    """Best steps/s over ``repeats`` runs of ``benchmark_step`` (the best is the least disturbed)."""
+    best = 0.0
+    for r in range(repeats):
+        env = make()
+        best = max(best, benchmark_step(env, target_duration=seconds, seed=r))
+        env.close()
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=3.0, help="duration of each benchmark_step run")
+    parser.add_argument("--repeats", type=int, default=2, help="runs per configuration; the best is kept")
+    parser.add_argument("--worlds", nargs="+", default=["simple", "complex"], help="worlds for the avoidance/navigation ids")
+    args = parser.parse_args()
+
+    cartpole = measure(lambda: gym.make("CartPole-v1"), args.seconds, args.repeats)
+    cartpole_raw = measure(lambda: gym.make("CartPole-v1").unwrapped, args.seconds, args.repeats)
+    rows = [("CartPole-v1", "-", cartpole, cartpole_raw)]
+    for env_id in rnql_envs.ENV_IDS:
+        worlds = ["open"] if env_id == "RNQL/GoalSeeking-v0" else args.worlds
+        for world in worlds:
+            wrapped = measure(lambda: gym.make(env_id, world=world), args.seconds, args.repeats)
+            raw = measure(lambda: gym.make(env_id, world=world).unwrapped, args.seconds, args.repeats)
+            rows.append((env_id, world, wrapped, raw))
+
+    print(f"python {platform.python_version()}, gymnasium {gym.__version__}, {platform.machine()}; "
+          f"{args.seconds:g} s x {args.repeats} runs, best kept; 5 sensors, discrete actions, random policy\n")
+    print("| env | world | steps/s (gym.make) | x CartPole | steps/s (unwrapped) | x CartPole (unwrapped) |")
+    print("|---|---|---:|---:|---:|---:|")
+    for env_id, world, wrapped, raw in rows:
+        print(f"| {env_id} | {world} | {wrapped:,.0f} | {wrapped / cartpole:.2f} | {raw:,.0f} | {raw / cartpole_raw:.2f} |")
+    worst = min(w / cartpole for _, _, w, _ in rows[1:])
+    print(f"\nworst ratio (gym.make): {worst:.2f}; target >= {TARGET_RATIO}: {'met' if worst >= TARGET_RATIO else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
