@@ -17,6 +17,8 @@ from torchrl_rnql.oselm import (
 )
 from torchrl_rnql.modules import BoltzmannModule, OSELMQNet
 from torchrl_rnql.objectives import GradientUpdater, OSELMUpdater, RNQLLoss, make_bpql
+from torchrl_rnql.behaviour import BehaviourSwitch, use_avoidance
+from torchrl_rnql.evaluation import GreedyQPolicy, greedy_rollout, summarize_trials
 
 __version__ = "0.1.0"
 
@@ -33,4 +35,9 @@ __all__ = [
     "OSELMUpdater",
     "GradientUpdater",
     "make_bpql",
+    "BehaviourSwitch",
+    "use_avoidance",
+    "GreedyQPolicy",
+    "greedy_rollout",
+    "summarize_trials",
 ]

@@ -1,0 +1,160 @@
+"""Greedy evaluation off the tensordict path: rollouts, stop rules and trial statistics.
+
+The paper's protocol (spec §8) runs frozen greedy policies for up to 50,000 steps, many times per
+trial. Through a TorchRL ``Collector`` each step builds tensordicts (about 1 ms a step here); through
+a plain gymnasium loop with a numpy copy of the network it costs tens of microseconds. Training stays
+on the TorchRL path; these frozen evaluations take the lean one. ``tests/test_evaluation.py`` checks
+that both paths choose the same actions.
+
+Nothing here knows about robots: any gymnasium environment with a discrete action space works.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["GreedyQPolicy", "Rollout", "TrialSummary", "greedy_rollout", "summarize_trials"]
+
+
+class GreedyQPolicy:
+    """A frozen numpy copy of an :class:`~torchrl_rnql.OSELMQNet` acting greedily (eq. 18).
+
+    ``policy(observation) -> int`` is ``argmax_a Q(s, a)`` (the first maximiser on ties), computed in
+    float64 exactly as the network computes it. The weights are copied at construction: later
+    training does not change this policy.
+
+    Args:
+        net: the Q-network (an ``OSELMQNet``, with fixed or trained hidden weights).
+
+    Keyword Args:
+        observation_slice: the part of the observation the network reads (the behaviour switch feeds
+            each module its own slice of the navigation observation).
+    """
+
+    def __init__(self, net: torch.nn.Module, *, observation_slice: slice = slice(None)) -> None:
+        hidden = net.hidden
+        self.activation = hidden.activation
+        self.weight = hidden.weight.detach().cpu().numpy().astype(np.float64)
+        self.bias = hidden.bias.detach().cpu().numpy().astype(np.float64)
+        self.beta = net.beta.detach().cpu().numpy().astype(np.float64)
+        self.observation_slice = observation_slice
+
+    def q_values(self, observation: np.ndarray) -> np.ndarray:
+        """``Q(s, .)`` for one observation (1-D) or a batch (2-D)."""
+        x = np.asarray(observation, dtype=np.float64)[..., self.observation_slice]
+        if self.activation == "rbf":
+            h = np.exp(-self.bias * ((x[..., None, :] - self.weight) ** 2).sum(-1))
+        else:
+            z = x @ self.weight.T + self.bias
+            h = 1.0 / (1.0 + np.exp(-z)) if self.activation == "sigmoid" else np.tanh(z)
+        return h @ self.beta
+
+    def __call__(self, observation: np.ndarray) -> int:
+        return int(np.argmax(self.q_values(observation)))
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One greedy episode.
+
+    Attributes:
+        steps: environment steps taken.
+        terminated: the episode ended in a terminal state (collision or goal).
+        truncated: it hit ``max_steps`` (or the environment's own time limit).
+        total_reward: the undiscounted return.
+        info: the last ``info`` dict.
+        trajectory: the recorded ``info[record]`` values, one row per state (start included), or None.
+    """
+
+    steps: int
+    terminated: bool
+    truncated: bool
+    total_reward: float
+    info: dict
+    trajectory: Optional[np.ndarray] = None
+
+
+def greedy_rollout(
+    env: Any,
+    policy: Callable[[np.ndarray], int],
+    *,
+    max_steps: int,
+    seed: Optional[int] = None,
+    options: Optional[dict] = None,
+    record: Optional[str] = None,
+    until: Optional[Callable[[dict], bool]] = None,
+) -> Rollout:
+    """Run ``policy`` from ``env.reset(seed, options)`` until termination or ``max_steps`` steps.
+
+    Args:
+        env: a gymnasium environment (use ``env.unwrapped`` to skip wrapper overhead; ``max_steps``
+            is the time limit then).
+        policy: maps an observation to a discrete action index.
+
+    Keyword Args:
+        max_steps: the step cap (the paper's 50,000 s of moving time is 50,000 steps).
+        seed, options: forwarded to ``env.reset``.
+        record: an ``info`` key to record every step (e.g. ``"pose"`` for trajectory figures).
+        until: an extra stop condition on ``info`` (counts as terminated).
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    trajectory = [np.array(info[record], dtype=np.float64)] if record else None
+    total = 0.0
+    terminated = truncated = False
+    steps = 0
+    step = env.step
+    while steps < max_steps:
+        obs, reward, terminated, truncated, info = step(policy(obs))
+        steps += 1
+        total += float(reward)
+        if trajectory is not None:
+            trajectory.append(np.array(info[record], dtype=np.float64))
+        if until is not None and until(info):
+            terminated = True
+        if terminated or truncated:
+            break
+    else:
+        truncated = True
+    return Rollout(
+        steps=steps,
+        terminated=bool(terminated),
+        truncated=bool(truncated and not terminated),
+        total_reward=total,
+        info=info,
+        trajectory=np.stack(trajectory) if trajectory is not None else None,
+    )
+
+
+@dataclasses.dataclass
+class TrialSummary:
+    """Mean, standard deviation and the trial closest to the mean (the paper's Table 2-4 columns)."""
+
+    n: int
+    mean: float
+    std: float
+    closest_index: int
+    closest_value: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def summarize_trials(values: Sequence[float]) -> TrialSummary:
+    """Summarise one measure over trials: mean, sample standard deviation (ddof=1), closest trial.
+
+    Ties for the closest trial go to the lowest index. NaN values (a trial that did not produce the
+    measure) are left out; if all are NaN the summary is NaN.
+    """
+    arr = np.asarray(list(values), dtype=np.float64)
+    ok = np.flatnonzero(~np.isnan(arr))
+    if ok.size == 0:
+        return TrialSummary(n=0, mean=math.nan, std=math.nan, closest_index=-1, closest_value=math.nan)
+    vals = arr[ok]
+    mean = float(vals.mean())
+    std = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+    idx = int(ok[int(np.argmin(np.abs(vals - mean)))])
+    return TrialSummary(n=int(vals.size), mean=mean, std=std, closest_index=idx, closest_value=float(arr[idx]))
