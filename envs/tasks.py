@@ -463,7 +463,10 @@ class RobotEnv(gym.Env):
         return index
 
     def _wheel_action(self, action) -> tuple[float, float]:
-        arr = np.asarray(action, dtype=np.float64)
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = np.empty(0)
         if arr.shape != (2,) or not np.all(np.isfinite(arr)):
             raise ValueError(f"invalid action {action!r} for {self.action_space}: expected 2 finite numbers [u_left, u_right] in [-1, 1]")
         scale = self.max_wheel_speed
