@@ -51,7 +51,7 @@ from .tasks import (
     repulsive_potential,
 )
 from .world import World, WorldFileError, available_worlds
-from .rendering import plot_trajectory, trajectory_from_infos
+from .rendering import plot_trajectory, plot_world, trajectory_from_infos
 
 __all__ = [
     "ENV_IDS",
@@ -72,6 +72,7 @@ __all__ = [
     "goal_seeking_reward",
     "navigation_reward",
     "plot_trajectory",
+    "plot_world",
     "trajectory_from_infos",
     "DEFAULT_ACTIONS",
     "DEFAULT_SENSOR_ANGLES",

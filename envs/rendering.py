@@ -23,7 +23,7 @@ from .world import Circle, Polygon, Segment, World
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
 
-__all__ = ["WorldRenderer", "HumanViewer", "plot_trajectory", "trajectory_from_infos"]
+__all__ = ["WorldRenderer", "HumanViewer", "plot_trajectory", "plot_world", "trajectory_from_infos"]
 
 _BACKGROUND = (255, 255, 255)
 _OBSTACLE = (90, 90, 90)
@@ -248,3 +248,45 @@ def plot_trajectory(
     if title is not None:
         ax.set_title(title)
     return ax
+
+
+def plot_world(world: World | str, *, ax: Axes | None = None, title: str | None = None) -> Axes:
+    """Draw a world with every named start (green triangles) and goal (red dots), labelled."""
+    world = world if isinstance(world, World) else World.load(world)
+    ax = plot_trajectory(world, None, ax=ax, title=world.name if title is None else title)
+    for key, (x, y, theta) in world.starts.items():
+        ax.plot([x], [y], marker=(3, 0, math.degrees(theta) - 90), color="tab:green", ms=8, ls="none")
+        ax.annotate(key, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=6, color="darkgreen")
+    for key, (x, y) in world.goals.items():
+        ax.plot([x], [y], "o", color="red", ms=6)
+        ax.annotate(key, (x, y), textcoords="offset points", xytext=(4, -9), fontsize=6, color="darkred")
+    return ax
+
+
+def _main() -> None:
+    """``python -m rnql_envs.rendering OUT_DIR [WORLD ...]``: write ``worlds_<name>.png`` figures."""
+    import argparse
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .world import available_worlds
+
+    parser = argparse.ArgumentParser(description=_main.__doc__)
+    parser.add_argument("out_dir", type=Path)
+    parser.add_argument("worlds", nargs="*", default=["open", "simple", "complex", "maze"])
+    args = parser.parse_args()
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    for name in args.worlds or available_worlds():
+        ax = plot_world(name)
+        path = args.out_dir / f"worlds_{Path(name).stem}.png"
+        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        print(path)
+
+
+if __name__ == "__main__":
+    _main()
