@@ -496,9 +496,11 @@ class RobotEnv(gym.Env):
         return {
             "pose": np.array(self.pose),
             "ranges": np.array(fractions) * reach,
-            "min_range": min(fractions) * reach,
-            "collision": collided,
-            "goal_distance": self._distance,
+            # numpy scalars (np.float64 is a float; np.bool_ converts like bool) so that readers
+            # which need a dtype, such as TorchRL's default_info_dict_reader, take them as they are
+            "min_range": np.float64(min(fractions) * reach),
+            "collision": np.bool_(collided),
+            "goal_distance": np.float64(self._distance),
         }
 
     def render(self):
