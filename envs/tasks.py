@@ -69,7 +69,7 @@ _RANDOM = "random"
 
 
 def repulsive_potential(ranges: Sequence[float], influence_distance: float, gain: float) -> float:
-    """Repulsive potential of the range readings (spec §7, paper eqs. 32-33).
+    """Repulsive potential of the range readings (spec §7; among the lost paper eqs. 32-36).
 
     ``U_rep = sum over sensors with d_i < d0 of 0.5 * k * (1/d_i - 1/d0)^2``, with ``d_i`` in map
     units, ``d0 = influence_distance`` and ``k = gain``. A reading of 0 (touching) counts as a
@@ -85,7 +85,7 @@ def repulsive_potential(ranges: Sequence[float], influence_distance: float, gain
 
 
 def avoidance_reward(potential_before: float, potential_after: float, collided: bool, *, mode: str = "penalty") -> float:
-    """Avoidance reward (spec §7, paper eqs. 32-34): -1 on collision, else the repulsive term.
+    """Avoidance reward (spec §7; among the lost paper eqs. 32-36): -1 on collision, else the repulsive term.
 
     ``mode="penalty"`` (the default) gives ``-clip(U_rep(t+1), 0, 1)``: every step spent near an
     obstacle costs in proportion to how near. ``mode="difference"`` gives
@@ -103,7 +103,7 @@ def avoidance_reward(potential_before: float, potential_after: float, collided: 
 
 
 def goal_seeking_reward(distance_before: float, distance_after: float, speed: float, reached: bool) -> float:
-    """Goal-seeking reward (spec §7, paper eqs. 35-36): +1 at the goal, else the attractive term.
+    """Goal-seeking reward (spec §7; among the lost paper eqs. 32-36): +1 at the goal, else the attractive term.
 
     ``(d_g(t) - d_g(t+1)) / v``, the attractive-potential difference scaled by the forward speed
     ``v`` (map units per step), so that it lies in ``[-1, 1]`` (clipped for safety).
