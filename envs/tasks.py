@@ -16,8 +16,9 @@ from the robot's centre to the goal, ``D`` the arena diagonal and
 ``theta_e = wrap(atan2(y_g - y, x_g - x) - theta)`` in ``(-pi, pi]`` the heading error.
 
 Every step returns ``info`` with exactly these keys: ``"pose"`` (``np.ndarray [x, y, theta]``),
-``"ranges"`` (``np.ndarray`` of raw ranges, map units), ``"min_range"`` (float, map units),
-``"collision"`` (bool) and ``"goal_distance"`` (float, map units; NaN when the task has no goal).
+``"ranges"`` (``np.ndarray`` of raw ranges, map units), ``"min_range"`` (``np.float64``, map
+units), ``"collision"`` (``np.bool_``) and ``"goal_distance"`` (``np.float64``, map units; NaN when
+the task has no goal). The scalars are numpy scalars so TorchRL's info dict reader takes them.
 
 Version history: v0 is the first release.
 """

@@ -88,8 +88,10 @@ def test_observation_layouts_and_info_keys():
     for _, info in outs.values():
         assert set(info) == INFO_KEYS
         np.testing.assert_allclose(info["pose"], [48, 165, 0])
-        assert isinstance(info["min_range"], float) and info["min_range"] == pytest.approx(info["ranges"].min())
-        assert info["collision"] is False
+        assert info["min_range"] == pytest.approx(info["ranges"].min())
+        # numpy scalars, so that TorchRL's default_info_dict_reader can take them
+        assert isinstance(info["collision"], np.bool_) and not info["collision"]
+        assert isinstance(info["min_range"], np.float64) and isinstance(info["goal_distance"], np.float64)
         assert info["goal_distance"] == pytest.approx(math.hypot(180 - 48, 262 - 165))
     obs, info = outs["avoid"]
     assert obs.dtype == np.float32 and obs.shape == (5,)
@@ -123,7 +125,7 @@ def test_collision_gives_minus_one_and_terminates():
     while not terminated:
         _, reward, terminated, _, info = env.step(2)
         rewards.append(reward)
-    assert rewards[-1] == -1.0 and info["collision"] is True
+    assert rewards[-1] == -1.0 and info["collision"]
     assert len(rewards) == 3  # x = 262, 264: clear; 266: front edge at 270 touches
     assert all(-1.0 <= r <= 0.0 for r in rewards[:-1])
 
