@@ -120,6 +120,18 @@ class TestRNQLLossKeys:
         torch.testing.assert_close(rnql(td.clone())["loss"], dqn(td.clone())["loss"].detach())
 
 
+    def test_without_tensordict(self):
+        actor, _ = _actor("one_hot", random_beta=True)
+        loss = RNQLLoss(actor)
+        loss.set_keys(reward="reward2")
+        loss.make_value_estimator(gamma=0.9)
+        td = _batch("one_hot", n=1, keys={"reward": "reward2"})[0]
+        kwargs = {"observation": td["observation"], "next_observation": td["next", "observation"],
+                  "next_reward2": td["next", "reward2"], "next_done": td["next", "done"],
+                  "next_terminated": td["next", "terminated"], "action": td["action"]}
+        torch.testing.assert_close(loss(**kwargs), loss(td)["loss"])
+
+
 class TestTDTarget:
     @pytest.mark.parametrize("kind", KINDS)
     def test_target_by_hand_terminal_vs_truncated(self, kind):
@@ -261,11 +273,15 @@ class TestOSELMUpdater:
         updater, loss, net = _updater(delay_value=True)
         target_updater = (
             HardUpdate(loss, value_network_update_interval=1) if updater_cls is HardUpdate
-            else SoftUpdate(loss, tau=1.0)
+            else SoftUpdate(loss, tau=0.5)
         )
-        updater.step(_batch("categorical", n=8))
+        updater.step(_batch("categorical", n=8))  # the start copies beta0 to the target
+        updater.step(_batch("categorical", n=4, seed=9))
+        target = loss.target_value_network_params.get(updater._beta_key)
+        before = target.clone()
         target_updater.step()
-        torch.testing.assert_close(loss.target_value_network_params.get(updater._beta_key), net.beta.detach())
+        tau = 1.0 if updater_cls is HardUpdate else 0.5
+        torch.testing.assert_close(target, (1 - tau) * before + tau * net.beta.detach())
 
 
 BAD = {

@@ -17,7 +17,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import dispatch, TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
@@ -157,6 +157,7 @@ class RNQLLoss(DQNLoss):
         )
         return target.reshape(tensordict.shape)
 
+    @dispatch
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """The detached squared TD error of the taken actions; writes ``td_error`` into ``tensordict``."""
