@@ -432,12 +432,13 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             q_sum = torch.zeros_like(td_loss)
             if not self.initialized:
                 start = min(n, self.init_samples - int(self.init_count))
-                sq, q = self._store_initial(batch[:start])
+                # (slicing a TensorDict costs more than the rank-1 update: skip it when it is a no-op)
+                sq, q = self._store_initial(batch if start == n else batch[:start])
                 td_loss += sq
                 q_sum += q
             size = self.chunk_size or n
             for lo in range(start, n, size):
-                sq, q = self._update(batch[lo : lo + size])
+                sq, q = self._update(batch if (lo == 0 and size >= n) else batch[lo : lo + size])
                 td_loss += sq
                 q_sum += q
         return TensorDict(
