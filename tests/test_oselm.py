@@ -200,7 +200,28 @@ def test_forgetting_factor_tracks_a_drifting_target():
     assert err(forget) < 0.5 * err(plain)
     torch.linalg.cholesky(forget.P)
     with pytest.raises(ValueError, match="forgetting"):
+        RecursiveLeastSquares(5, forgetting=0.0)
+    with pytest.raises(ValueError, match="max_trace"):
+        RecursiveLeastSquares(5, forgetting=0.9, max_trace=-1.0)
+    with pytest.raises(ValueError, match="forgetting"):
         RecursiveLeastSquares(5, forgetting=1.5)
+
+
+def test_bounded_forgetting_stops_wind_up_in_unexcited_directions():
+    """Rows that excite only 2 of 10 directions: plain forgetting divides P by lambda_f forever in the
+    other 8 and loses positive definiteness; the trace cap keeps P bounded and positive definite."""
+    g = _gen(3)
+    basis = torch.randn(2, 10, generator=g, dtype=f64)
+    rls = RecursiveLeastSquares(10, forgetting=0.9)
+    beta, _ = rls.initialize(torch.randn(30, 10, generator=g, dtype=f64), torch.randn(30, 1, generator=g, dtype=f64), alpha=0.5)
+    cap = rls.get_extra_state()["trace_cap"]
+    for _ in range(3000):
+        h = torch.randn(1, 2, generator=g, dtype=f64) @ basis
+        rls.update(beta, h, torch.randn(1, 1, generator=g, dtype=f64))
+    trace = float(rls.P.diagonal().sum())
+    assert trace <= cap / 0.9 * (1 + 1e-9)
+    torch.linalg.cholesky(rls.P)
+    assert float(0.9 ** -3000) > 1e100  # what unbounded forgetting would have multiplied P by
 
 
 def test_P_stays_symmetric_positive_definite_over_1e5_updates():

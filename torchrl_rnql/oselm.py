@@ -288,6 +288,12 @@ class RecursiveLeastSquares(nn.Module):
     ridge solution on all rows seen. ``lambda_f < 1`` is the exponential forgetting factor of RLS,
     applied once per :meth:`update` call; it lets the fit track drifting Q-learning targets.
 
+    Plain exponential forgetting winds ``P`` up in every direction the rows do not excite (it is
+    divided by ``lambda_f`` each step and nothing shrinks it back), until ``P`` overflows or loses
+    positive definiteness. So forgetting is bounded: the division by ``lambda_f`` is skipped while
+    ``trace(P)`` exceeds ``max_trace`` (default: ``100 trace(P0)``, a hundred times the uncertainty
+    right after the initialisation).
+
     A single row is applied as ``P <- P - g g^T`` with ``g = P h / sqrt(lambda_f + h^T P h)``, which
     keeps ``P`` exactly symmetric; chunks are symmetrised explicitly.
 
@@ -296,19 +302,32 @@ class RecursiveLeastSquares(nn.Module):
 
     Keyword Args:
         forgetting: the forgetting factor ``lambda_f`` in ``(0, 1]``.
+        max_trace: bound on ``trace(P)`` above which forgetting pauses (``None``: ``100 trace(P0)``).
         dtype: dtype of ``P`` (float64 unless you know better).
         device: where ``P`` lives.
     """
 
-    def __init__(self, num_features: int, *, forgetting: float = 1.0, dtype: torch.dtype = torch.float64, device=None) -> None:
+    def __init__(
+        self,
+        num_features: int,
+        *,
+        forgetting: float = 1.0,
+        max_trace: Optional[float] = None,
+        dtype: torch.dtype = torch.float64,
+        device=None,
+    ) -> None:
         super().__init__()
         if int(num_features) != num_features or num_features < 1:
             raise ValueError(f"num_features must be a positive integer, got {num_features!r}")
         forgetting = float(forgetting)
         if not (0.0 < forgetting <= 1.0):
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        if max_trace is not None and not (float(max_trace) > 0 and math.isfinite(float(max_trace))):
+            raise ValueError(f"max_trace must be a positive finite number or None, got {max_trace!r}")
         self.num_features = int(num_features)
         self.forgetting = forgetting
+        self.max_trace = None if max_trace is None else float(max_trace)
+        self._trace_cap = math.inf
         self.register_buffer("P", torch.zeros(num_features, num_features, dtype=dtype, device=device))
         # host-side scalars: kept off the device so the per-row path never synchronises on them,
         # and saved in the state_dict through get_extra_state()
@@ -322,7 +341,7 @@ class RecursiveLeastSquares(nn.Module):
 
     def get_extra_state(self) -> dict:
         return {"lam": self.lam, "num_updates": self.num_updates, "initialized": self._initialized,
-                "forgetting": self.forgetting}
+                "forgetting": self.forgetting, "trace_cap": self._trace_cap}
 
     def set_extra_state(self, state: dict) -> None:
         if float(state["forgetting"]) != self.forgetting:
@@ -332,6 +351,7 @@ class RecursiveLeastSquares(nn.Module):
         self.lam = float(state["lam"])
         self.num_updates = int(state["num_updates"])
         self._initialized = bool(state["initialized"])
+        self._trace_cap = float(state.get("trace_cap", math.inf))
 
     # -- initialisation phase (spec §2) ------------------------------------------------------
     def initialize(self, H0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> Tuple[Tensor, float]:
@@ -379,6 +399,7 @@ class RecursiveLeastSquares(nn.Module):
         self.lam = lam
         self._initialized = True
         self.num_updates = 0
+        self._trace_cap = self.max_trace if self.max_trace is not None else 100.0 * float(P0.diagonal().sum())
         return beta0, lam
 
     # -- sequential phase (spec §3) ------------------------------------------------------------
@@ -404,6 +425,8 @@ class RecursiveLeastSquares(nn.Module):
         """:meth:`update` on inputs already validated (2-D, finite, matching shapes)."""
         lf = self.forgetting
         P = self._buffers["P"]
+        if lf != 1.0 and float(P.diagonal().sum()) > self._trace_cap:
+            lf = 1.0  # bounded forgetting: no wind-up past the cap (see the class docstring)
         # Work on detached views: the in-place writes reach beta's storage without autograd
         # recording them, which is what a closed-form update of an nn.Parameter needs.
         dtype = P.dtype
