@@ -369,7 +369,9 @@ class TestLearnsChainMDP:
         env = GymWrapper(ChainEnv(n), categorical_action_encoding=categorical)
         env.set_seed(0)
         spec = env.action_spec
-        net = OSELMQNet(n, 2, 12, seed=0)
+        # L = 4 = the number of non-goal states: full-rank features, Q* exactly representable and no
+        # unexcited direction for the forgetting factor to wind up.
+        net = OSELMQNet(n, 2, n - 1, seed=0)
         actor = QValueActor(net, spec=spec, in_keys=["observation"])
         loss = RNQLLoss(actor)
         loss.make_value_estimator(gamma=gamma)

@@ -242,6 +242,10 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             active, or LSQI equals the original start. Defaults to 1.0.
         eta (float): the learning rate of eq. 14, in (0, 1]. Defaults to 1.0.
         forgetting (float): the RLS forgetting factor in (0, 1]; 1.0 never forgets (the paper).
+        max_trace (float, optional): forgetting pauses while trace(P) exceeds it (bounded forgetting,
+            :class:`~torchrl_rnql.oselm.RecursiveLeastSquares`); ``None``: 100 trace(P0). With features
+            of low rank (few distinct states, collinear nodes) the unexcited directions reach the cap
+            quickly and forgetting then stays off.
         chunk_size (int, optional): rows per recursive update. ``None`` (default) updates a whole batch
             as one chunk (its targets from the weights before the chunk); ``1`` updates transition by
             transition, recomputing each target from the latest weights.
@@ -286,6 +290,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         alpha: float = 1.0,
         eta: float = 1.0,
         forgetting: float = 1.0,
+        max_trace: float | None = None,
         chunk_size: int | None = None,
     ) -> None:
         nn.Module.__init__(self)
@@ -317,7 +322,9 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
                 f"init_samples={init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L."
             )
         device = self.net.beta.device
-        self.rls = RecursiveLeastSquares(num_hidden, forgetting=forgetting, device=device)
+        self.rls = RecursiveLeastSquares(
+            num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
+        )
         f64 = dict(dtype=torch.float64, device=device)
         self.register_buffer("init_features", torch.zeros(self.init_samples, num_hidden, **f64))
         self.register_buffer("init_targets", torch.zeros(self.init_samples, num_actions, **f64))
