@@ -85,8 +85,17 @@ def repulsive_potential(ranges: Sequence[float], influence_distance: float, gain
     return 0.5 * gain * total
 
 
-def avoidance_reward(potential_before: float, potential_after: float, collided: bool, *, mode: str = "penalty") -> float:
-    """Avoidance reward (spec §7; among the lost paper eqs. 32-36): -1 on collision, else the repulsive term.
+def avoidance_reward(
+    potential_before: float,
+    potential_after: float,
+    collided: bool,
+    *,
+    mode: str = "penalty",
+    turn_fraction: float = 0.0,
+    forward_reward: float = 0.0,
+) -> float:
+    """Avoidance reward (spec §7; among the lost paper eqs. 32-36): -1 on collision, else the
+    repulsive term plus a reward for moving ahead.
 
     ``mode="penalty"`` (the default) gives ``-clip(U_rep(t+1), 0, 1)``: every step spent near an
     obstacle costs in proportion to how near. ``mode="difference"`` gives
@@ -95,12 +104,21 @@ def avoidance_reward(potential_before: float, potential_after: float, collided: 
     has no goal: with the difference form a robot that hovers at a constant distance from a wall
     earns 0 per step, as much as one in open space, while the penalty keeps preferring free space,
     which is what 50,000 collision-free steps need.
+
+    The forward term ``forward_reward * (1 - turn_fraction)`` (``turn_fraction = |omega| / omega_max``
+    of the step, in [0, 1]) is our decision, measured in docs/results.md. Without it every
+    collision-free step earns at most 0, so spinning on the spot (always the sharpest turn, a circle
+    of radius 3.8 units) is an optimal policy that passes the 50,000-step test without ever moving,
+    and a collision, which only ends a stream of zeros, costs little more than the -1 itself. A
+    positive reward for moving ahead makes staying alive *and* moving worth ``~forward_reward /
+    (1 - gamma)``, which a collision forfeits.
     """
     if collided:
         return -1.0
+    ahead = forward_reward * (1.0 - turn_fraction)
     if mode == "penalty":
-        return -min(potential_after, 1.0)
-    return max(-1.0, min(1.0, potential_before - potential_after))
+        return max(-1.0, min(1.0, ahead - min(potential_after, 1.0)))
+    return max(-1.0, min(1.0, ahead + potential_before - potential_after))
 
 
 def goal_seeking_reward(distance_before: float, distance_after: float, speed: float, reached: bool) -> float:
@@ -209,9 +227,11 @@ class RobotEnv(gym.Env):
         max_wheel_speed: wheel speed of ``u = 1``, rad/s (default: the largest wheel speed any
             discrete action needs, so every discrete action is also a continuous one).
         goal_radius: the goal is reached within this distance of its centre, map units (default 5).
-        repulsive_gain: k of :func:`repulsive_potential` (default 10).
+        repulsive_gain: k of :func:`repulsive_potential` (default 100).
         influence_distance: d0 of :func:`repulsive_potential`, map units (default: sensor_range).
         repulsive_mode: ``"penalty"`` or ``"difference"``, see :func:`avoidance_reward`.
+        forward_reward: reward of a straight step in the avoidance reward, scaled by
+            ``1 - |omega| / omega_max`` (default 0.1); see :func:`avoidance_reward`.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -234,9 +254,10 @@ class RobotEnv(gym.Env):
         continuous: bool = False,
         max_wheel_speed: float | None = None,
         goal_radius: float = 5.0,
-        repulsive_gain: float = 10.0,
+        repulsive_gain: float = 100.0,
         influence_distance: float | None = None,
         repulsive_mode: str = "penalty",
+        forward_reward: float = 0.1,
     ) -> None:
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -274,6 +295,8 @@ class RobotEnv(gym.Env):
         if repulsive_mode not in ("penalty", "difference"):
             raise ValueError(f"repulsive_mode must be 'penalty' or 'difference', got {repulsive_mode!r}")
         self.repulsive_mode = repulsive_mode
+        self.forward_reward = _nonnegative("forward_reward", forward_reward)
+        self._turn_fraction = 0.0
         if not isinstance(continuous, (bool, np.bool_)):
             raise ValueError(f"continuous must be a bool, got {continuous!r}")
         self.continuous = bool(continuous)
@@ -299,6 +322,9 @@ class RobotEnv(gym.Env):
         # (v, omega) per discrete action; the wheels realise it through the inverse model.
         self._action_table = tuple((self.speed, math.radians(a) / self.drive.dt) for a in self.actions_deg)
         self.wheel_speed_table = tuple(self.drive.wheel_speeds(v, w) for v, w in self._action_table)
+        max_omega = max(abs(w) for _, w in self._action_table) or 1.0
+        self._inv_max_omega = 1.0 / max_omega
+        self._turn_fraction_table = tuple(abs(w) / max_omega for _, w in self._action_table)
         needed = max(max(abs(wl), abs(wr)) for wl, wr in self.wheel_speed_table)
         self.max_wheel_speed = needed if max_wheel_speed is None else _positive("max_wheel_speed", max_wheel_speed)
         if self.continuous:
@@ -429,8 +455,11 @@ class RobotEnv(gym.Env):
         if self.continuous:
             w_left, w_right = self._wheel_action(action)
             v, omega = self.drive.body_velocity(w_left, w_right)
+            self._turn_fraction = min(1.0, abs(omega) * self._inv_max_omega)
         else:
-            v, omega = self._action_table[self._discrete_action(action)]
+            index = self._discrete_action(action)
+            v, omega = self._action_table[index]
+            self._turn_fraction = self._turn_fraction_table[index]
         x, y, theta = self.drive.advance(*self.pose, v, omega)
         self.pose = (x, y, theta)
         self.steps += 1
@@ -553,7 +582,9 @@ class AvoidanceEnv(RobotEnv):
         return np.array(self._fractions, dtype=np.float32)
 
     def _outcome(self, collided, reached, potential_before, distance_before):
-        return avoidance_reward(potential_before, self._potential, collided, mode=self.repulsive_mode), collided
+        reward = avoidance_reward(potential_before, self._potential, collided, mode=self.repulsive_mode,
+                                  turn_fraction=self._turn_fraction, forward_reward=self.forward_reward)
+        return reward, collided
 
 
 class GoalSeekingEnv(RobotEnv):

@@ -52,6 +52,8 @@ class TrainConfig:
     """L, hidden nodes"""
     activation: str = "sigmoid"
     """hidden nodes: sigmoid (additive), tanh or rbf"""
+    hidden_scale: float = 1.0
+    """spread of the random hidden weights: a_i, b_i ~ U[-s, s]"""
     init_samples: int = 100
     """N0, random-action transitions of the initialisation phase (RNQL)"""
     alpha: float = 1.0
@@ -99,6 +101,15 @@ class BehaviourTask:
     """start of the greedy checks"""
     succeeded: Callable[[Rollout, TrainConfig], bool]
     """the stop rule applied to a greedy check"""
+    make_until: Optional[Callable[[], Callable[[dict], bool]]] = None
+    """a fresh extra end condition for each greedy run (see greedy_rollout's ``until``)"""
+    env_kwargs: dict = dataclasses.field(default_factory=dict)
+    """environment options of training, checks and tests"""
+
+    def greedy(self, env, policy, max_steps: int, **kwargs) -> Rollout:
+        """A greedy run of ``policy`` on ``env`` with this task's end conditions."""
+        until = self.make_until() if self.make_until is not None else None
+        return greedy_rollout(env, policy, max_steps=max_steps, until=until, **kwargs)
 
 
 @dataclasses.dataclass
@@ -165,16 +176,17 @@ def make_config(**values) -> TrainConfig:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
     if not 0 < cfg.gamma < 1:
         raise ValueError(f"gamma must be in (0, 1), got {cfg.gamma}")
-    for name in ("alpha", "lr", "temperature", "temperature_min"):
+    for name in ("alpha", "lr", "temperature", "temperature_min", "hidden_scale"):
         if not (getattr(cfg, name) > 0 and math.isfinite(getattr(cfg, name))):
             raise ValueError(f"{name} must be a positive number, got {getattr(cfg, name)}")
     return cfg
 
 
 # ----------------------------------------------------------------------------------------- loop
-def make_check_env(task: BehaviourTask, world: str, **env_kwargs) -> gym.Env:
+def make_check_env(task: BehaviourTask, world: str, start=None, **env_kwargs) -> gym.Env:
     """The environment of the greedy checks and tests, without wrappers (the lean path)."""
-    return gym.make(task.env_id, world=world, start=task.check_start, **env_kwargs).unwrapped
+    kwargs = {**task.env_kwargs, **env_kwargs}
+    return gym.make(task.env_id, world=world, start=task.check_start if start is None else start, **kwargs).unwrapped
 
 
 def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] = None) -> TrainResult:
@@ -182,7 +194,7 @@ def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] =
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     world = cfg.world or task.default_world
-    env_kwargs = dict(env_kwargs or {})
+    env_kwargs = {**task.env_kwargs, **(env_kwargs or {})}
     env = GymEnv(
         task.env_id,
         world=world,
@@ -197,7 +209,7 @@ def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] =
     n_actions = env.action_spec.space.n
 
     net = OSELMQNet(n_obs, n_actions, cfg.num_hidden, activation=cfg.activation, seed=cfg.seed,
-                    trainable_hidden=cfg.algo == "bpql")
+                    trainable_hidden=cfg.algo == "bpql", hidden_scale=cfg.hidden_scale)
     actor = QValueActor(net, spec=env.action_spec, in_keys=["observation"])
     exploration = BoltzmannModule(env.action_spec, temperature=cfg.temperature,
                                   temperature_min=cfg.temperature_min, decay=cfg.temperature_decay)
@@ -218,7 +230,8 @@ def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] =
         logger = get_logger("tensorboard", logger_name=cfg.logdir, experiment_name=run_name)
         logger.log_hparams({k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, bool)})
 
-    collector = Collector(env, policy, frames_per_batch=1, total_frames=cfg.max_train_steps)
+    collector = Collector(env, policy, frames_per_batch=1, total_frames=cfg.max_train_steps,
+                          auto_register_policy_transforms=False)
     bar = tqdm(total=cfg.max_train_steps, desc=run_name, disable=not cfg.progress, mininterval=0.5)
     steps = collisions = episodes = checks = 0
     episode_return = 0.0
@@ -255,7 +268,7 @@ def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] =
         learning = cfg.algo == "bpql" or updater.initialized
         if learning and steps % cfg.check_every == 0:
             t_check = time.perf_counter()
-            rollout = greedy_rollout(check_env, GreedyQPolicy(net), max_steps=cfg.success_steps)
+            rollout = task.greedy(check_env, GreedyQPolicy(net), cfg.success_steps)
             check_time += time.perf_counter() - t_check
             checks += 1
             if logger is not None:

@@ -140,11 +140,20 @@ def test_avoidance_reward_is_the_clipped_repulsive_potential():
     assert avoidance_reward(0.3, 0.1, False, mode="difference") == pytest.approx(0.2)
     assert avoidance_reward(0.0, 5.0, False, mode="difference") == -1.0
     assert avoidance_reward(0.0, 0.0, True) == -1.0
-    # In the environment: the reward is -U_rep of the new readings.
-    env = AvoidanceEnv("simple", start="nav_2")
-    env.reset(seed=0)
-    _, reward, _, _, info = env.step(2)
-    assert reward == pytest.approx(-min(1.0, repulsive_potential(info["ranges"], 40.0, 10.0)))
+    # The forward term (our decision): forward_reward * (1 - |omega| / omega_max), total clipped to [-1, 1].
+    assert avoidance_reward(0.0, u, False, turn_fraction=0.5, forward_reward=0.1) == pytest.approx(0.05 - u)
+    assert avoidance_reward(0.0, 0.0, False, turn_fraction=0.0, forward_reward=0.1) == pytest.approx(0.1)
+    assert avoidance_reward(0.0, 7.0, False, turn_fraction=1.0, forward_reward=0.1) == -1.0
+    # In the environment: the reward is -U_rep of the new readings (default k = 100) plus the
+    # forward term of the action taken (actions 0..4 turn -30, -15, 0, 15, 30 degrees).
+    for action, turn in [(2, 0.0), (3, 0.5), (0, 1.0)]:
+        env = AvoidanceEnv("simple", start="nav_2")
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step(action)
+        expected = 0.1 * (1 - turn) - min(1.0, repulsive_potential(info["ranges"], 40.0, 100.0))
+        assert reward == pytest.approx(max(-1.0, expected))
+    with pytest.raises(ValueError, match="forward_reward"):
+        AvoidanceEnv("simple", forward_reward=-0.1)
 
 
 def test_goal_seeking_reward_is_the_attractive_difference():

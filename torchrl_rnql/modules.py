@@ -48,6 +48,8 @@ class OSELMQNet(nn.Module):
         activation (str): ``"sigmoid"`` (additive nodes, the paper's choice), ``"tanh"`` or ``"rbf"``.
         seed (int, optional): seed of the hidden-layer draw. ``None`` draws from torch's global RNG.
         trainable_hidden (bool): make the hidden weights parameters (BPQL). Defaults to ``False``.
+        hidden_scale (float): spread of the random hidden weights (``RandomHiddenLayer``'s ``scale``).
+            Defaults to 1.
         dtype (torch.dtype): dtype of the hidden layer and of ``beta``. Defaults to ``torch.float64``.
         device (torch.device, optional): device of the weights.
 
@@ -71,6 +73,7 @@ class OSELMQNet(nn.Module):
         activation: str = "sigmoid",
         seed: int | None = None,
         trainable_hidden: bool = False,
+        hidden_scale: float = 1.0,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -86,6 +89,7 @@ class OSELMQNet(nn.Module):
             activation=activation,
             seed=seed,
             trainable=trainable_hidden,
+            scale=hidden_scale,
             dtype=dtype,
             device=device,
         )

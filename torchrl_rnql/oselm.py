@@ -97,6 +97,10 @@ class RandomHiddenLayer(nn.Module):
         activation: ``"sigmoid"``, ``"tanh"`` or ``"rbf"``.
         seed: seed of the generator that draws the weights; ``None`` draws from torch's global RNG.
         trainable: register the weights as ``nn.Parameter`` instead of buffers.
+        scale: spread of the random draw: additive nodes take ``a_i, b_i ~ U[-scale, scale]``, RBF
+            widths ``b_i ~ U[0, scale^2]`` (centres stay in ``U[-1, 1]``). Inputs in ``[0, 1]`` and
+            ``scale = 1`` give nearly linear, strongly collinear sigmoid features; a larger scale
+            makes them sharper and less collinear.
         dtype: the dtype the layer computes in (inputs are cast to it).
         device: where the weights live.
     """
@@ -109,10 +113,14 @@ class RandomHiddenLayer(nn.Module):
         activation: str = "sigmoid",
         seed: Optional[int] = None,
         trainable: bool = False,
+        scale: float = 1.0,
         dtype: torch.dtype = torch.float64,
         device=None,
     ) -> None:
         super().__init__()
+        scale = float(scale)
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ValueError(f"scale must be a positive finite number, got {scale!r}")
         if int(in_features) != in_features or in_features < 1:
             raise ValueError(f"in_features must be a positive integer, got {in_features!r}")
         if int(num_hidden) != num_hidden or num_hidden < 1:
@@ -132,8 +140,10 @@ class RandomHiddenLayer(nn.Module):
         weight = torch.rand(num_hidden, in_features, generator=gen, dtype=torch.float64) * 2 - 1
         if activation == "rbf":
             bias = torch.rand(num_hidden, generator=gen, dtype=torch.float64)
+            bias = bias * scale * scale  # widths: ||s - a||^2 scales as 1/scale^2 for a fixed sharpness
         else:
-            bias = torch.rand(num_hidden, generator=gen, dtype=torch.float64) * 2 - 1
+            weight = weight * scale
+            bias = (torch.rand(num_hidden, generator=gen, dtype=torch.float64) * 2 - 1) * scale
         weight = weight.to(device=device, dtype=dtype)
         bias = bias.to(device=device, dtype=dtype)
         if trainable:
