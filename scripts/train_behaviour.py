@@ -64,6 +64,8 @@ class TrainConfig:
     """discount factor"""
     forgetting: float = 1.0
     """RLS forgetting factor (1 = plain OS-ELM, the paper)"""
+    covariance: str = "shared"
+    """RNQL: one P for all actions (shared, plain OS-ELM) or one per action (per_action, spec §3)"""
     lr: float = 0.1
     """BPQL SGD learning rate on 0.5 (Q_new - Q)^2 (spec §5 tunes it on {0.05, 0.1, 0.3})"""
     temperature: float = 1.0
@@ -169,6 +171,8 @@ def make_config(**values) -> TrainConfig:
         raise ValueError(f"algo must be 'rnql' or 'bpql', got {cfg.algo!r}")
     if cfg.init not in ("lsqi", "original"):
         raise ValueError(f"init must be 'lsqi' or 'original', got {cfg.init!r}")
+    if cfg.covariance not in ("shared", "per_action"):
+        raise ValueError(f"covariance must be 'shared' or 'per_action', got {cfg.covariance!r}")
     if cfg.activation not in ("sigmoid", "tanh", "rbf"):
         raise ValueError(f"activation must be sigmoid, tanh or rbf, got {cfg.activation!r}")
     for name in ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps", "max_episode_steps"):
@@ -217,7 +221,7 @@ def train(cfg: TrainConfig, task: BehaviourTask, *, env_kwargs: Optional[dict] =
     if cfg.algo == "rnql":
         loss = RNQLLoss(actor, action_space=env.action_spec)
         updater = OSELMUpdater(loss, init=cfg.init, init_samples=cfg.init_samples, alpha=cfg.alpha,
-                               eta=cfg.eta, forgetting=cfg.forgetting, chunk_size=1)
+                               eta=cfg.eta, forgetting=cfg.forgetting, chunk_size=1, covariance=cfg.covariance)
     else:
         loss, updater = make_bpql(actor, lr=cfg.lr, action_space=env.action_spec)
     loss.make_value_estimator(gamma=cfg.gamma)

@@ -246,6 +246,10 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             :class:`~torchrl_rnql.oselm.RecursiveLeastSquares`); ``None``: 100 trace(P0). With features
             of low rank (few distinct states, collinear nodes) the unexcited directions reach the cap
             quickly and forgetting then stays off.
+        covariance (str): ``"shared"`` (default; one P for the whole beta, plain OS-ELM) or
+            ``"per_action"`` (spec §3 option: one P per action, updated only by that action's samples;
+            all start from the same P0). With a shared P every sample shrinks P for every action, so
+            an action's column learns at the rate of the total sample count, not its own.
         chunk_size (int, optional): rows per recursive update. ``None`` (default) updates a whole batch
             as one chunk (its targets from the weights before the chunk); ``1`` updates transition by
             transition, recomputing each target from the latest weights.
@@ -292,6 +296,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         forgetting: float = 1.0,
         max_trace: float | None = None,
         chunk_size: int | None = None,
+        covariance: str = "shared",
     ) -> None:
         nn.Module.__init__(self)
         if init not in ("lsqi", "original"):
@@ -322,6 +327,13 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
                 f"init_samples={init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L."
             )
         device = self.net.beta.device
+        if covariance not in ("shared", "per_action"):
+            raise ValueError(f"covariance must be 'shared' or 'per_action', got {covariance!r}.")
+        self.covariance = covariance
+        self.action_rls = nn.ModuleList(
+            RecursiveLeastSquares(num_hidden, forgetting=forgetting, max_trace=max_trace, device=device)
+            for _ in range(num_actions if covariance == "per_action" else 0)
+        )
         self.rls = RecursiveLeastSquares(
             num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
         )
@@ -480,6 +492,8 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             # initialize() validates and raises before writing anything; the stored chunk and the
             # counter are committed only after it succeeded.
             beta0, _ = self.rls.initialize(H0, T0, alpha=alpha)
+            for rls in self.action_rls:  # per-action covariances all start from the joint P0
+                rls.load_state_dict(self.rls.state_dict())
             self.net.beta.copy_(beta0.to(self.net.beta.dtype))
             if self.loss.delay_value:
                 # The start replaces the zero prior as a whole: the target network starts from it.
@@ -502,8 +516,15 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         q = Q.gather(-1, index).squeeze(-1)
         target = self.loss.value_target(batch).to(torch.float64).reshape(k)
         delta = target - q
-        Y = Q.scatter(-1, index, (q + self.eta * delta).unsqueeze(-1))
-        self.rls.update(beta, H, Y)
+        y = q + self.eta * delta
+        if self.covariance == "shared":
+            self.rls.update(beta, H, Q.scatter(-1, index, y.unsqueeze(-1)))
+        else:
+            # each action's column is its own recursive least squares on that action's samples
+            actions = index.squeeze(-1)
+            for a in actions.unique().tolist():
+                rows = (actions == a).nonzero().squeeze(-1)
+                self.action_rls[a].update(beta[:, a : a + 1], H[rows], y[rows].unsqueeze(-1))
         return delta.pow(2).sum(), q.sum()
 
 
