@@ -492,3 +492,117 @@ class TestBPQL:
         for (name, p), p_ref in zip(net.named_parameters(), ref.parameters()):
             torch.testing.assert_close(p.detach(), (p_ref - 0.1 * p_ref.grad).detach(), rtol=1e-5, atol=1e-6,
                                        msg=name)
+
+
+def _terminal_batch(n: int, *, seed: int = 0, actions=None) -> TensorDict:
+    """Terminal transitions: the TD0 target is the reward alone, independent of beta."""
+    td = _batch("categorical", n=n, seed=seed)
+    if actions is not None:
+        td["action"] = torch.as_tensor(actions, dtype=torch.int64).expand(n).clone()
+    td["next", "done"] = torch.ones(n, 1, dtype=torch.bool)
+    td["next", "terminated"] = torch.ones(n, 1, dtype=torch.bool)
+    return td
+
+
+class TestPerActionCovariance:
+    N0, K = 6, 20
+
+    def test_state_dict_holds_one_p_per_action(self):
+        updater, _, _ = _updater(covariance="per_action")
+        keys = updater.state_dict().keys()
+        for a in range(ACT):
+            assert f"action_rls.{a}.P" in keys and f"action_rls.{a}._extra_state" in keys
+
+    @pytest.mark.parametrize("chunk_size", [1, None])
+    def test_columns_equal_per_action_ridge_solution(self, chunk_size):
+        updater, loss, net = _updater(
+            init_samples=self.N0, alpha=0.3, covariance="per_action", chunk_size=chunk_size
+        )
+        updater.step(_terminal_batch(self.N0, seed=1))
+        assert updater.initialized
+        lam = updater.rls.lam
+        assert lam > 0  # LSQI active: the ridge system below is regular even with N0 < L
+        H0, T0 = updater.init_features.clone(), updater.init_targets.clone()
+        data = _terminal_batch(self.K, seed=2)
+        if chunk_size == 1:
+            for j in range(self.K):
+                updater.step(data[j : j + 1])
+        else:
+            updater.step(data)
+        H = net.features(data["observation"]).to(torch.float64)
+        r = data["next", "reward"].reshape(-1).to(torch.float64)
+        a_j = data["action"]
+        eye = torch.eye(HID, dtype=torch.float64)
+        for a in range(ACT):
+            Ha, ya = H[a_j == a], r[a_j == a]  # eta = 1 and terminal: y_j = r_j
+            A = H0.T @ H0 + lam * eye + Ha.T @ Ha
+            expected = torch.linalg.solve(A, H0.T @ T0[:, a] + Ha.T @ ya)
+            torch.testing.assert_close(net.beta[:, a].detach().to(torch.float64), expected, atol=1e-8, rtol=0)
+            torch.testing.assert_close(updater.action_rls[a].P, torch.linalg.inv(A), atol=1e-8, rtol=0)
+
+    def test_sample_of_one_action_leaves_the_others_unchanged(self):
+        updater, loss, net = _updater(init_samples=self.N0, covariance="per_action")
+        updater.step(_terminal_batch(self.N0, seed=1))
+        updater.step(_batch("categorical", n=8, seed=3))
+        beta0 = net.beta.detach().clone()
+        P0 = [rls.P.clone() for rls in updater.action_rls]
+        td = _batch("categorical", n=3, seed=4)
+        td["action"] = torch.full((3,), 2, dtype=torch.int64)
+        updater.step(td)
+        for a in range(ACT):
+            if a == 2:
+                assert not torch.equal(net.beta[:, a], beta0[:, a])
+                assert not torch.equal(updater.action_rls[a].P, P0[a])
+            else:
+                assert torch.equal(net.beta[:, a], beta0[:, a]), a
+                assert torch.equal(updater.action_rls[a].P, P0[a]), a
+
+    def test_state_dict_round_trip_continues_bit_identically(self):
+        a, _, net_a = _updater(init_samples=self.N0, covariance="per_action", forgetting=0.99)
+        a.step(_batch("categorical", n=self.N0 + 5, seed=1))
+        buf = io.BytesIO()
+        torch.save({"updater": a.state_dict(), "loss": a.loss.state_dict()}, buf)
+        buf.seek(0)
+        state = torch.load(buf, weights_only=False)
+        b, _, net_b = _updater(init_samples=self.N0, covariance="per_action", forgetting=0.99)
+        b.loss.load_state_dict(state["loss"])
+        b.load_state_dict(state["updater"])
+        assert b.initialized
+        for t in range(10):
+            td = _batch("categorical", n=1 + t % 3, seed=10 + t)
+            a.step(td)
+            b.step(td.clone())
+        assert torch.equal(net_a.beta, net_b.beta)
+        for ra, rb in zip(a.action_rls, b.action_rls):
+            assert torch.equal(ra.P, rb.P)
+
+    def test_invalid_covariance_raises(self):
+        with pytest.raises(ValueError, match="'diagonal'"):
+            _updater(covariance="diagonal")
+
+    def test_rejected_batch_changes_no_p(self):
+        updater, loss, net = _updater(init_samples=self.N0, covariance="per_action")
+        updater.step(_batch("categorical", n=self.N0 + 4, seed=1))
+        before = copy.deepcopy(updater.state_dict())
+        beta = net.beta.detach().clone()
+        td = _batch("categorical", n=4, seed=5)
+        td["next", "reward"][1] = float("nan")
+        with pytest.raises(ValueError, match="reward"):
+            updater.step(td)
+        assert torch.equal(net.beta.detach(), beta)
+        after = updater.state_dict()
+        for key, value in before.items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(after[key], value), key
+            else:
+                assert after[key] == value, key
+
+    def test_metrics_follow_the_per_action_covariances(self):
+        updater, _, _ = _updater(init_samples=self.N0, covariance="per_action")
+        updater.step(_terminal_batch(self.N0, seed=1))
+        trace0 = float(updater.rls.P.diagonal().sum())
+        metrics = updater.step(_batch("categorical", n=9, seed=3))
+        assert metrics["num_updates"].item() == 9.0
+        traces = [float(rls.P.diagonal().sum()) for rls in updater.action_rls]
+        assert metrics["trace_P"].item() == pytest.approx(sum(traces) / ACT)
+        assert metrics["trace_P"].item() < trace0

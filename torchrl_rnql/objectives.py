@@ -257,8 +257,9 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
     Metrics returned by :meth:`step` (0-d float64 tensors): ``td_loss`` (mean squared TD error of
     the batch before the update), ``q_values`` (mean Q(s, a) before the update), ``lsqi_lambda``
     (the Lagrange multiplier of the LSQI start, 0 while inactive or not yet initialised),
-    ``trace_P``, ``initialized`` (1.0 once beta0 is set), ``init_progress`` (fraction of N0 stored)
-    and ``num_updates`` (transitions absorbed by the sequential phase).
+    ``trace_P`` (with ``covariance="per_action"``: the mean over the actions' P), ``initialized``
+    (1.0 once beta0 is set), ``init_progress`` (fraction of N0 stored) and ``num_updates``
+    (transitions absorbed by the sequential phase, all actions together).
 
     Examples:
         >>> import torch
@@ -368,6 +369,19 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         """Fraction of the N0 initial transitions collected so far (1.0 once initialised)."""
         return 1.0 if self.initialized else int(self.init_count) / self.init_samples
 
+    @property
+    def num_updates(self) -> int:
+        """Transitions absorbed by the sequential phase (summed over the actions' RLS if per-action)."""
+        if self.covariance == "per_action":
+            return sum(rls.num_updates for rls in self.action_rls)
+        return self.rls.num_updates
+
+    def _trace_P(self) -> torch.Tensor:
+        # per-action: the mean of the actions' traces, so it starts at trace(P0) as the shared one does
+        if self.covariance == "per_action":
+            return torch.stack([rls.P.diagonal().sum() for rls in self.action_rls]).mean()
+        return self.rls.P.diagonal().sum()
+
     # -- validation -------------------------------------------------------------------------------
     def _validate(self, td: TensorDictBase) -> None:
         """Raise ValueError naming the key if ``td`` is not a batch of valid transitions."""
@@ -464,10 +478,10 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             td_loss=td_loss / n,
             q_values=q_sum / n,
             lsqi_lambda=torch.tensor(self.rls.lam, **f64),
-            trace_P=self.rls.P.diagonal().sum() if self.initialized else torch.zeros((), **f64),
+            trace_P=self._trace_P() if self.initialized else torch.zeros((), **f64),
             initialized=torch.tensor(float(self.initialized), **f64),
             init_progress=torch.tensor(self.init_progress, **f64),
-            num_updates=torch.tensor(float(self.rls.num_updates), **f64),
+            num_updates=torch.tensor(float(self.num_updates), **f64),
         )
 
     def _observation_features(self, batch: TensorDictBase) -> torch.Tensor:
