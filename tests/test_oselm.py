@@ -163,6 +163,17 @@ def test_lsqi_start_works_with_fewer_rows_than_nodes():
     torch.testing.assert_close(model.beta, _ridge(model.hidden(X), T, lam), rtol=1e-7, atol=1e-8)
 
 
+def test_lsqi_start_with_inactive_constraint_and_rank_deficient_H0_is_positive_definite():
+    X, T = _stream(100)
+    model = OSELM(3, 2, 50, activation="tanh", seed=2)
+    lam = model.initialize(X[:10], T[:10], alpha=1e6)  # inactive: 10 rows < 50 nodes
+    assert lam == 0.0
+    torch.testing.assert_close(model.beta, torch.linalg.pinv(model.hidden(X[:10])) @ T[:10], rtol=1e-7, atol=1e-8)
+    torch.linalg.cholesky(model.P)
+    model.partial_fit(X[10:], T[10:])
+    assert bool(torch.isfinite(model.beta).all())
+
+
 def test_original_start_needs_full_rank():
     X, T = _stream(100)
     model = OSELM(3, 2, 50, seed=2)

@@ -370,7 +370,9 @@ class RecursiveLeastSquares(nn.Module):
         * ``alpha=None``: original OS-ELM, ``beta0 = pinv(H0) T0`` and ``P0 = (H0^T H0)^-1``;
           this needs ``H0`` of full column rank ``L`` (so ``N0 >= L``), else ``ValueError``.
         * ``alpha`` given: LSQI (:func:`lsqi`), ``P0 = (H0^T H0 + lam I)^-1``; ``lam > 0`` when the
-          constraint is active, which makes ``P0`` positive definite even when ``N0 < L``.
+          constraint is active, which makes ``P0`` positive definite even when ``N0 < L``. If the
+          constraint is inactive and ``H0`` is rank-deficient, the directions ``H0`` never excited get
+          the variance ``1/s_r^2`` of the least-determined direction it did excite.
 
         Nothing changes if it raises.
         """
@@ -389,7 +391,7 @@ class RecursiveLeastSquares(nn.Module):
             if float((b / s.unsqueeze(1)).pow(2).sum()) > alpha * alpha:
                 lam = solve_secular_equation(s, c, alpha)
         L = self.num_features
-        if lam == 0.0 and s.numel() < L:
+        if lam == 0.0 and s.numel() < L and alpha is None:
             raise ValueError(
                 f"H0^T H0 is singular (numerical rank {s.numel()} < L = {L}); the unconstrained "
                 f"initialisation needs N0 >= L linearly independent rows (got N0 = {H0.shape[0]}). "
@@ -399,8 +401,13 @@ class RecursiveLeastSquares(nn.Module):
         # P0 = V diag(1 / (s_i^2 + lam)) V^T + (I - V V^T) / lam   (the null space of H0 gets 1/lam)
         V = Vh.mT
         P0 = (V * (1.0 / (s * s + lam))) @ Vh
-        if lam > 0.0:
-            P0 = P0 + (torch.eye(L, dtype=P0.dtype, device=P0.device) - V @ Vh) / lam
+        if s.numel() < L:
+            # Directions H0 never excited: 1/lam when the constraint is active (exact). When it is
+            # inactive (lam = 0) and H0 is rank-deficient, (H0^T H0)^-1 does not exist; give those
+            # directions the variance of the least-determined seen one, 1/s_r^2, so that P0 is
+            # positive definite and beta0 is still the exact LSQI (minimum-norm) solution.
+            null_var = 1.0 / lam if lam > 0.0 else 1.0 / float(s[-1] ** 2)
+            P0 = P0 + (torch.eye(L, dtype=P0.dtype, device=P0.device) - V @ Vh) * null_var
         P0 = 0.5 * (P0 + P0.mT)
         if not bool(torch.isfinite(P0).all()):
             raise ValueError("P0 is not finite: H0 is too ill-conditioned; pass alpha to regularise")
