@@ -104,7 +104,10 @@ class BehaviourSwitch(TensorDictModuleBase):
             )
         ranges, goal = obs[..., : self.num_ranges], obs[..., self.num_ranges :]
         avoid = use_avoidance(ranges.min(-1).values * self.sensor_range, self.safe_distance)
-        index = torch.where(avoid, self.avoidance(ranges).argmax(-1), self.goal_seeking(goal).argmax(-1))
+        # Q-values in float64, as the modules compute them: a float32 cast could flip near-ties
+        q_avoid = self.avoidance(ranges.to(torch.float64))
+        q_goal = self.goal_seeking(goal.to(torch.float64))
+        index = torch.where(avoid, q_avoid.argmax(-1), q_goal.argmax(-1))
         if self._one_hot:
             action = torch.nn.functional.one_hot(index, self.spec.shape[-1]).to(self.spec.dtype)
         else:
