@@ -1,0 +1,70 @@
+"""Greedy evaluation cost: TorchRL's tensordict path against the lean numpy path (issue D's "measure,
+then choose").
+
+The paper's protocol runs frozen greedy policies for up to 50,000 steps, many times per trial. This
+times the same avoidance policy (an OSELMQNet, L = 50) in `RNQL/Avoidance-v0` three ways, in one run:
+
+* TorchRL: `GymEnv(...).rollout(policy=QValueActor(net))`;
+* TorchRL, no env checks: the same with `GymEnv` built on the unwrapped environment;
+* lean: a plain gymnasium loop over `env.unwrapped` with `GreedyQPolicy` (numpy), as the scripts use.
+
+    python benchmarks/greedy_eval.py [--steps 5000]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import torch
+from torchrl.envs import GymEnv, GymWrapper
+from torchrl.modules import QValueActor
+
+import rnql_envs  # noqa: F401
+from torchrl_rnql import GreedyQPolicy, OSELMQNet, greedy_rollout
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=5000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    net = OSELMQNet(5, 5, 50, seed=0)
+    # a policy that never collides for long enough to time: spin (the env does not stop it)
+    with torch.no_grad():
+        net.beta.zero_()
+        net.beta[:, 4] = 1.0
+    kwargs = dict(world="simple", start="nav_1", max_episode_steps=args.steps + 1)
+    rows = []
+
+    env = GymEnv("RNQL/Avoidance-v0", categorical_action_encoding=True, **kwargs)
+    actor = QValueActor(net, spec=env.action_spec, in_keys=["observation"])
+    t = time.perf_counter()
+    with torch.no_grad():
+        td = env.rollout(args.steps, policy=actor, break_when_any_done=True)
+    rows.append(("TorchRL GymEnv.rollout", td.shape[0] / (time.perf_counter() - t)))
+
+    raw = gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped
+    wrapped = GymWrapper(raw, categorical_action_encoding=True)
+    t = time.perf_counter()
+    with torch.no_grad():
+        td = wrapped.rollout(args.steps, policy=actor, break_when_any_done=True)
+    rows.append(("TorchRL GymWrapper(unwrapped).rollout", td.shape[0] / (time.perf_counter() - t)))
+
+    lean = gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped
+    policy = GreedyQPolicy(net)
+    t = time.perf_counter()
+    r = greedy_rollout(lean, policy, max_steps=args.steps)
+    rows.append(("lean: unwrapped env + GreedyQPolicy (numpy)", r.steps / (time.perf_counter() - t)))
+
+    lean_rate = rows[-1][1]
+    print(f"greedy evaluation, {args.steps} steps, 1 thread\n")
+    print("| path | steps/s | lean / this |")
+    print("|---|---|---|")
+    for name, rate in rows:
+        print(f"| {name} | {rate:,.0f} | {lean_rate / rate:.1f}x |")
+    print(f"\n50,000 greedy steps: {50_000 / rows[0][1]:.0f} s through TorchRL, {50_000 / lean_rate:.1f} s on the lean path")
+
+
+if __name__ == "__main__":
+    main()
