@@ -48,7 +48,7 @@ class TrainConfig:
     """seed of the hidden weights, the exploration and the environment"""
     world: str = ""
     """world name or file ('' = the task's default: simple for avoidance, open for goal-seeking)"""
-    num_hidden: int = 30
+    num_hidden: int = 50
     """L, hidden nodes"""
     activation: str = "sigmoid"
     """hidden nodes: sigmoid (additive), tanh or rbf"""
@@ -64,8 +64,9 @@ class TrainConfig:
     """discount factor"""
     forgetting: float = 1.0
     """RLS forgetting factor (1 = plain OS-ELM, the paper)"""
-    covariance: str = "shared"
-    """RNQL: one P for all actions (shared, plain OS-ELM) or one per action (per_action, spec §3)"""
+    covariance: str = "per_action"
+    """RNQL: one P per action (per_action, spec §3 option; the default: it converges far more often,
+    see docs/results.md) or one P for all actions (shared, plain OS-ELM as in the paper)"""
     lr: float = 0.1
     """BPQL SGD learning rate on 0.5 (Q_new - Q)^2 (spec §5 tunes it on {0.05, 0.1, 0.3})"""
     temperature: float = 1.0
