@@ -167,3 +167,18 @@ def test_reproduce_trial_runs_with_a_tiny_protocol(tmp_path):
     assert set(res["tests"]) == {f"{w}/{s}" for w in reproduce.AVOIDANCE_TEST_WORLDS for s in reproduce.NAV_STARTS}
     assert all(1 <= t["steps"] <= 200 for t in res["tests"].values())
     assert pathlib.Path(res["checkpoint"]).is_file()
+
+
+@pytest.mark.slow
+def test_rnql_per_action_learns_avoidance_with_the_reproduction_settings(tmp_path):
+    """With the full protocol (50,000-step stop rule), RNQL with per-action P converges for most seeds
+    (8 of 8 seeds in the measurements behind docs/results.md's settings)."""
+    proto = reproduce.Protocol()
+    converged = 0
+    for seed in range(3):
+        res = reproduce.run_trial("avoidance", "rnql-pa", seed, proto, str(tmp_path))
+        converged += res["converged"]
+        if res["converged"]:
+            assert all(t["steps"] >= 1 for t in res["tests"].values())
+            assert res["tests"]["simple/nav_1"]["steps"] == proto.success_steps
+    assert converged >= 2
