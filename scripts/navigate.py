@@ -82,6 +82,24 @@ def navigate(world: str, goal: str | None, starts, *, avoidance, goal_seeking, s
     return results
 
 
+def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, record=None):
+    """One switched greedy run on the lean numpy path (for tables of many runs); ``(rollout, reached)``.
+
+    The same decisions as :func:`navigate` (``tests/test_evaluation.py`` checks that the numpy switch
+    matches the TorchRL one), without the per-step tensordicts.
+    """
+    import gymnasium as gym
+    from torchrl.data import Categorical
+
+    from torchrl_rnql.evaluation import greedy_rollout
+
+    env = gym.make("RNQL/Navigation-v0", world=world, goal=goal_name, start=start).unwrapped
+    switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
+                             sensor_range=env.sensor_range, safe_distance=env.safe_distance)
+    rollout = greedy_rollout(env, switch.numpy_policy(), max_steps=max_steps, record=record)
+    return rollout, bool(rollout.terminated and not rollout.info["collision"])
+
+
 def plot_results(results: list[NavigationResult], path, *, title: str = "") -> pathlib.Path:
     """One panel per start, in the style of the paper's Figs. 13-17."""
     import matplotlib

@@ -35,7 +35,8 @@ HERE = pathlib.Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from train_behaviour import TrainConfig, load_module, make_check_env, make_config, train  # noqa: E402
+from navigate import navigate_lean  # noqa: E402
+from train_behaviour import load_module, make_check_env, make_config, train  # noqa: E402
 from train_avoidance import AVOIDANCE  # noqa: E402
 from train_goal_seeking import GOAL_SEEKING  # noqa: E402
 
@@ -138,14 +139,6 @@ def run_all_trials(proto: Protocol, ckpt_dir: pathlib.Path, workers: int, log) -
 # ------------------------------------------------------------------------------- combined navigation
 def navigate_all(results: list[dict], proto: Protocol) -> list[dict]:
     """Trial i's avoidance and goal-seeking modules, switched by eq. 9, from every start (numpy path)."""
-    import gymnasium as gym
-
-    import rnql_envs  # noqa: F401
-    from torchrl.data import Categorical
-
-    from torchrl_rnql import BehaviourSwitch
-    from torchrl_rnql.evaluation import greedy_rollout
-
     by = {(r["kind"], r["algo"], r["seed"]): r for r in results}
     rows = []
     for algo in NAV_ALGOS:
@@ -154,11 +147,7 @@ def navigate_all(results: list[dict], proto: Protocol) -> list[dict]:
             goal, _ = load_module(by[("goal_seeking", algo, seed)]["checkpoint"])
             for world, goal_name in NAV_CASES:
                 for start in NAV_STARTS:
-                    env = gym.make("RNQL/Navigation-v0", world=world, goal=goal_name, start=start).unwrapped
-                    switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
-                                             sensor_range=env.sensor_range, safe_distance=env.safe_distance)
-                    r = greedy_rollout(env, switch.numpy_policy(), max_steps=proto.nav_steps, record="pose")
-                    reached = r.terminated and not bool(r.info["collision"])
+                    r, reached = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
                     rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start,
                                      reached=reached, collision=bool(r.info["collision"]), steps=r.steps))
     return rows
@@ -330,17 +319,15 @@ def _yes(flag):
 # -------------------------------------------------------------------------------------------- figures
 def make_figures(results, nav_rows, proto: Protocol, fig_dir: pathlib.Path) -> list[str]:
     """Figures in the manner of the paper's Figs. 5-17 (closest-to-mean trials)."""
-    import gymnasium as gym
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     import rnql_envs
-    from torchrl.data import Categorical
+    from torchrl_rnql.evaluation import GreedyQPolicy
 
-    from torchrl_rnql import BehaviourSwitch
-    from torchrl_rnql.evaluation import GreedyQPolicy, greedy_rollout
+    plt.rcParams["axes.titlesize"] = 8
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -404,11 +391,7 @@ def make_figures(results, nav_rows, proto: Protocol, fig_dir: pathlib.Path) -> l
         for i, (w, g) in enumerate(NAV_CASES):
             wobj = rnql_envs.World.load(w)
             for j, start in enumerate(NAV_STARTS):
-                env = gym.make("RNQL/Navigation-v0", world=w, goal=g, start=start).unwrapped
-                switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
-                                         sensor_range=env.sensor_range, safe_distance=env.safe_distance)
-                r = greedy_rollout(env, switch.numpy_policy(), max_steps=proto.nav_steps, record="pose")
-                ok = r.terminated and not bool(r.info["collision"])
+                r, ok = navigate_lean(avoid, goal, w, g, start, max_steps=proto.nav_steps, record="pose")
                 verdict = "reached" if ok else ("collision" if r.info["collision"] else "not reached")
                 rnql_envs.plot_trajectory(wobj, r.trajectory, goal=wobj.goal(g), ax=axes[i, j],
                                           title=f"{w} ({g or 'goal'}) {start}: {verdict}")
@@ -551,6 +534,8 @@ def main(argv=None):
     parser.add_argument("--out", type=pathlib.Path, default=None,
                         help="results page (default docs/results.md; quick: outputs/reproduce_quick/results.md)")
     parser.add_argument("--figures", type=pathlib.Path, default=None, help="figure directory (default beside --out: figures/)")
+    parser.add_argument("--from-trials", action="store_true",
+                        help="re-render the tables and figures from the last run's outputs/ (no training)")
     args = parser.parse_args(argv)
     proto = dataclasses.replace(QUICK if args.quick else Protocol())
     if args.trials is not None:
@@ -564,12 +549,23 @@ def main(argv=None):
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     command = "python scripts/reproduce.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     t0 = time.perf_counter()
-    with open(work / "trials.jsonl", "w") as log:
-        results = run_all_trials(proto, ckpt_dir, args.workers, log)
-    nav_rows = navigate_all(results, proto)
-    (work / "navigation.json").write_text(json.dumps(nav_rows))
-    figures = make_figures(results, nav_rows, proto, fig_dir)
-    wall = time.perf_counter() - t0
+    if args.from_trials:
+        record = json.loads((work / "run.json").read_text())
+        results = [json.loads(line) for line in (work / "trials.jsonl").read_text().splitlines()]
+        results.sort(key=lambda r: (r["kind"], r["algo"], r["seed"]))
+        nav_rows = json.loads((work / "navigation.json").read_text())
+        proto = Protocol(**record["protocol"])
+        figures = make_figures(results, nav_rows, proto, fig_dir)
+        wall, command = record["wall_s"], record["command"]
+    else:
+        with open(work / "trials.jsonl", "w") as log:
+            results = run_all_trials(proto, ckpt_dir, args.workers, log)
+        nav_rows = navigate_all(results, proto)
+        (work / "navigation.json").write_text(json.dumps(nav_rows))
+        figures = make_figures(results, nav_rows, proto, fig_dir)
+        wall = time.perf_counter() - t0
+        (work / "run.json").write_text(json.dumps(dict(protocol=dataclasses.asdict(proto), wall_s=wall,
+                                                       command=command.strip())))
     fig_rel = os.path.relpath(fig_dir, out.parent)
     write_results(out, results, nav_rows, proto, command=command.strip(), wall_s=wall, env=environment_record(),
                   figures=figures, fig_rel=fig_rel)

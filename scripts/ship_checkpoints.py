@@ -21,14 +21,11 @@ import sys
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
-from torchrl.data import Categorical  # noqa: E402
 
 import rnql_envs  # noqa: E402,F401
+from navigate import navigate_lean  # noqa: E402
 from reproduce import ALGORITHMS, NAV_CASES, NAV_STARTS, Protocol  # noqa: E402
-from torchrl_rnql import BehaviourSwitch  # noqa: E402
-from torchrl_rnql.evaluation import greedy_rollout  # noqa: E402
 from train_avoidance import AVOIDANCE  # noqa: E402
 from train_behaviour import load_module, make_config, train  # noqa: E402
 from train_goal_seeking import GOAL_SEEKING  # noqa: E402
@@ -40,11 +37,7 @@ def score(avoid, goal, max_steps: int):
     reached = collisions = steps = 0
     for world, goal_name in NAV_CASES:
         for start in NAV_STARTS:
-            env = gym.make("RNQL/Navigation-v0", world=world, goal=goal_name, start=start).unwrapped
-            switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
-                                     sensor_range=env.sensor_range, safe_distance=env.safe_distance)
-            r = greedy_rollout(env, switch.numpy_policy(), max_steps=max_steps)
-            ok = r.terminated and not bool(r.info["collision"])
+            r, ok = navigate_lean(avoid, goal, world, goal_name, start, max_steps=max_steps)
             reached += ok
             collisions += bool(r.info["collision"])
             steps += r.steps

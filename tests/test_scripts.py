@@ -182,3 +182,14 @@ def test_rnql_per_action_learns_avoidance_with_the_reproduction_settings(tmp_pat
             assert all(t["steps"] >= 1 for t in res["tests"].values())
             assert res["tests"]["simple/nav_1"]["steps"] == proto.success_steps
     assert converged >= 2
+
+
+def test_lean_navigation_matches_the_torchrl_rollout():
+    avoid, _ = load_module(navigate.SHIPPED / "avoidance_rnql.pt")
+    goal, _ = load_module(navigate.SHIPPED / "goal_seeking_rnql.pt")
+    for world, goal_name, start in [("simple", None, "nav_2"), ("maze", "near", "nav_1")]:
+        (torchrl_run,) = navigate.navigate(world, goal_name, [start], avoidance=navigate.SHIPPED / "avoidance_rnql.pt",
+                                           goal_seeking=navigate.SHIPPED / "goal_seeking_rnql.pt", max_steps=600)
+        lean, reached = navigate.navigate_lean(avoid, goal, world, goal_name, start, max_steps=600, record="pose")
+        assert lean.steps == torchrl_run.steps and reached == torchrl_run.success
+        np.testing.assert_allclose(lean.trajectory, torchrl_run.trajectory, atol=1e-4)
