@@ -63,8 +63,8 @@ def test_human_render_mode(env_id, monkeypatch):
     env.close()
 
 
-@pytest.mark.skipif(HAS_PYGAME, reason="pygame is installed")
-def test_human_render_mode_without_pygame_says_how_to_install_it():
+def test_human_render_mode_without_pygame_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pygame", None)  # import pygame now raises ImportError
     env = gym.make("RNQL/Avoidance-v0", render_mode="human")
     with pytest.raises(gym.error.DependencyNotInstalled, match=r"torchrl-rnql\[render\]"):
         env.reset(seed=0)
