@@ -58,6 +58,11 @@ class Config:
     alpha: float = 1.0
     lr: float = 0.05  # BPQL (SGD) / DQN (Adam)
     gamma: float = 0.99
+    covariance: str = "shared"  # RNQL: "shared" P or one P per action ("per_action")
+    hidden_scale: float = 1.0  # OSELMQNet: hidden weights/biases drawn from U[-scale, scale]
+    activation: str = "sigmoid"
+    max_trace: float | None = None  # RLS bounded forgetting cap (None: the default 100 trace(P0))
+    fail_reward: bool = False  # learn from r = -1 on termination, 0 otherwise (evaluation: true return)
 
 
 CONFIGS = {
@@ -72,8 +77,48 @@ CONFIGS = {
             "rnql+all", "rnql", normalize=True, target_update=500, forgetting=0.9995,
             replay_batch=32, replay_every=4,
         ),
+        Config("rnql+peraction", "rnql", covariance="per_action"),
+        Config("rnql+scale", "rnql", normalize=True, hidden_scale=4.0),
+        Config("rnql+peraction+scale", "rnql", covariance="per_action", normalize=True, hidden_scale=4.0),
+        Config(
+            "rnql+peraction+scale+target", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, target_update=500,
+        ),
+        Config(
+            "rnql+peraction+scale+tanh", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, activation="tanh",
+        ),
+        Config(
+            "rnql+peraction+scale+L200", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, num_hidden=200,
+        ),
+        Config(
+            "rnql+peraction+scale+forget", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, forgetting=0.999,
+        ),
+        Config(
+            "rnql+peraction+scale+replay", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, replay_batch=32, replay_every=4,
+        ),
+        Config("rnql+peraction+scale+gamma0.95", "rnql", covariance="per_action", normalize=True, hidden_scale=4.0, gamma=0.95),
+        Config("rnql+peraction+scale+failreward", "rnql", covariance="per_action", normalize=True, hidden_scale=4.0, fail_reward=True),
+        Config(
+            "rnql+peraction+scale+forget+nocap", "rnql", covariance="per_action", normalize=True, hidden_scale=4.0, forgetting=0.999, max_trace=1e12,
+        ),
+        Config(
+            "rnql+peraction+scale+failreward+forget", "rnql", covariance="per_action", normalize=True,
+            hidden_scale=4.0, fail_reward=True, forgetting=0.999,
+        ),
+        Config("rnql+failreward", "rnql", fail_reward=True),
+        Config("rnql+peraction+failreward", "rnql", covariance="per_action", fail_reward=True),
+        Config("rnql+scale+failreward", "rnql", normalize=True, hidden_scale=4.0, fail_reward=True),
         Config("bpql", "bpql", lr=0.05),
         Config("dqn", "dqn", normalize=False, target_update=500, replay_batch=64, lr=1e-3),
+        Config("bpql+failreward", "bpql", lr=0.05, fail_reward=True),
+        Config(
+            "dqn+failreward", "dqn", normalize=False, target_update=500, replay_batch=64, lr=1e-3,
+            fail_reward=True,
+        ),
     ]
 }
 
@@ -118,12 +163,16 @@ def run(cfg: Config, seed: int, frames: int, eval_every: int) -> dict:
         updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=cfg.lr), max_grad_norm=10)
         exploration = EGreedyModule(spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=10_000)
     else:
-        net = OSELMQNet(4, 2, cfg.num_hidden, seed=seed, trainable_hidden=cfg.algo == "bpql")
+        net = OSELMQNet(
+            4, 2, cfg.num_hidden, seed=seed, trainable_hidden=cfg.algo == "bpql",
+            activation=cfg.activation, hidden_scale=cfg.hidden_scale,
+        )
         actor = QValueActor(net, spec=spec, in_keys=["observation"])
         if cfg.algo == "rnql":
             loss = RNQLLoss(actor, delay_value=cfg.target_update > 0)
             updater = OSELMUpdater(
-                loss, init_samples=cfg.init_samples, alpha=cfg.alpha, forgetting=cfg.forgetting
+                loss, init_samples=cfg.init_samples, alpha=cfg.alpha, forgetting=cfg.forgetting,
+                covariance=cfg.covariance, max_trace=cfg.max_trace,
             )
         else:
             loss, updater = make_bpql(actor, lr=cfg.lr)
@@ -140,6 +189,8 @@ def run(cfg: Config, seed: int, frames: int, eval_every: int) -> dict:
     try:
         for i, batch in enumerate(collector):
             frame = i + 1
+            if cfg.fail_reward:
+                batch["next", "reward"] = -batch["next", "terminated"].to(batch["next", "reward"].dtype)
             if cfg.replay_batch:
                 replay.extend(batch)
                 if cfg.algo == "rnql" and not updater.initialized:
