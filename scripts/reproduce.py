@@ -92,12 +92,19 @@ def run_trial(kind: str, algo: str, seed: int, proto: Protocol, ckpt_dir: str) -
     try:
         result = train(cfg, task)
     except ValueError as err:
-        # the original OS-ELM start needs H0 of full column rank; a trial whose initial chunk is
-        # rank-deficient cannot start (LSQI can), and is reported as such
-        if "singular" not in str(err):
+        # Two ways the original OS-ELM start fails, both reported as such: an initial chunk of
+        # deficient rank has no (H0^T H0)^-1 (LSQI needs none), and an ill-conditioned one gives a P0
+        # so large that a later rank-1 update would leave P indefinite (the math core refuses it).
+        message = str(err)
+        if "singular" in message:
+            failure = "init"
+        elif "numerically unsafe" in message:
+            failure = "numerical"
+        else:
             raise
-        return dict(base, converged=False, init_failed=True, error=str(err), train_steps=0, train_time_s=math.nan,
-                    check_time_s=0.0, collisions=0, lsqi_lambda=math.nan, checkpoint="", tests={})
+        return dict(base, converged=False, init_failed=failure == "init", failure=failure, error=message,
+                    train_steps=0, train_time_s=math.nan, check_time_s=0.0, collisions=0, lsqi_lambda=math.nan,
+                    checkpoint="", tests={})
     from torchrl_rnql.evaluation import GreedyQPolicy
 
     policy = GreedyQPolicy(result.net)
@@ -111,7 +118,7 @@ def run_trial(kind: str, algo: str, seed: int, proto: Protocol, ckpt_dir: str) -
         for start in ["train", *GOAL_TEST_STARTS]:
             r = task.greedy(make_check_env(task, "open", start=start), policy, proto.goal_check_steps)
             tests[start] = dict(steps=r.steps, reached=task.succeeded(r, cfg))
-    return dict(base, init_failed=False, converged=result.converged, train_steps=result.train_steps,
+    return dict(base, init_failed=False, failure="", converged=result.converged, train_steps=result.train_steps,
                 train_time_s=result.train_time_s, check_time_s=result.check_time_s, collisions=result.collisions,
                 lsqi_lambda=result.lsqi_lambda, checkpoint=result.checkpoint, tests=tests)
 
@@ -178,8 +185,10 @@ def training_table(results: list[dict], kind: str, algos: list[str]) -> str:
         steps = _summary([r["train_steps"] if r["converged"] else math.nan for r in rows])
         times = _summary([r["train_time_s"] if r["converged"] else math.nan for r in rows])
         conv = sum(r["converged"] for r in rows)
-        failed = sum(r.get("init_failed", False) for r in rows)
-        conv_text = f"{conv}/{len(rows)}" + (f" ({failed} could not initialise)" if failed else "")
+        failed = sum(r.get("failure") == "init" for r in rows)
+        broke = sum(r.get("failure") == "numerical" for r in rows)
+        notes = ([f"{failed} could not initialise"] if failed else []) + ([f"{broke} lost P's positive definiteness"] if broke else [])
+        conv_text = f"{conv}/{len(rows)}" + (f" ({'; '.join(notes)})" if notes else "")
         closest_s = f"{rows[steps.closest_index]['seed']}: {_fmt(steps.closest_value)}" if steps.n else "–"
         closest_t = f"{rows[times.closest_index]['seed']}: {_fmt(times.closest_value, 2)}" if times.n else "–"
         lines.append(f"| {ALGORITHMS[algo][1]} | {conv_text} | {_fmt(steps.mean)} ± {_fmt(steps.std)} | "
