@@ -193,3 +193,14 @@ def test_lean_navigation_matches_the_torchrl_rollout():
         lean, reached = navigate.navigate_lean(avoid, goal, world, goal_name, start, max_steps=600, record="pose")
         assert lean.steps == torchrl_run.steps and reached == torchrl_run.success
         np.testing.assert_allclose(lean.trajectory, torchrl_run.trajectory, atol=1e-4)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "rnql", "bpql"])
+def test_swap_into_dqn_runs_for_every_algorithm(algo, tmp_path):
+    import swap_into_dqn
+
+    args = swap_into_dqn.Args(algo=algo, total_frames=300, learning_starts=100, batch_size=16, init_samples=50,
+                              num_hidden=20, target_update=50, eval_episodes=1, log_dir=str(tmp_path), device="cpu")
+    result = swap_into_dqn.main(args)
+    assert result["algo"] == algo and result["frames"] == 300 and result["greedy_return"] >= 1
+    assert "losses/td_loss" in _tags(tmp_path)
