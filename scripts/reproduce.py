@@ -174,10 +174,15 @@ def _fmt(x, digits=0):
 
 
 def training_table(results: list[dict], kind: str, algos: list[str]) -> str:
-    """Training steps and time: mean, STD, and the trial closest to the mean (paper Tables 2-4)."""
+    """Training steps and time: mean, STD, and the trial closest to the mean (paper Tables 2-4).
+
+    The means are over the converged trials, as the paper's are; the last column counts every trial,
+    a non-converged one at the steps it ran (the cap), so that an algorithm which converges rarely
+    cannot look fast by its few quick successes.
+    """
     lines = ["| algorithm | converged | training steps: mean ± STD | closest trial (seed: steps) "
-             "| training time (s): mean ± STD | closest trial (seed: s) |",
-             "|---|---|---|---|---|---|"]
+             "| training time (s): mean ± STD | closest trial (seed: s) | steps, every trial (non-converged at the cap) |",
+             "|---|---|---|---|---|---|---|"]
     for algo in algos:
         rows = [r for r in results if r["kind"] == kind and r["algo"] == algo]
         if not rows:
@@ -192,7 +197,8 @@ def training_table(results: list[dict], kind: str, algos: list[str]) -> str:
         closest_s = f"{rows[steps.closest_index]['seed']}: {_fmt(steps.closest_value)}" if steps.n else "–"
         closest_t = f"{rows[times.closest_index]['seed']}: {_fmt(times.closest_value, 2)}" if times.n else "–"
         lines.append(f"| {ALGORITHMS[algo][1]} | {conv_text} | {_fmt(steps.mean)} ± {_fmt(steps.std)} | "
-                     f"{closest_s} | {_fmt(times.mean, 2)} ± {_fmt(times.std, 2)} | {closest_t} |")
+                     f"{closest_s} | {_fmt(times.mean, 2)} ± {_fmt(times.std, 2)} | {closest_t} | "
+                     f"{_fmt(_censored_mean(results, kind, algo))} |")
     return "\n".join(lines)
 
 
@@ -265,6 +271,13 @@ def navigation_start_table(rows: list[dict], algo: str) -> str:
     return "\n".join(lines)
 
 
+def _censored_mean(results, kind, algo):
+    """Mean learning steps over every trial that started, a non-converged one at the steps it ran."""
+    vals = [r["train_steps"] for r in results if r["kind"] == kind and r["algo"] == algo and r.get("failure", "") != "init"
+            and r.get("failure", "") != "numerical"]
+    return float(np.mean(vals)) if vals else math.nan
+
+
 def _mean_converged(results, kind, algo, field):
     vals = [r[field] for r in results if r["kind"] == kind and r["algo"] == algo and r["converged"]]
     return float(np.mean(vals)) if vals else math.nan
@@ -284,15 +297,28 @@ def verdicts(results: list[dict], nav_rows: list[dict], cap: int) -> dict:
         return (not math.isnan(x)) and (math.isnan(y) or x < y), x, y
 
     for a in ("rnql", "rnql-pa"):
-        ok_steps, x, y = fewer("avoidance", a, "bpql", "train_steps")
-        out[f"avoidance_steps_{a}"] = (ok_steps and _rate(results, "avoidance", a) >= _rate(results, "avoidance", "bpql"),
-                                       f"{_fmt(x)} vs {_fmt(y)} steps (means over converged trials); converged "
-                                       f"{_rate(results, 'avoidance', a):.0%} vs {_rate(results, 'avoidance', 'bpql'):.0%}")
+        _, x, y = fewer("avoidance", a, "bpql", "train_steps")
+        cx, cy = _censored_mean(results, "avoidance", a), _censored_mean(results, "avoidance", "bpql")
+        out[f"avoidance_steps_{a}"] = (cx < cy, f"every trial, non-converged at the cap: {_fmt(cx)} vs {_fmt(cy)} steps; "
+                                                f"converged trials only: {_fmt(x)} vs {_fmt(y)}; converged "
+                                                f"{_rate(results, 'avoidance', a):.0%} vs {_rate(results, 'avoidance', 'bpql'):.0%}")
         ok_time, x, y = fewer("avoidance", a, "bpql", "train_time_s")
         out[f"avoidance_time_{a}"] = (ok_time, f"{_fmt(x, 2)} s vs {_fmt(y, 2)} s")
         ok_g, x, y = fewer("goal_seeking", a, "bpql", "train_steps")
-        out[f"goal_steps_{a}"] = (ok_g, f"{_fmt(x)} vs {_fmt(y)} steps; converged "
-                                        f"{_rate(results, 'goal_seeking', a):.0%} vs {_rate(results, 'goal_seeking', 'bpql'):.0%}")
+        cx, cy = _censored_mean(results, "goal_seeking", a), _censored_mean(results, "goal_seeking", "bpql")
+        out[f"goal_steps_{a}"] = (ok_g and cx < cy, f"converged trials: {_fmt(x)} vs {_fmt(y)} steps; every trial: "
+                                                   f"{_fmt(cx)} vs {_fmt(cy)}; converged "
+                                                   f"{_rate(results, 'goal_seeking', a):.0%} vs {_rate(results, 'goal_seeking', 'bpql'):.0%}")
+        starts = ["train", *GOAL_TEST_STARTS]
+
+        def moving(algo, start):
+            vals = [r["tests"][start]["steps"] for r in results
+                    if r["kind"] == "goal_seeking" and r["algo"] == algo and r["tests"] and r["tests"][start]["reached"]]
+            return float(np.mean(vals)) if vals else math.nan
+
+        pairs = [(moving(a, st), moving("bpql", st)) for st in starts]
+        out[f"goal_moving_{a}"] = (all(p < q for p, q in pairs),
+                                   ", ".join(f"{st} {_fmt(p)} vs {_fmt(q)}" for st, (p, q) in zip(starts, pairs)))
 
     def all_at_cap(algo, world):
         runs = [t for r in results if r["kind"] == "avoidance" and r["algo"] == algo
@@ -307,7 +333,9 @@ def verdicts(results: list[dict], nav_rows: list[dict], cap: int) -> dict:
             parts.append(f"{w}: {n}/{tot} runs at {cap:,}")
         out[f"generalisation_{a}"] = (ok, "; ".join(parts))
     ok_lsqi, x, y = fewer("avoidance", "rnql-pa", "rnql-pa-original", "train_steps")
-    out["lsqi_faster"] = (ok_lsqi, f"{_fmt(x)} vs {_fmt(y)} steps")
+    out["lsqi_faster"] = (ok_lsqi, f"converged {_rate(results, 'avoidance', 'rnql-pa'):.0%} vs "
+                                   f"{_rate(results, 'avoidance', 'rnql-pa-original'):.0%}; {_fmt(x)} vs {_fmt(y)} steps "
+                                   "(means over converged trials)")
     for a in ("rnql", "rnql-pa"):
         sub = [r for r in nav_rows if r["algo"] == a]
         out[f"nav_all_{a}"] = (bool(sub) and all(r["reached"] for r in sub),
@@ -443,11 +471,14 @@ def write_results(path: pathlib.Path, results: list[dict], nav_rows: list[dict],
                   command: str, wall_s: float, env: dict, figures: list[str], fig_rel: str) -> str:
     """Render docs/results.md: the tables, the paper's claims with verdicts, and the run's record."""
     v = verdicts(results, nav_rows, proto.success_steps)
+    rendered = "" if env.get("run_commit", env["commit"]) == env["commit"] else (
+        f" The tables and figures were re-rendered from that run's saved trials at commit `{env['commit']}`"
+        " (`--from-trials`).")
     seeds = f"0-{proto.trials - 1}"
     text = f"""# Results: the paper's experiments reproduced
 
 Produced by `{command}` in {wall_s / 60:.1f} minutes of wall time ({env['cores']} cores,
-{env['cpu']}), commit `{env['commit']}`; Python {env['python']}, torch {env['torch']}, torchrl
+{env['cpu']}), commit `{env.get('run_commit', env['commit'])}`.{rendered} Python {env['python']}, torch {env['torch']}, torchrl
 {env['torchrl']}, tensordict {env['tensordict']}, gymnasium {env['gymnasium']}, pymunk {env['pymunk']},
 numpy {env['numpy']}. {proto.trials} trials per algorithm, seeds {seeds} (a seed fixes the hidden
 weights, the exploration and the environment). Every number below is from that run; nothing is
@@ -505,7 +536,10 @@ Mean steps over the trials that reached the goal (how many did, in brackets); `t
 
 {goal_steps_table(results, GOAL_ALGOS)}
 
-Paper: RNQL needs fewer moving steps than BPQL from every start. Compare the rows above.
+Paper: RNQL needs fewer moving steps than BPQL from every start (means over the trials that reached
+the goal).
+- Shared P: {_yes(v['goal_moving_rnql'])} ({v['goal_moving_rnql'][1]}).
+- Per-action P: {_yes(v['goal_moving_rnql-pa'])} ({v['goal_moving_rnql-pa'][1]}).
 
 ## Combined navigation (switching function, eq. 9)
 
@@ -558,6 +592,7 @@ def main(argv=None):
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     command = "python scripts/reproduce.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     t0 = time.perf_counter()
+    run_commit = environment_record()["commit"]
     if args.from_trials:
         record = json.loads((work / "run.json").read_text())
         results = [json.loads(line) for line in (work / "trials.jsonl").read_text().splitlines()]
@@ -566,6 +601,7 @@ def main(argv=None):
         proto = Protocol(**record["protocol"])
         figures = make_figures(results, nav_rows, proto, fig_dir)
         wall, command = record["wall_s"], record["command"]
+        run_commit = record.get("commit", "unknown")
     else:
         with open(work / "trials.jsonl", "w") as log:
             results = run_all_trials(proto, ckpt_dir, args.workers, log)
@@ -574,10 +610,10 @@ def main(argv=None):
         figures = make_figures(results, nav_rows, proto, fig_dir)
         wall = time.perf_counter() - t0
         (work / "run.json").write_text(json.dumps(dict(protocol=dataclasses.asdict(proto), wall_s=wall,
-                                                       command=command.strip())))
+                                                       command=command.strip(), commit=run_commit)))
     fig_rel = os.path.relpath(fig_dir, out.parent)
-    write_results(out, results, nav_rows, proto, command=command.strip(), wall_s=wall, env=environment_record(),
-                  figures=figures, fig_rel=fig_rel)
+    write_results(out, results, nav_rows, proto, command=command.strip(), wall_s=wall,
+                  env=dict(environment_record(), run_commit=run_commit), figures=figures, fig_rel=fig_rel)
     print(f"wrote {out} and {len(figures)} figures in {fig_dir} ({wall / 60:.1f} min)")
     return out
 
