@@ -45,27 +45,29 @@ class NavigationResult:
     trajectory: np.ndarray
 
 
-def build_switch(avoidance_path, goal_path, env: GymEnv, *, safe_distance: float) -> BehaviourSwitch:
+def load_behaviours(avoidance_path, goal_path):
+    """The two trained modules, checked to be what their role needs: ``(avoidance, goal_seeking)``."""
     avoid, avoid_ckpt = load_module(avoidance_path)
     goal, goal_ckpt = load_module(goal_path)
     if avoid_ckpt["task"] != "avoidance":
         raise ValueError(f"{avoidance_path} holds a {avoid_ckpt['task']!r} module, not an avoidance module")
     if goal_ckpt["task"] != "goal_seeking":
         raise ValueError(f"{goal_path} holds a {goal_ckpt['task']!r} module, not a goal-seeking module")
-    base = env.base_env._env.unwrapped if hasattr(env, "base_env") else env._env.unwrapped
-    return BehaviourSwitch(avoid, goal, env.action_spec, num_ranges=len(base.sensor),
-                           sensor_range=base.sensor_range, safe_distance=safe_distance)
+    return avoid, goal
 
 
 def navigate(world: str, goal: str | None, starts, *, avoidance, goal_seeking, safe_distance: float = 15.0,
              max_steps: int = 2000) -> list[NavigationResult]:
     """Drive the switched policy from each named start; one result per start."""
+    avoid, goal_net = load_behaviours(avoidance, goal_seeking)
     results = []
     for start in starts:
         env = GymEnv("RNQL/Navigation-v0", world=world, goal=goal, start=start, safe_distance=safe_distance,
                      max_episode_steps=max_steps, categorical_action_encoding=True)
         env.set_info_dict_reader(default_info_dict_reader(["pose", "min_range", "collision", "goal_distance"]))
-        switch = build_switch(avoidance, goal_seeking, env, safe_distance=safe_distance)
+        base = env._env.unwrapped
+        switch = BehaviourSwitch(avoid, goal_net, env.action_spec, num_ranges=len(base.sensor),
+                                 sensor_range=base.sensor_range, safe_distance=safe_distance)
         env.set_seed(0)
         with torch.no_grad():
             td = env.rollout(max_steps, policy=switch, break_when_any_done=True)
