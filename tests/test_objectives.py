@@ -511,7 +511,7 @@ class TestPerActionCovariance:
         updater, _, _ = _updater(covariance="per_action")
         keys = updater.state_dict().keys()
         for a in range(ACT):
-            assert f"action_rls.{a}.P" in keys and f"action_rls.{a}._extra_state" in keys
+            assert f"rls.columns.{a}.P" in keys and f"rls.columns.{a}._extra_state" in keys
 
     @pytest.mark.parametrize("chunk_size", [1, None])
     def test_columns_equal_per_action_ridge_solution(self, chunk_size):
@@ -538,24 +538,24 @@ class TestPerActionCovariance:
             A = H0.T @ H0 + lam * eye + Ha.T @ Ha
             expected = torch.linalg.solve(A, H0.T @ T0[:, a] + Ha.T @ ya)
             torch.testing.assert_close(net.beta[:, a].detach().to(torch.float64), expected, atol=1e-8, rtol=0)
-            torch.testing.assert_close(updater.action_rls[a].P, torch.linalg.inv(A), atol=1e-8, rtol=0)
+            torch.testing.assert_close(updater.rls.columns[a].P, torch.linalg.inv(A), atol=1e-8, rtol=0)
 
     def test_sample_of_one_action_leaves_the_others_unchanged(self):
         updater, loss, net = _updater(init_samples=self.N0, covariance="per_action")
         updater.step(_terminal_batch(self.N0, seed=1))
         updater.step(_batch("categorical", n=8, seed=3))
         beta0 = net.beta.detach().clone()
-        P0 = [rls.P.clone() for rls in updater.action_rls]
+        P0 = [rls.P.clone() for rls in updater.rls.columns]
         td = _batch("categorical", n=3, seed=4)
         td["action"] = torch.full((3,), 2, dtype=torch.int64)
         updater.step(td)
         for a in range(ACT):
             if a == 2:
                 assert not torch.equal(net.beta[:, a], beta0[:, a])
-                assert not torch.equal(updater.action_rls[a].P, P0[a])
+                assert not torch.equal(updater.rls.columns[a].P, P0[a])
             else:
                 assert torch.equal(net.beta[:, a], beta0[:, a]), a
-                assert torch.equal(updater.action_rls[a].P, P0[a]), a
+                assert torch.equal(updater.rls.columns[a].P, P0[a]), a
 
     def test_state_dict_round_trip_continues_bit_identically(self):
         a, _, net_a = _updater(init_samples=self.N0, covariance="per_action", forgetting=0.99)
@@ -573,7 +573,7 @@ class TestPerActionCovariance:
             a.step(td)
             b.step(td.clone())
         assert torch.equal(net_a.beta, net_b.beta)
-        for ra, rb in zip(a.action_rls, b.action_rls):
+        for ra, rb in zip(a.rls.columns, b.rls.columns):
             assert torch.equal(ra.P, rb.P)
 
     def test_invalid_covariance_raises(self):
@@ -600,9 +600,9 @@ class TestPerActionCovariance:
     def test_metrics_follow_the_per_action_covariances(self):
         updater, _, _ = _updater(init_samples=self.N0, covariance="per_action")
         updater.step(_terminal_batch(self.N0, seed=1))
-        trace0 = float(updater.rls.P.diagonal().sum())
+        trace0 = float(updater.rls.trace)
         metrics = updater.step(_batch("categorical", n=9, seed=3))
         assert metrics["num_updates"].item() == 9.0
-        traces = [float(rls.P.diagonal().sum()) for rls in updater.action_rls]
+        traces = [float(rls.P.diagonal().sum()) for rls in updater.rls.columns]
         assert metrics["trace_P"].item() == pytest.approx(sum(traces) / ACT)
         assert metrics["trace_P"].item() < trace0

@@ -1,6 +1,6 @@
 """Greedy evaluation off the tensordict path: rollouts, stop rules and trial statistics.
 
-The paper's protocol (spec §8) runs frozen greedy policies for up to 50,000 steps, many times per
+The paper's protocol (docs/experiments.md) runs frozen greedy policies for up to 50,000 steps, many times per
 trial. Through a TorchRL ``Collector`` each step builds tensordicts (about 1 ms a step here); through
 a plain gymnasium loop with a numpy copy of the network it costs tens of microseconds. Training stays
 on the TorchRL path; these frozen evaluations take the lean one. ``tests/test_evaluation.py`` checks

@@ -1,4 +1,4 @@
-"""The switching function (paper eq. 9, spec §7) that combines two trained behaviour modules.
+"""The switching function (paper eq. 9) that combines two trained behaviour modules.
 
 Nothing here knows about robots beyond the layout of the observation: the first ``num_ranges``
 entries are range readings normalised by ``sensor_range``; the rest feed the goal-seeking module.

@@ -1,13 +1,10 @@
-"""TorchRL objectives for random neural Q-learning.
+"""Updaters: one ``step(batch) -> metrics`` for every learner.
 
-- :class:`RNQLLoss`: the TD target of eq. 14, with DQNLoss's keys, ``set_keys`` and value estimators.
-  It only evaluates; nothing in it takes a gradient.
-- :class:`OSELMUpdater`: the closed-form update of the output weights: the initialisation phase
-  (spec §2, LSQI eq. 13 or the original OS-ELM start) and the recursive least-squares phase
-  (eq. 15-16, spec §3), one transition or one chunk at a time.
-- :class:`GradientUpdater` and :func:`make_bpql`: the same ``step(td)`` interface for gradient
-  learners, so that a script switches between DQN, BPQL (spec §5) and RNQL by its network, loss and
-  update lines only.
+- :class:`OSELMUpdater`: the closed-form update of RNQL's output weights: the initialisation phase
+  (LSQI, eq. 13, or the original OS-ELM start) and the recursive least-squares phase (eq. 15-16),
+  one transition or one chunk at a time.
+- :class:`GradientUpdater` and :func:`make_bpql`: the same interface for gradient learners, so that a
+  pipeline switches between DQN, BPQL and RNQL by its network, loss and update lines only.
 """
 from __future__ import annotations
 
@@ -16,173 +13,20 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import dispatch, TensorDictModule
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
 from torchrl.data.tensor_specs import TensorSpec
-from torchrl.envs.utils import step_mdp
 from torchrl.modules.tensordict_module.actors import QValueActor
 from torchrl.objectives import DQNLoss
-from torchrl.objectives.utils import distance_loss
 from torchrl.trainers import OptimizationStepper
 
+from torchrl_rnql.loss import RNQLLoss, action_index
 from torchrl_rnql.modules import OSELMQNet
-from torchrl_rnql.oselm import RecursiveLeastSquares
+from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 
-__all__ = ["RNQLLoss", "OSELMUpdater", "GradientUpdater", "make_bpql"]
-
-
-def _action_index(action_space: str, action: torch.Tensor, batch_shape: torch.Size) -> torch.Tensor:
-    """The index of the taken action, shape ``batch_shape`` (int64).
-
-    A one-hot action is read as its first maximal entry, which is what a TorchRL ``OneHot`` spec
-    sends to the environment (``to_numpy`` is an argmax); a greedy :class:`QValueModule` writes a
-    multi-hot action on exact ties, and the transition then belongs to that first action.
-    """
-    if action_space == "categorical":
-        return action.reshape(batch_shape).to(torch.long)
-    return action.to(torch.long).argmax(-1).reshape(batch_shape)
-
-
-class RNQLLoss(DQNLoss):
-    """TD loss of random neural Q-learning (eq. 14), for logging and prioritized replay.
-
-    RNQL does not descend a gradient: :class:`OSELMUpdater` writes the output weights in closed form.
-    This loss evaluates the same quantity as :class:`torchrl.objectives.DQNLoss` (the squared TD error
-    of the taken action) with the same tensordict keys, the same :meth:`set_keys` (nested keys
-    included) and the same :meth:`make_value_estimator` (TD0 by default:
-    ``r + gamma * (1 - terminated) * max_a' Q_target(s', a')``; a truncated transition bootstraps).
-    It also serves the updater its targets (:meth:`value_target`).
-
-    :meth:`forward` changes no parameter or state: it returns a detached ``loss`` and, exactly like
-    ``DQNLoss``, writes the per-sample squared TD error under the ``priority`` key (``"td_error"``)
-    of the input tensordict, for :class:`~torchrl.data.PrioritizedSampler`.
-
-    Args:
-        value_network (QValueActor or nn.Module): the Q-value operator, normally
-            ``QValueActor(OSELMQNet(...), spec=action_spec)``.
-
-    Keyword Args:
-        delay_value (bool): keep a target copy of the parameters (update it with
-            :class:`~torchrl.objectives.HardUpdate` / :class:`~torchrl.objectives.SoftUpdate`).
-            Defaults to ``False``: the paper bootstraps from the online network.
-        double_dqn (bool): Double-DQN targets (needs ``delay_value=True``). Defaults to ``False``.
-        action_space (str or TensorSpec, optional): ``"one-hot"`` or ``"categorical"`` (or the spec);
-            read from the value network when omitted.
-        reduction (str, optional): ``"mean"`` (default), ``"sum"`` or ``"none"``.
-        use_prioritized_weights (bool or "auto"): weight the loss by ``priority_weight`` when present.
-
-    Reference: J. Yang, Y. Shi, H.-J. Rong, "Random neural Q-learning for obstacle avoidance of a
-    mobile robot in unknown environments", Advances in Mechanical Engineering 8(7), 2016.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from torchrl.data import OneHot
-        >>> from torchrl.modules import QValueActor
-        >>> from torchrl_rnql import OSELMQNet, RNQLLoss
-        >>> spec = OneHot(3)
-        >>> actor = QValueActor(OSELMQNet(4, 3, 32, seed=0), spec=spec, in_keys=["observation"])
-        >>> loss = RNQLLoss(actor)
-        >>> loss.make_value_estimator(gamma=0.9)
-        >>> data = TensorDict({
-        ...     "observation": torch.randn(10, 4),
-        ...     "action": spec.rand((10,)),
-        ...     ("next", "observation"): torch.randn(10, 4),
-        ...     ("next", "done"): torch.zeros(10, 1, dtype=torch.bool),
-        ...     ("next", "terminated"): torch.zeros(10, 1, dtype=torch.bool),
-        ...     ("next", "reward"): torch.ones(10, 1),
-        ... }, [10])
-        >>> loss(data)["loss"]  # beta = 0: every TD error is the reward
-        tensor(1.)
-        >>> data["td_error"].shape
-        torch.Size([10, 1])
-    """
-
-    def __init__(
-        self,
-        value_network: QValueActor | nn.Module,
-        *,
-        delay_value: bool = False,
-        double_dqn: bool = False,
-        action_space: str | TensorSpec | None = None,
-        reduction: str | None = None,
-        use_prioritized_weights: str | bool = "auto",
-    ) -> None:
-        super().__init__(
-            value_network,
-            loss_function="l2",
-            delay_value=delay_value,
-            double_dqn=double_dqn,
-            action_space=action_space,
-            reduction=reduction,
-            use_prioritized_weights=use_prioritized_weights,
-        )
-        if self.action_space not in ("one_hot", "categorical"):
-            raise ValueError(
-                f"RNQLLoss supports one-hot and categorical actions, got {self.action_space!r}."
-            )
-
-    @torch.no_grad()
-    def value_target(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The bootstrapped target of eq. 14, shape ``tensordict.shape``.
-
-        With TD0: ``r + gamma * max_a' Q(s', a')`` (target parameters when ``delay_value``), and ``r``
-        where ``("next", "terminated")`` is set; ``done`` without ``terminated`` (truncation)
-        bootstraps. Another estimator set with :meth:`make_value_estimator` is used as is.
-        """
-        td_copy = tensordict.clone(False)
-        next_value = None
-        if self.double_dqn:
-            step_td = step_mdp(td_copy, keep_other=False)
-            step_td_copy = step_td.clone(False)
-            with self.value_network_params.data.to_module(
-                self.value_network, preserve_module_state=False
-            ):
-                self.value_network(step_td)
-            next_action = step_td.get(self.tensor_keys.action)
-            with self.target_value_network_params.to_module(
-                self.value_network, preserve_module_state=False
-            ):
-                self.value_network(step_td_copy)
-            next_pred = step_td_copy.get(self.tensor_keys.action_value)
-            index = _action_index(self.action_space, next_action, step_td.shape)
-            next_value = next_pred.gather(-1, index.unsqueeze(-1))
-        target = self.value_estimator.value_estimate(
-            td_copy,
-            target_params=self.target_value_network_params,
-            next_value=next_value,
-        )
-        return target.reshape(tensordict.shape)
-
-    @dispatch
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """The detached squared TD error of the taken actions; writes ``td_error`` into ``tensordict``."""
-        td_copy = tensordict.clone(False)
-        with self.value_network_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
-            self.value_network(td_copy)
-        action_value = td_copy.get(self.tensor_keys.action_value)
-        action = tensordict.get(self.tensor_keys.action)
-        index = _action_index(self.action_space, action, tensordict.shape)
-        pred = action_value.gather(-1, index.unsqueeze(-1)).squeeze(-1)
-        target = self.value_target(tensordict).to(pred.dtype)
-
-        priority = (pred - target).pow(2).unsqueeze(-1)
-        if tensordict.device is not None:
-            priority = priority.to(tensordict.device)
-        tensordict.set(self.tensor_keys.priority, priority, inplace=True)
-
-        loss = distance_loss(pred, target, "l2")
-        loss = self._reduce_loss(
-            loss,
-            tensordict=tensordict,
-            weights=self._maybe_get_priority_weight(tensordict),
-        )
-        return TensorDict(loss=loss)
+__all__ = ["OSELMUpdater", "GradientUpdater", "make_bpql"]
 
 
 def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
@@ -205,7 +49,7 @@ def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
 class OSELMUpdater(nn.Module, OptimizationStepper):
     """Closed-form update of the output weights beta of an :class:`OSELMQNet` (RNQL).
 
-    Two phases (spec §2-3):
+    Two phases (eq. 13 and 15-16; docs/torchrl.md):
 
     1. **Initialisation.** The first ``init_samples`` (N0) transitions are only stored, as hidden
        outputs H0 (N0 x L) and targets T0 (N0 x m) with ``T0[j, a_j] = r_j`` and 0 elsewhere (a zero
@@ -246,7 +90,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             of low rank (few distinct states, collinear nodes) the unexcited directions reach the cap
             quickly and forgetting then stays off.
         covariance (str): ``"shared"`` (default; one P for the whole beta, plain OS-ELM) or
-            ``"per_action"`` (spec §3 option: one P per action, updated only by that action's samples;
+            ``"per_action"`` (:class:`~torchrl_rnql.oselm.PerActionRLS`: one P per action, updated only by that action's samples;
             all start from the same P0). With a shared P every sample shrinks P for every action, so
             an action's column learns at the rate of the total sample count, not its own.
         chunk_size (int, optional): rows per recursive update. ``None`` (default) updates a whole batch
@@ -323,20 +167,22 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         num_hidden, num_actions = self.net.beta.shape
         if init == "original" and init_samples < num_hidden:
             raise ValueError(
-                f"init='original' needs init_samples >= num_hidden (N0 >= L, spec §2), got "
+                f"init='original' needs init_samples >= num_hidden (N0 >= L), got "
                 f"init_samples={init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L."
             )
         device = self.net.beta.device
         if covariance not in ("shared", "per_action"):
             raise ValueError(f"covariance must be 'shared' or 'per_action', got {covariance!r}.")
         self.covariance = covariance
-        self.action_rls = nn.ModuleList(
-            RecursiveLeastSquares(num_hidden, forgetting=forgetting, max_trace=max_trace, device=device)
-            for _ in range(num_actions if covariance == "per_action" else 0)
-        )
-        self.rls = RecursiveLeastSquares(
-            num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
-        )
+        # The covariance is the math core's business: one P (plain OS-ELM) or one P per action.
+        if covariance == "per_action":
+            self.rls = PerActionRLS(
+                num_actions, num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
+            )
+        else:
+            self.rls = RecursiveLeastSquares(
+                num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
+            )
         f64 = dict(dtype=torch.float64, device=device)
         self.register_buffer("init_features", torch.zeros(self.init_samples, num_hidden, **f64))
         self.register_buffer("init_targets", torch.zeros(self.init_samples, num_actions, **f64))
@@ -370,16 +216,8 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
 
     @property
     def num_updates(self) -> int:
-        """Transitions absorbed by the sequential phase (summed over the actions' RLS if per-action)."""
-        if self.covariance == "per_action":
-            return sum(rls.num_updates for rls in self.action_rls)
+        """Transitions absorbed by the sequential phase (all actions together)."""
         return self.rls.num_updates
-
-    def _trace_P(self) -> torch.Tensor:
-        # per-action: the mean of the actions' traces, so it starts at trace(P0) as the shared one does
-        if self.covariance == "per_action":
-            return torch.stack([rls.P.diagonal().sum() for rls in self.action_rls]).mean()
-        return self.rls.P.diagonal().sum()
 
     # -- validation -------------------------------------------------------------------------------
     def _validate(self, td: TensorDictBase) -> None:
@@ -477,7 +315,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             td_loss=td_loss / n,
             q_values=q_sum / n,
             lsqi_lambda=torch.tensor(self.rls.lam, **f64),
-            trace_P=self._trace_P() if self.initialized else torch.zeros((), **f64),
+            trace_P=self.rls.trace if self.initialized else torch.zeros((), **f64),
             initialized=torch.tensor(float(self.initialized), **f64),
             init_progress=torch.tensor(self.init_progress, **f64),
             num_updates=torch.tensor(float(self.num_updates), **f64),
@@ -490,7 +328,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         """Phase 1: store H0 rows and T0 rows (T0[j, a_j] = r_j); initialise once N0 are stored."""
         k = batch.shape[0]
         H = self._observation_features(batch)
-        index = _action_index(
+        index = action_index(
             self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
         )
         reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(k).to(torch.float64)
@@ -505,8 +343,6 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             # initialize() validates and raises before writing anything; the stored chunk and the
             # counter are committed only after it succeeded.
             beta0, _ = self.rls.initialize(H0, T0, alpha=alpha)
-            for rls in self.action_rls:  # per-action covariances all start from the joint P0
-                rls.load_state_dict(self.rls.state_dict())
             self.net.beta.copy_(beta0.to(self.net.beta.dtype))
             if self.loss.delay_value:
                 # The start replaces the zero prior as a whole: the target network starts from it.
@@ -523,21 +359,14 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         H = self._observation_features(batch)
         beta = self.net.beta
         Q = H @ beta
-        index = _action_index(
+        index = action_index(
             self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
         ).unsqueeze(-1)
         q = Q.gather(-1, index).squeeze(-1)
         target = self.loss.value_target(batch).to(torch.float64).reshape(k)
         delta = target - q
         y = q + self.eta * delta
-        if self.covariance == "shared":
-            self.rls.update(beta, H, Q.scatter(-1, index, y.unsqueeze(-1)))
-        else:
-            # each action's column is its own recursive least squares on that action's samples
-            actions = index.squeeze(-1)
-            for a in actions.unique().tolist():
-                rows = (actions == a).nonzero().squeeze(-1)
-                self.action_rls[a].update(beta[:, a : a + 1], H[rows], y[rows].unsqueeze(-1))
+        self.rls.update_taken(beta, H, index.squeeze(-1), y)
         return delta.pow(2).sum(), q.sum()
 
 
@@ -596,7 +425,7 @@ def make_bpql(
     lr: float = 0.1,
     action_space: str | TensorSpec | None = None,
 ) -> tuple[DQNLoss, GradientUpdater]:
-    """The BPQL baseline (spec §5): TorchRL's DQNLoss and plain SGD on every weight.
+    """The BPQL baseline of the paper: TorchRL's DQNLoss and plain SGD on every weight.
 
     Pass a value network built on ``OSELMQNet(..., trainable_hidden=True)``; step the returned updater
     once per collected transition (``frames_per_batch=1``), with no replay buffer and no target

@@ -1,0 +1,177 @@
+"""Boltzmann (softmax) exploration over Q-values (paper eq. 19-20)."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from torchrl.data import Composite, TensorSpec
+from torchrl.data.utils import _find_action_space
+from torchrl.envs.utils import exploration_type, ExplorationType
+
+__all__ = ["BoltzmannModule"]
+
+
+class BoltzmannModule(TensorDictModuleBase):
+    """Boltzmann (softmax) exploration over Q-values (eq. 19-20).
+
+    p(a | s) = softmax(Q(s, .) / T), with the temperature annealed per step (docs/torchrl.md):
+    T_t = max(T_min, T_0 * decay^t), t the number of frames passed to :meth:`step`.
+
+    It behaves like :class:`torchrl.modules.EGreedyModule`: append it after a
+    :class:`~torchrl.modules.QValueActor` in a :class:`~tensordict.nn.TensorDictSequential`. When
+    :func:`torchrl.envs.utils.exploration_type` is ``RANDOM`` (a collector's default) or unset, it
+    replaces the action with a sample from the softmax; in any other mode (``DETERMINISTIC``, the
+    greedy evaluation mode, eq. 18) it leaves the greedy action untouched. Call :meth:`step` in the
+    training loop to anneal the temperature.
+
+    Args:
+        spec (TensorSpec): the action spec, :class:`~torchrl.data.OneHot` or
+            :class:`~torchrl.data.Categorical` (or a :class:`~torchrl.data.Composite` holding it under
+            ``action_key``). The written action follows its encoding.
+
+    Keyword Args:
+        temperature (float): initial temperature T_0 > 0. Defaults to 1.0.
+        temperature_min (float): floor T_min > 0. Defaults to 0.02.
+        decay (float): per-frame decay factor, in (0, 1]. Defaults to 0.999.
+        action_value_key (NestedKey): where the Q-values are read. Defaults to ``"action_value"``.
+        action_key (NestedKey): where the action is written. Defaults to ``"action"``.
+        action_mask_key (NestedKey, optional): boolean mask of allowed actions (``True`` = allowed);
+            masked actions get probability 0. Defaults to ``None`` (no mask).
+        device (torch.device, optional): device of the temperature buffers.
+
+    The sampling uses torch's global RNG, like ``EGreedyModule``; seed it (``torch.manual_seed``) for
+    reproducible runs, and save its state (``torch.get_rng_state()``) with a checkpoint.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictSequential
+        >>> from torchrl.data import Categorical
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> from torchrl.modules import QValueActor
+        >>> from torchrl_rnql import BoltzmannModule, OSELMQNet
+        >>> spec = Categorical(3)
+        >>> actor = QValueActor(OSELMQNet(2, 3, 16, seed=0), spec=spec, in_keys=["observation"])
+        >>> explore = BoltzmannModule(spec, temperature=1.0, decay=0.99)
+        >>> policy = TensorDictSequential(actor, explore)
+        >>> td = policy(TensorDict(observation=torch.zeros(5, 2), batch_size=[5]))
+        >>> td["action"].shape
+        torch.Size([5])
+        >>> explore.step(100)
+        >>> round(explore.temperature, 4)
+        0.366
+    """
+
+    def __init__(
+        self,
+        spec: TensorSpec,
+        *,
+        temperature: float = 1.0,
+        temperature_min: float = 0.02,
+        decay: float = 0.999,
+        action_value_key: NestedKey = "action_value",
+        action_key: NestedKey = "action",
+        action_mask_key: NestedKey | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if not temperature > 0 or not temperature_min > 0:
+            raise ValueError(
+                f"temperature and temperature_min must be > 0, got {temperature} and {temperature_min}."
+            )
+        if temperature_min > temperature:
+            raise ValueError(
+                f"temperature_min ({temperature_min}) must not exceed temperature ({temperature})."
+            )
+        if not 0 < decay <= 1:
+            raise ValueError(f"decay must be in (0, 1], got {decay}.")
+        super().__init__()
+        self.action_value_key = action_value_key
+        self.action_key = action_key
+        self.action_mask_key = action_mask_key
+        in_keys = [action_value_key]
+        if action_mask_key is not None:
+            in_keys.append(action_mask_key)
+        self.in_keys = in_keys
+        self.out_keys = [action_key]
+
+        if isinstance(spec, Composite):
+            spec = spec[action_key]
+        self._spec = spec
+        self.action_space = _find_action_space(spec)
+        if self.action_space not in ("one_hot", "categorical"):
+            raise ValueError(
+                f"BoltzmannModule supports one-hot and categorical action specs, got {type(spec).__name__}."
+            )
+        self.decay = float(decay)
+        self.register_buffer(
+            "temperature_init", torch.tensor(float(temperature), dtype=torch.float64, device=device)
+        )
+        self.register_buffer(
+            "temperature_min", torch.tensor(float(temperature_min), dtype=torch.float64, device=device)
+        )
+        # The frame counter is the state; the temperature is recomputed from it in closed form, so
+        # a resumed run anneals bit-identically and no rounding accumulates over 50,000 steps.
+        self.register_buffer("frames", torch.zeros((), dtype=torch.int64, device=device))
+        self.register_buffer(
+            "_temperature", torch.tensor(float(temperature), dtype=torch.float64, device=device)
+        )
+
+    @property
+    def spec(self) -> TensorSpec:
+        return self._spec
+
+    @property
+    def temperature(self) -> float:
+        """The current temperature T_t."""
+        return float(self._temperature)
+
+    def step(self, frames: int = 1) -> None:
+        """Advance the annealing by ``frames`` frames: T = max(T_min, T_0 * decay^t)."""
+        self.frames.add_(int(frames))
+        t = torch.maximum(
+            self.temperature_min,
+            self.temperature_init * self.decay ** self.frames.to(torch.float64),
+        )
+        self._temperature.copy_(t)
+
+    def probabilities(
+        self, action_value: torch.Tensor, action_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Softmax action probabilities softmax(Q / T) (eq. 19), shape of ``action_value``."""
+        logits = action_value.to(torch.float64) / self._temperature
+        if action_mask is not None:
+            action_mask = action_mask.to(torch.bool)
+            if not action_mask.any(-1).all():
+                raise ValueError(
+                    f"{self.action_mask_key!r}: every row of the action mask must allow an action."
+                )
+            logits = logits.masked_fill(~action_mask, float("-inf"))
+        return torch.softmax(logits, dim=-1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return tensordict
+        action_value = tensordict.get(self.action_value_key)
+        mask = None
+        if self.action_mask_key is not None:
+            mask = tensordict.get(self.action_mask_key, None)
+            if mask is None:
+                raise KeyError(f"Action mask key {self.action_mask_key!r} not found in the tensordict.")
+        probs = self.probabilities(action_value, mask)
+        num_actions = probs.shape[-1]
+        batch_shape = probs.shape[:-1]
+        index = torch.multinomial(probs.reshape(-1, num_actions), 1).reshape(batch_shape)
+
+        previous = tensordict.get(self.action_key, None)
+        if self.action_space == "one_hot":
+            dtype = previous.dtype if previous is not None else self._spec.dtype
+            action = torch.nn.functional.one_hot(index, num_actions).to(dtype)
+        else:
+            if previous is not None:
+                action = index.reshape(previous.shape).to(previous.dtype)
+            else:
+                action = index.reshape(*batch_shape, *self._spec.shape).to(self._spec.dtype)
+        tensordict.set(self.action_key, action)
+        return tensordict
