@@ -1,19 +1,19 @@
 """One TorchRL DQN pipeline; ``--algo`` swaps in RNQL or BPQL by the network, loss and update lines.
 
-    python scripts/swap_into_dqn.py --algo dqn  --env CartPole-v1
-    python scripts/swap_into_dqn.py --algo rnql --env CartPole-v1
-    python scripts/swap_into_dqn.py --algo bpql --env CartPole-v1 --frames-per-batch 1 --replay-size 0
+    rnql-swap-dqn --algo dqn  --env CartPole-v1
+    rnql-swap-dqn --algo rnql --env CartPole-v1
+    rnql-swap-dqn --algo bpql --env CartPole-v1 --frames_per_batch 1 --replay_size 0
 
 Everything else is the same TorchRL pipeline: GymEnv, Collector, an optional replay buffer, an
 optional target updater, a TensorBoard logger (CleanRL's tags: ``charts/episodic_return``,
 ``charts/SPS``, ``losses/td_loss``, ``losses/q_values``) and a tqdm progress bar. Look for the three
-``# <-- swap`` blocks.
+``# <-- swap`` blocks. The command-line options are :class:`SwapArgs`; a run writes under ``out``.
 """
 from __future__ import annotations
 
-import argparse
+import json
+import pathlib
 import time
-from dataclasses import dataclass, fields
 
 import torch
 import tqdm
@@ -27,52 +27,18 @@ from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import get_logger
 
 from torchrl_rnql import BoltzmannModule, GradientUpdater, make_bpql, OSELMQNet, OSELMUpdater, RNQLLoss
+from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+from torchrl_rnql.experiments.config import SwapArgs
+
+__all__ = ["SwapArgs", "run"]
 
 
-@dataclass
-class Args:
-    algo: str = "dqn"
-    """dqn (MLP + DQNLoss + Adam), rnql (OSELMQNet + RNQLLoss + OSELMUpdater) or bpql (spec §5)"""
-    env: str = "CartPole-v1"
-    """a gymnasium id with a Discrete action space"""
-    seed: int = 0
-    total_frames: int = 20_000
-    frames_per_batch: int = 1
-    """1: the paper's online regime (one update per transition); more: batched collection"""
-    replay_size: int = 10_000
-    """0: no replay buffer, learn from the collected batch itself"""
-    batch_size: int = 64
-    """replay batch (a chunk for RNQL)"""
-    learning_starts: int = 1_000
-    gamma: float = 0.99
-    target_update: int = 500
-    """hard target-network update every N updates (0: no target network)"""
-    num_hidden: int = 100
-    """L for rnql/bpql"""
-    init_samples: int = 100
-    """RNQL: N0 of the initialisation phase"""
-    alpha: float = 1.0
-    """RNQL: LSQI norm bound"""
-    forgetting: float = 1.0
-    """RNQL: RLS forgetting factor"""
-    lr: float = 1e-3
-    """DQN (Adam) / BPQL (SGD) learning rate"""
-    eval_episodes: int = 5
-    log_dir: str = "runs"
-    device: str = "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def parse_args() -> Args:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in fields(Args):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
-    return Args(**vars(parser.parse_args()))
-
-
-def main(args: Args) -> dict:
+def run(args: SwapArgs) -> dict:
+    """Train ``args.algo`` in the pipeline and evaluate it greedily; returns the result record."""
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    device = torch.device(args.device)
+    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
+    out = pathlib.Path(args.out)
     env = TransformedEnv(GymEnv(args.env, device=device), RewardSum())
     env.set_seed(args.seed)
     spec = env.action_spec
@@ -91,7 +57,7 @@ def main(args: Args) -> dict:
         loss = DQNLoss(actor, delay_value=args.target_update > 0)
         updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=args.lr), max_grad_norm=10)
     elif args.algo == "rnql":
-        loss = RNQLLoss(actor, delay_value=args.target_update > 0)
+        loss = RNQLLoss(actor, delay_value=args.target_update > 0)  # like DQNLoss
         updater = OSELMUpdater(loss, init_samples=args.init_samples, alpha=args.alpha, forgetting=args.forgetting)
     elif args.algo == "bpql":
         loss, updater = make_bpql(actor, lr=args.lr)
@@ -115,7 +81,7 @@ def main(args: Args) -> dict:
     )
     collector = Collector(env, policy, frames_per_batch=args.frames_per_batch, total_frames=args.total_frames,
                           device=device)
-    logger = get_logger("tensorboard", logger_name=args.log_dir, experiment_name=f"{args.env}__{args.algo}__{args.seed}")
+    logger = get_logger("tensorboard", logger_name=str(out / "tensorboard"), experiment_name=f"{args.env}__{args.algo}__{args.seed}")
 
     frames, updates, start = 0, 0, time.perf_counter()
     bar = tqdm.tqdm(total=args.total_frames, desc=args.algo)
@@ -159,9 +125,9 @@ def main(args: Args) -> dict:
     result = {"algo": args.algo, "frames": frames, "sps": round(sps),
               "greedy_return": sum(returns) / len(returns)}
     logger.log_scalar("eval/greedy_return", result["greedy_return"], step=frames)
+    logger.experiment.flush()
+    path = out / "result.json"
+    atomic_write_bytes(path, lambda f: f.write(json.dumps(result, indent=1).encode()))
     print(result)
+    print(f"wrote {path} and TensorBoard logs to {out / 'tensorboard'}")
     return result
-
-
-if __name__ == "__main__":
-    main(parse_args())

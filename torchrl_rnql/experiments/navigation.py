@@ -1,35 +1,28 @@
-"""Combined navigation (spec §7-8, paper Figs. 13-17): two trained modules and the switching function.
+"""Combined navigation: the avoidance and goal-seeking modules switched by eq. 9 (``rnql-navigate``).
 
-Loads an avoidance and a goal-seeking checkpoint, combines them with `BehaviourSwitch` (eq. 9: the
-avoidance module acts while the nearest range is below the safe distance, the goal-seeking module
-otherwise; both greedy, no learning) and drives `RNQL/Navigation-v0` from each start through
-TorchRL's `GymEnv.rollout`. It prints a table (success, steps, collisions, minimum clearance, the
-share of avoidance steps) and saves the trajectory figure.
-
-    python scripts/navigate.py --world maze --goal far
-    python scripts/navigate.py --world simple --avoidance my_avoid.pt --goal-seeking my_goal.pt
+Two paths make the same decisions: :func:`navigate` runs the TorchRL :class:`BehaviourSwitch` through a
+``GymEnv`` (for a few runs and their figures), :func:`navigate_lean` the numpy switch (for tables of
+many runs); ``tests/test_evaluation.py`` checks that they agree.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import pathlib
-import sys
 
+import gymnasium as gym
 import numpy as np
 import torch
+from torchrl.data import Categorical
 from torchrl.envs import GymEnv
 from torchrl.envs.gym_like import default_info_dict_reader
 
 import rnql_envs
-from torchrl_rnql import BehaviourSwitch
+from torchrl_rnql.evaluation import greedy_rollout
+from torchrl_rnql.experiments.checkpoints import atomic_write_bytes, load_module, shipped_checkpoint
+from torchrl_rnql.switch import BehaviourSwitch
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from train_behaviour import load_module  # noqa: E402
-
-REPO = pathlib.Path(__file__).resolve().parents[1]
-SHIPPED = REPO / "checkpoints" / "shipped"
+__all__ = ["NavigationResult", "load_behaviours", "navigate", "navigate_lean", "plot_results", "results_table"]
 
 
 @dataclasses.dataclass
@@ -47,19 +40,19 @@ class NavigationResult:
 
 def load_behaviours(avoidance_path, goal_path):
     """The two trained modules, checked to be what their role needs: ``(avoidance, goal_seeking)``."""
-    avoid, avoid_ckpt = load_module(avoidance_path)
-    goal, goal_ckpt = load_module(goal_path)
-    if avoid_ckpt["task"] != "avoidance":
-        raise ValueError(f"{avoidance_path} holds a {avoid_ckpt['task']!r} module, not an avoidance module")
-    if goal_ckpt["task"] != "goal_seeking":
-        raise ValueError(f"{goal_path} holds a {goal_ckpt['task']!r} module, not a goal-seeking module")
+    avoid, _ = load_module(avoidance_path, task="avoidance")
+    goal, _ = load_module(goal_path, task="goal_seeking")
     return avoid, goal
 
 
-def navigate(world: str, goal: str | None, starts, *, avoidance, goal_seeking, safe_distance: float = 15.0,
+def navigate(world: str, goal: str | None, starts, *, avoidance=None, goal_seeking=None, safe_distance: float = 15.0,
              max_steps: int = 2000) -> list[NavigationResult]:
-    """Drive the switched policy from each named start; one result per start."""
-    avoid, goal_net = load_behaviours(avoidance, goal_seeking)
+    """Drive the switched policy (eq. 9) from each named start, on the TorchRL path; one result per start.
+
+    ``avoidance`` and ``goal_seeking`` are checkpoint paths (default: the shipped RNQL modules).
+    """
+    avoid, goal_net = load_behaviours(avoidance or shipped_checkpoint("avoidance"),
+                                      goal_seeking or shipped_checkpoint("goal_seeking"))
     results = []
     for start in starts:
         env = GymEnv("RNQL/Navigation-v0", world=world, goal=goal, start=start, safe_distance=safe_distance,
@@ -90,11 +83,6 @@ def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, 
     The same decisions as :func:`navigate` (``tests/test_evaluation.py`` checks that the numpy switch
     matches the TorchRL one), without the per-step tensordicts.
     """
-    import gymnasium as gym
-    from torchrl.data import Categorical
-
-    from torchrl_rnql.evaluation import greedy_rollout
-
     env = gym.make("RNQL/Navigation-v0", world=world, goal=goal_name, start=start).unwrapped
     switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
                              sensor_range=env.sensor_range, safe_distance=env.safe_distance)
@@ -125,8 +113,7 @@ def plot_results(results: list[NavigationResult], path, *, title: str = "") -> p
         fig.suptitle(title)
     fig.tight_layout()
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_write_bytes(path, lambda f: fig.savefig(f, dpi=110, format=path.suffix.lstrip(".") or "png"))
     plt.close(fig)
     return path
 
@@ -138,38 +125,3 @@ def results_table(results: list[NavigationResult]) -> str:
         lines.append(f"| {r.world} | {r.goal} | {r.start} | {'yes' if r.success else 'no'} | {r.steps} | "
                      f"{'yes' if r.collision else 'no'} | {r.min_clearance:.1f} | {100 * r.avoidance_share:.0f}% |")
     return "\n".join(lines)
-
-
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--world", default="simple", help="world name or file (default: simple)")
-    parser.add_argument("--goal", default=None, help="named goal of the world (default: its default goal)")
-    parser.add_argument("--starts", nargs="+", default=None,
-                        help="named starts (default: every nav_* start of the world)")
-    parser.add_argument("--avoidance", default=str(SHIPPED / "avoidance_rnql.pt"), help="avoidance checkpoint")
-    parser.add_argument("--goal-seeking", default=str(SHIPPED / "goal_seeking_rnql.pt"), help="goal-seeking checkpoint")
-    parser.add_argument("--safe-distance", type=float, default=15.0, help="d_s of eq. 9, map units")
-    parser.add_argument("--max-steps", type=int, default=2000)
-    parser.add_argument("--figure", default=None, help="where to save the figure (default: outputs/navigate_<world>.png)")
-    args = parser.parse_args(argv)
-
-    world = rnql_envs.World.load(args.world)
-    starts = args.starts or sorted(name for name in world.starts if name.startswith("nav_"))
-    if not starts:
-        parser.error(f"world {world.name!r} has no nav_* starts; pass --starts")
-    unknown = [s for s in starts if s not in world.starts]
-    if unknown:
-        parser.error(f"unknown starts {unknown} for world {world.name!r}; it has {sorted(world.starts)}")
-    results = navigate(args.world, args.goal, starts, avoidance=args.avoidance, goal_seeking=args.goal_seeking,
-                       safe_distance=args.safe_distance, max_steps=args.max_steps)
-    print(results_table(results))
-    tag = world.name + (f"_{args.goal}" if args.goal else "")
-    figure = plot_results(results, args.figure or REPO / "outputs" / f"navigate_{tag}.png",
-                          title=f"Combined navigation in {world.name} (switching function, eq. 9)")
-    reached = sum(r.success for r in results)
-    print(f"\nreached the goal from {reached}/{len(results)} starts; figure saved to {figure}")
-    return results
-
-
-if __name__ == "__main__":
-    main()

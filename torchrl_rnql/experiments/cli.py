@@ -1,0 +1,290 @@
+"""The command-line entry points: ``rnql-train``, ``rnql-navigate``, ``rnql-reproduce``, ``rnql-swap-dqn``.
+
+Parsing uses jsonargparse (docs/experiments.md says why): every option has a type, a default, its
+choices and a one-line description in ``--help``; ``--config FILE.yaml`` (or JSON) sets options by key,
+validated by type. torch and TorchRL are imported only after the arguments are parsed, so ``--help``
+and argument errors answer at once. A user error prints one line and exits with status 2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import typing
+from typing import Any, Callable, Optional
+
+from jsonargparse import ActionConfigFile, ArgumentParser, set_parsing_settings
+
+from torchrl_rnql.experiments.config import ConfigError, SwapArgs, TrainConfig, check_type, make_config
+
+__all__ = ["navigate_main", "reproduce_main", "swap_main", "train_main"]
+
+set_parsing_settings(docstring_parse_attribute_docstrings=True)
+
+_BOOL_OPTIONS = frozenset(
+    f.name for cls in (TrainConfig, SwapArgs) for f in dataclasses.fields(cls) if f.type in (bool, "bool")
+)
+
+
+def _strict_yaml_load(stream: str):
+    """jsonargparse's YAML loader, stricter: a duplicate key is an error (not last-wins), and a
+    config file's boolean option must be a YAML boolean (``'no'`` in quotes is a string)."""
+    import yaml
+    from jsonargparse._loaders_dumpers import get_yaml_default_loader, yaml_load
+
+    base = get_yaml_default_loader()
+
+    class _NoDuplicates(base):  # type: ignore[misc, valid-type]
+        pass
+
+    def construct_mapping(loader, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return base.construct_mapping(loader, node, deep)
+
+    _NoDuplicates.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, construct_mapping)
+    yaml.load(stream, Loader=_NoDuplicates)  # raises on a duplicate key
+    value = yaml_load(stream)
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if key in _BOOL_OPTIONS and not isinstance(item, bool):
+                raise yaml.YAMLError(f'key "{key}": expected a bool (true or false), got {item!r}')
+    return value
+
+
+def _install_strict_loader() -> None:
+    import yaml
+    from jsonargparse import set_loader
+
+    set_loader("yaml", _strict_yaml_load, exceptions=(yaml.YAMLError,))
+
+
+class UsageError(Exception):
+    """A user error found after parsing (an unknown world, a missing file...): one line, exit 2."""
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The library's user-error types, imported lazily (they live beside torch code)."""
+    from rnql_envs import WorldFileError
+
+    from torchrl_rnql.experiments.checkpoints import CheckpointError
+
+    return (UsageError, ConfigError, CheckpointError, WorldFileError, FileNotFoundError)
+
+
+def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], Any], argv=None) -> int:
+    """Parse, run ``body(namespace)``, and turn user errors into one line on stderr and exit 2."""
+    _install_strict_loader()
+    parser = build()
+    try:
+        ns = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
+    except Exception as err:  # jsonargparse.ArgumentError, and its wrapped validation errors
+        _fail(prog, " ".join(str(err).split()))
+    try:
+        body(ns)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:
+        if isinstance(err, _user_errors()):
+            _fail(prog, " ".join(str(err).split()))
+        raise
+    return 0
+
+
+def _fail(prog: str, message: str):
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _parser(prog: str, description: str) -> ArgumentParser:
+    return ArgumentParser(prog=prog, description=description, exit_on_error=False, default_env=False)
+
+
+def _out_option(parser: ArgumentParser, command: str) -> None:
+    parser.add_argument("--out", type=str, default=f"outputs/{command}",
+                        help="directory that receives everything this command writes")
+
+
+def _config_values(ns, cls) -> dict:
+    """The dataclass fields of ``cls`` from a parsed namespace, type-checked once more."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: check_type(f.name, ns[f.name], hints[f.name]) for f in dataclasses.fields(cls)}
+
+
+def _set_threads() -> None:
+    import torch
+
+    if "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(1)  # small networks: one thread is fastest (docs/performance.md)
+
+
+# ------------------------------------------------------------------------------------- rnql-train
+def _train_parser() -> ArgumentParser:
+    parser = _parser("rnql-train", "Train a behaviour module (avoidance or goal seeking) online by RNQL or BPQL. "
+                                   "Writes the module (.pt) and TensorBoard logs under --out.")
+    parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
+    parser.add_class_arguments(TrainConfig, None, fail_untyped=True)
+    _out_option(parser, "train")
+    return parser
+
+
+def _train(ns) -> None:
+    cfg = make_config(**_config_values(ns, TrainConfig))
+    if cfg.world:
+        _check_world(cfg.world)
+    _set_threads()
+    from torchrl_rnql.experiments.training import report, train
+
+    report(train(cfg, ns.out))
+
+
+def train_main(argv=None) -> int:
+    """``rnql-train``: train one behaviour module."""
+    return _run("rnql-train", _train_parser, _train, argv)
+
+
+# ---------------------------------------------------------------------------------- rnql-navigate
+@dataclasses.dataclass
+class NavigateOptions:
+    """Drive the robot to a goal with the avoidance and goal-seeking modules switched by eq. 9."""
+
+    world: str = "maze"
+    """world name (simple, complex, maze, open) or a world YAML file"""
+    goal: str = ""
+    """named goal of the world ('' = its default goal)"""
+    starts: Optional[list[str]] = None
+    """named starts (default: every nav_* start of the world)"""
+    avoidance: str = ""
+    """avoidance checkpoint ('' = the shipped RNQL module)"""
+    goal_seeking: str = ""
+    """goal-seeking checkpoint ('' = the shipped RNQL module)"""
+    safe_distance: float = 15.0
+    """d_s of eq. 9 (map units): below it the avoidance module acts"""
+    max_steps: int = 2000
+    """step cap of each run"""
+
+
+def _check_world(name: str):
+    import rnql_envs
+
+    try:
+        return rnql_envs.World.load(name)
+    except rnql_envs.WorldFileError:
+        raise
+    except (OSError, KeyError, ValueError) as err:
+        raise UsageError(f"world {name!r}: {err}; known worlds are {rnql_envs.available_worlds()}") from None
+
+
+def _navigate_parser() -> ArgumentParser:
+    parser = _parser("rnql-navigate", NavigateOptions.__doc__ + " Prints a table and writes a figure under --out.")
+    parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
+    parser.add_class_arguments(NavigateOptions, None, fail_untyped=True)
+    _out_option(parser, "navigate")
+    return parser
+
+
+def _navigate(ns) -> None:
+    opts = NavigateOptions(**{f.name: ns[f.name] for f in dataclasses.fields(NavigateOptions)})
+    world = _check_world(opts.world)
+    if opts.goal and opts.goal not in world.goals:
+        raise UsageError(f"--goal: world {world.name!r} has no goal {opts.goal!r}; its goals are {sorted(world.goals)}")
+    starts = opts.starts or sorted(name for name in world.starts if name.startswith("nav_"))
+    if not starts:
+        raise UsageError(f"world {world.name!r} has no nav_* starts; pass --starts")
+    unknown = [s for s in starts if s not in world.starts]
+    if unknown:
+        raise UsageError(f"--starts: unknown starts {unknown} for world {world.name!r}; it has {sorted(world.starts)}")
+    if not opts.max_steps >= 1 or not opts.safe_distance > 0:
+        raise UsageError("--max_steps must be >= 1 and --safe_distance > 0")
+    for flag, path in (("--avoidance", opts.avoidance), ("--goal_seeking", opts.goal_seeking)):
+        if path and not os.path.isfile(path):
+            raise UsageError(f"{flag}: no checkpoint at {path}")
+    _set_threads()
+    import pathlib
+
+    from torchrl_rnql.experiments.navigation import navigate, plot_results, results_table
+
+    results = navigate(opts.world, opts.goal or None, starts, avoidance=opts.avoidance or None,
+                       goal_seeking=opts.goal_seeking or None, safe_distance=opts.safe_distance,
+                       max_steps=opts.max_steps)
+    print(results_table(results))
+    tag = world.name + (f"_{opts.goal}" if opts.goal else "")
+    figure = plot_results(results, pathlib.Path(ns.out) / f"navigate_{tag}.png",
+                          title=f"Combined navigation in {world.name} (switching function, eq. 9)")
+    reached = sum(r.success for r in results)
+    print(f"\nreached the goal from {reached}/{len(results)} starts")
+    print(f"wrote {figure}")
+
+
+def navigate_main(argv=None) -> int:
+    """``rnql-navigate``: the main job, combined navigation with the shipped (or given) modules."""
+    return _run("rnql-navigate", _navigate_parser, _navigate, argv)
+
+
+# --------------------------------------------------------------------------------- rnql-reproduce
+def _reproduce_parser() -> ArgumentParser:
+    parser = _parser("rnql-reproduce", "The paper's evaluation (Tables 2-5, combined navigation): trains every "
+                                       "trial, tests it, and writes the results page, figures and raw records under --out.")
+    parser.add_argument("--quick", type=bool, default=False, help="few trials and small caps: a smoke test of about a minute")
+    parser.add_argument("--trials", type=Optional[int], default=None, help="trials per algorithm")
+    parser.add_argument("--workers", type=Optional[int], default=None, help="worker processes")
+    parser.add_argument("--page", type=Optional[str], default=None,
+                        help="where the results page goes, figures beside it in figures/ (default: <out>/results.md); "
+                             "maintainers regenerate the docs with --page docs/results.md")
+    parser.add_argument("--from_trials", type=bool, default=False,
+                        help="re-render the page and figures from the records already in --out, no training")
+    _out_option(parser, "reproduce")
+    return parser
+
+
+def _reproduce(ns) -> None:
+    if ns.trials is not None and ns.trials < 1:
+        raise UsageError(f"--trials: must be >= 1, got {ns.trials}")
+    if ns.workers is not None and ns.workers < 1:
+        raise UsageError(f"--workers: must be >= 1, got {ns.workers}")
+    if ns.from_trials and not os.path.isfile(os.path.join(ns.out, "run.json")):
+        raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
+    _set_threads()
+    from torchrl_rnql.experiments.reproduction import reproduce
+
+    argv = " ".join(sys.argv[1:])
+    reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
+              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip())
+
+
+def reproduce_main(argv=None) -> int:
+    """``rnql-reproduce``: the paper's experiments, written as tables, figures and raw records."""
+    return _run("rnql-reproduce", _reproduce_parser, _reproduce, argv)
+
+
+# ---------------------------------------------------------------------------------- rnql-swap-dqn
+def _swap_parser() -> ArgumentParser:
+    parser = _parser("rnql-swap-dqn", "One TorchRL DQN pipeline; --algo swaps in RNQL or BPQL by the network, "
+                                      "loss and update lines. Writes TensorBoard logs and result.json under --out.")
+    parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
+    parser.add_class_arguments(SwapArgs, None, fail_untyped=True)
+    return parser
+
+
+def _swap(ns) -> None:
+    args = SwapArgs(**_config_values(ns, SwapArgs))
+    for name in ("total_frames", "frames_per_batch", "batch_size", "num_hidden", "init_samples", "eval_episodes"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    import gymnasium as gym
+
+    if args.env not in gym.registry:
+        raise UsageError(f"--env: unknown gymnasium id {args.env!r}")
+    from torchrl_rnql.experiments.swap import run
+
+    run(args)
+
+
+def swap_main(argv=None) -> int:
+    """``rnql-swap-dqn``: RNQL swapped into a TorchRL DQN pipeline."""
+    return _run("rnql-swap-dqn", _swap_parser, _swap, argv)

@@ -1,0 +1,198 @@
+"""The options of one behaviour-module training run, validated by type and by range.
+
+This module imports neither torch nor TorchRL, so that a command's ``--help`` answers at once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, Literal
+
+__all__ = ["ConfigError", "SwapArgs", "TrainConfig", "make_config", "check_type"]
+
+
+class ConfigError(ValueError):
+    """An unknown key, a value of the wrong type or a value out of range; the message names the key."""
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Options of one behaviour-module training run (``rnql-train``; docs/experiments.md).
+
+    Every field is a command-line flag (``--num_hidden 30``) and a key of a ``--config`` YAML file.
+    """
+
+    task: Literal["avoidance", "goal_seeking"] = "avoidance"
+    """the behaviour to learn: avoidance (no goal, terminal on collision) or goal_seeking (no obstacles)"""
+    algo: Literal["rnql", "bpql"] = "rnql"
+    """rnql (OS-ELM output weights in closed form) or bpql (every weight by backpropagation)"""
+    init: Literal["lsqi", "original"] = "lsqi"
+    """RNQL start: lsqi (least squares with ||beta|| <= alpha, eq. 13) or original (OS-ELM's pseudo-inverse)"""
+    seed: int = 0
+    """seed of the hidden weights, the exploration and the environment"""
+    world: str = ""
+    """world name or YAML file ('' = the task's default: simple for avoidance, open for goal_seeking)"""
+    num_hidden: int = 50
+    """L, the number of hidden nodes"""
+    activation: Literal["sigmoid", "tanh", "rbf"] = "sigmoid"
+    """hidden nodes: sigmoid or tanh (additive) or rbf"""
+    hidden_scale: float = 1.0
+    """spread of the random hidden weights: a_i, b_i ~ U[-s, s]"""
+    init_samples: int = 100
+    """N0, the random-action transitions of RNQL's initialisation phase"""
+    alpha: float = 1.0
+    """the LSQI bound on ||beta||_F (eq. 13)"""
+    eta: float = 1.0
+    """learning rate of the Q-value target (eq. 14), in (0, 1]"""
+    gamma: float = 0.9
+    """discount factor, in (0, 1)"""
+    forgetting: float = 1.0
+    """RLS forgetting factor in (0, 1] (1 = plain OS-ELM, the paper)"""
+    covariance: Literal["per_action", "shared"] = "per_action"
+    """RNQL: one P per action (per_action) or one P for every action (shared, plain OS-ELM, the paper)"""
+    lr: float = 0.1
+    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2"""
+    temperature: float = 1.0
+    """Boltzmann exploration: initial temperature T0 (eq. 19-20)"""
+    temperature_min: float = 0.02
+    """Boltzmann exploration: the temperature's floor"""
+    temperature_decay: float = 0.999
+    """Boltzmann exploration: the temperature's decay per step, in (0, 1]"""
+    check_every: int = 250
+    """K: learning steps between greedy checks of the stop rule"""
+    success_steps: int = 50_000
+    """avoidance: collision-free greedy steps that end training; goal_seeking: the step cap of a check"""
+    max_train_steps: int = 20_000
+    """give up after this many learning steps (the run is then reported as not converged)"""
+    max_episode_steps: int = 1000
+    """training episodes are truncated after this many steps"""
+    tensorboard: bool = True
+    """log to TensorBoard under <out>/tensorboard/"""
+    progress: bool = True
+    """show a progress bar"""
+
+    @property
+    def run_name(self) -> str:
+        """``<task>_<algo>[_<init>]_seed<seed>``: the RNQL start appears only for RNQL."""
+        init = f"_{self.init}" if self.algo == "rnql" else ""
+        return f"{self.task}_{self.algo}{init}_seed{self.seed}"
+
+
+_POSITIVE_INTS = ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps",
+                  "max_episode_steps")
+_POSITIVE_FLOATS = ("alpha", "lr", "temperature", "temperature_min", "hidden_scale")
+
+
+def check_type(name: str, value: Any, hint: Any) -> Any:
+    """``value`` if it is of type ``hint`` (int, float, bool, str or a Literal); else ConfigError.
+
+    An int is accepted for a float (and returned as a float); a bool is never a number, a float
+    never an int.
+    """
+    if typing.get_origin(hint) is Literal:
+        choices = typing.get_args(hint)
+        if value not in choices or type(value) is not type(choices[0]):
+            raise ConfigError(f"{name}: expected one of {list(choices)}, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}: expected a bool (true or false), got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}: expected an int, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name}: expected a float, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{name}: expected a finite float, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: expected a str, got {value!r}")
+        return value
+    raise TypeError(f"unsupported option type {hint!r} for {name}")  # pragma: no cover - a programming error
+
+
+def make_config(**values: Any) -> TrainConfig:
+    """A validated :class:`TrainConfig`: an unknown key, a wrong type or a value out of range raises
+    :class:`ConfigError` naming the key.
+
+    Examples:
+        >>> make_config(num_hidden=30).num_hidden
+        30
+        >>> make_config(num_hidden="thirty")
+        Traceback (most recent call last):
+        ...
+        torchrl_rnql.experiments.config.ConfigError: num_hidden: expected an int, got 'thirty'
+    """
+    hints = typing.get_type_hints(TrainConfig)
+    unknown = sorted(set(values) - set(hints))
+    if unknown:
+        raise ConfigError(f"unknown option(s) {unknown}; valid options are {sorted(hints)}")
+    checked = {name: check_type(name, value, hints[name]) for name, value in values.items()}
+    cfg = TrainConfig(**checked)
+    for name in _POSITIVE_INTS:
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"{name}: must be >= 1, got {getattr(cfg, name)}")
+    for name in _POSITIVE_FLOATS:
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"{name}: must be > 0, got {getattr(cfg, name)}")
+    if not 0 < cfg.gamma < 1:
+        raise ConfigError(f"gamma: must be in (0, 1), got {cfg.gamma}")
+    for name in ("eta", "forgetting", "temperature_decay"):
+        if not 0 < getattr(cfg, name) <= 1:
+            raise ConfigError(f"{name}: must be in (0, 1], got {getattr(cfg, name)}")
+    if cfg.temperature_min > cfg.temperature:
+        raise ConfigError(f"temperature_min: must be <= temperature ({cfg.temperature}), got {cfg.temperature_min}")
+    if cfg.algo == "rnql" and cfg.init == "original" and cfg.init_samples < cfg.num_hidden:
+        raise ConfigError(
+            f"init_samples: the original OS-ELM start needs init_samples >= num_hidden ({cfg.num_hidden}), "
+            f"got {cfg.init_samples}"
+        )
+    return cfg
+
+
+@dataclasses.dataclass
+class SwapArgs:
+    """Options of ``rnql-swap-dqn``: one TorchRL DQN pipeline with the algorithm swapped in."""
+
+    algo: Literal["dqn", "rnql", "bpql"] = "dqn"
+    """dqn (MLP + DQNLoss + Adam), rnql (OSELMQNet + RNQLLoss + OSELMUpdater) or bpql (the same network, every weight by SGD)"""
+    env: str = "CartPole-v1"
+    """a gymnasium id with a Discrete action space"""
+    seed: int = 0
+    """seed of torch, the env and the hidden layer"""
+    total_frames: int = 20_000
+    """frames to collect"""
+    frames_per_batch: int = 1
+    """1: the paper's online regime (one update per transition); more: batched collection"""
+    replay_size: int = 10_000
+    """0: no replay buffer, learn from the collected batch itself"""
+    batch_size: int = 64
+    """replay batch (a chunk for RNQL)"""
+    learning_starts: int = 1_000
+    """frames collected before learning from the replay buffer"""
+    gamma: float = 0.99
+    """discount factor"""
+    target_update: int = 500
+    """hard target-network update every N updates (0: no target network)"""
+    num_hidden: int = 100
+    """L for rnql/bpql"""
+    init_samples: int = 100
+    """RNQL: N0 of the initialisation phase"""
+    alpha: float = 1.0
+    """RNQL: LSQI norm bound"""
+    forgetting: float = 1.0
+    """RNQL: RLS forgetting factor"""
+    lr: float = 1e-3
+    """DQN (Adam) / BPQL (SGD) learning rate"""
+    eval_episodes: int = 5
+    """greedy episodes of the final evaluation"""
+    out: str = "outputs/swap-dqn"
+    """where the TensorBoard logs and result.json go"""
+    device: str = "auto"
+    """torch device: auto (cuda when available, else cpu), cpu, cuda, cuda:1, ..."""

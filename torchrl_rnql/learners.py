@@ -1,0 +1,114 @@
+"""One factory for the learners every experiment compares: RNQL, BPQL and TorchRL's DQN.
+
+"Choose the network, the loss and the updater by algorithm" lives here once. The showcase of the
+swap itself, written inline so a reader sees the three lines that change, is
+:mod:`torchrl_rnql.experiments.swap` (``rnql-swap-dqn``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import torch
+from torch import nn
+
+from torchrl.data import TensorSpec
+from torchrl.modules import MLP, QValueActor
+from torchrl.objectives import DQNLoss, LossModule
+
+from torchrl_rnql.loss import RNQLLoss
+from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.updaters import GradientUpdater, OSELMUpdater, make_bpql
+
+__all__ = ["ALGORITHMS", "Learner", "make_learner"]
+
+ALGORITHMS = ("rnql", "bpql", "dqn")
+"""The algorithms :func:`make_learner` builds."""
+
+Algorithm = Literal["rnql", "bpql", "dqn"]
+
+
+@dataclasses.dataclass
+class Learner:
+    """A value network, its Q-value actor, its loss and the updater that trains it.
+
+    Every algorithm trains through the same line, ``learner.updater.step(batch)``.
+    """
+
+    algo: str
+    net: nn.Module
+    actor: QValueActor
+    loss: LossModule
+    updater: OSELMUpdater | GradientUpdater
+
+    @property
+    def ready(self) -> bool:
+        """False while RNQL is still collecting its initial chunk (N0 transitions); True otherwise."""
+        return not isinstance(self.updater, OSELMUpdater) or self.updater.initialized
+
+
+def make_learner(
+    algo: Algorithm,
+    observation_size: int,
+    action_spec: TensorSpec,
+    *,
+    num_hidden: int = 50,
+    activation: str = "sigmoid",
+    hidden_scale: float = 1.0,
+    seed: int | None = 0,
+    gamma: float = 0.9,
+    delay_value: bool = False,
+    init: str = "lsqi",
+    init_samples: int = 100,
+    alpha: float = 1.0,
+    eta: float = 1.0,
+    forgetting: float = 1.0,
+    covariance: str = "per_action",
+    chunk_size: int | None = 1,
+    lr: float = 0.1,
+    dqn_cells: tuple[int, ...] = (128, 128),
+    max_grad_norm: float | None = 10.0,
+    in_key: str = "observation",
+    device: torch.device | str | None = None,
+) -> Learner:
+    """Build the learner of ``algo`` for an observation of ``observation_size`` and ``action_spec``.
+
+    * ``"rnql"``: :class:`OSELMQNet` with fixed random hidden weights, :class:`RNQLLoss` and the
+      closed-form :class:`OSELMUpdater` (LSQI start, eq. 13; recursive least squares, eq. 15-16).
+    * ``"bpql"``: the same network with trainable hidden weights, DQNLoss and plain SGD at ``lr``
+      (:func:`make_bpql`), the paper's baseline.
+    * ``"dqn"``: TorchRL's DQNLoss on an MLP of ``dqn_cells``, Adam at ``lr``, gradient clipping.
+
+    ``delay_value=False`` (the default here) bootstraps from the online network, as the paper does;
+    ``True`` keeps a target copy (update it with :class:`~torchrl.objectives.HardUpdate`).
+    The value estimator is TD(0) with ``gamma``. Options that do not apply to ``algo`` are ignored.
+
+    Examples:
+        >>> from torchrl.data import Categorical
+        >>> from torchrl_rnql import make_learner
+        >>> learner = make_learner("rnql", 5, Categorical(5), num_hidden=20, init_samples=30)
+        >>> type(learner.loss).__name__, type(learner.updater).__name__, learner.ready
+        ('RNQLLoss', 'OSELMUpdater', False)
+        >>> make_learner("bpql", 5, Categorical(5)).updater.optimizer.param_groups[0]["lr"]
+        0.05
+    """
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
+    num_actions = int(action_spec.space.n)
+    if algo == "dqn":
+        net = MLP(in_features=observation_size, out_features=num_actions, num_cells=list(dqn_cells), device=device)
+    else:
+        net = OSELMQNet(observation_size, num_actions, num_hidden, activation=activation, seed=seed,
+                        trainable_hidden=algo == "bpql", hidden_scale=hidden_scale, device=device)
+    actor = QValueActor(net, spec=action_spec, in_keys=[in_key])
+    if algo == "rnql":
+        loss = RNQLLoss(actor, delay_value=delay_value, action_space=action_spec)
+        updater = OSELMUpdater(loss, init=init, init_samples=init_samples, alpha=alpha, eta=eta,
+                               forgetting=forgetting, chunk_size=chunk_size, covariance=covariance)
+    elif algo == "bpql":
+        loss, updater = make_bpql(actor, lr=lr, action_space=action_spec)
+    else:
+        loss = DQNLoss(actor, delay_value=delay_value, action_space=action_spec)
+        updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=lr), max_grad_norm=max_grad_norm)
+    loss.make_value_estimator(gamma=gamma)
+    return Learner(algo=algo, net=net, actor=actor, loss=loss, updater=updater)
