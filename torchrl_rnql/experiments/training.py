@@ -157,8 +157,9 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
                        checkpoint=str(path), tensorboard=tb_dir, net=net, config=cfg)
 
 
-def report(result: TrainResult, out=sys.stdout) -> None:
-    """One paragraph on a finished run: status, steps, times, and what it wrote."""
+def report(result: TrainResult, out=None) -> None:
+    """One paragraph on a finished run: status, steps, times, and what it wrote (to ``out``, default stdout)."""
+    out = sys.stdout if out is None else out
     cfg = result.config
     algo = f"{cfg.algo}/{cfg.init}" if cfg.algo == "rnql" else cfg.algo
     status = "converged" if result.converged else "did NOT converge"
