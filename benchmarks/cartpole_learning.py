@@ -27,20 +27,13 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import GymEnv, ObservationNorm, TransformedEnv
-from torchrl.modules import EGreedyModule, MLP, QValueActor
-from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import HardUpdate
 
-from torchrl_rnql import (
-    BoltzmannModule,
-    GradientUpdater,
-    make_bpql,
-    OSELMQNet,
-    OSELMUpdater,
-    RNQLLoss,
-)
+from torchrl_rnql import BoltzmannModule, make_learner
 
 # CartPole's observation scale: cart position, cart velocity, pole angle, pole angular velocity.
-# Dividing by these maps the states that matter to about [-1, 1] (spec §1: normalised inputs).
+# Dividing by these maps the states that matter to about [-1, 1] (normalised inputs, as ELM expects).
 OBS_SCALE = torch.tensor([2.4, 3.0, 0.21, 3.0])
 
 
@@ -155,29 +148,18 @@ def run(cfg: Config, seed: int, frames: int, eval_every: int) -> dict:
     torch.manual_seed(seed)
     env = make_env(cfg, seed)
     spec = env.action_spec
-    # -- the three lines that differ: network, loss, update ---------------------------------------
+    # -- one factory builds every learner; only the exploration differs -----------------------------
+    learner = make_learner(
+        cfg.algo, 4, spec, num_hidden=cfg.num_hidden, seed=seed, activation=cfg.activation,
+        hidden_scale=cfg.hidden_scale, gamma=cfg.gamma, delay_value=cfg.algo == "dqn" or cfg.target_update > 0,
+        init_samples=cfg.init_samples, alpha=cfg.alpha, forgetting=cfg.forgetting, covariance=cfg.covariance,
+        max_trace=cfg.max_trace, chunk_size=None, lr=cfg.lr, max_grad_norm=10,
+    )
+    net, actor, loss, updater = learner.net, learner.actor, learner.loss, learner.updater
     if cfg.algo == "dqn":
-        net = MLP(in_features=4, out_features=2, num_cells=[128, 128])
-        actor = QValueActor(net, spec=spec, in_keys=["observation"])
-        loss = DQNLoss(actor, delay_value=True)
-        updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=cfg.lr), max_grad_norm=10)
         exploration = EGreedyModule(spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=10_000)
     else:
-        net = OSELMQNet(
-            4, 2, cfg.num_hidden, seed=seed, trainable_hidden=cfg.algo == "bpql",
-            activation=cfg.activation, hidden_scale=cfg.hidden_scale,
-        )
-        actor = QValueActor(net, spec=spec, in_keys=["observation"])
-        if cfg.algo == "rnql":
-            loss = RNQLLoss(actor, delay_value=cfg.target_update > 0)
-            updater = OSELMUpdater(
-                loss, init_samples=cfg.init_samples, alpha=cfg.alpha, forgetting=cfg.forgetting,
-                covariance=cfg.covariance, max_trace=cfg.max_trace,
-            )
-        else:
-            loss, updater = make_bpql(actor, lr=cfg.lr)
         exploration = BoltzmannModule(spec, temperature=1.0, temperature_min=0.02, decay=0.999)
-    loss.make_value_estimator(gamma=cfg.gamma)
     target = HardUpdate(loss, value_network_update_interval=cfg.target_update) if cfg.target_update else None
     policy = TensorDictSequential(actor, exploration)
     replay = ReplayBuffer(storage=LazyTensorStorage(50_000), batch_size=max(cfg.replay_batch, 1))

@@ -6,7 +6,7 @@ exploration (eq. 19), on CartPole-v1, in one process, one thread:
 
 - ``policy only``: the collector and the exploring QValueActor(OSELMQNet), no learning (the floor);
 - ``RNQL``: OSELMQNet + RNQLLoss + OSELMUpdater (recursive least squares, eq. 15-16);
-- ``BPQL``: OSELMQNet(trainable_hidden=True) + DQNLoss + SGD (spec §5);
+- ``BPQL``: OSELMQNet(trainable_hidden=True) + DQNLoss + SGD (the paper's baseline);
 - ``DQN``: a 2x128 MLP + DQNLoss + Adam, updated on the same [1] batch.
 
 Each learner runs ``--frames`` frames after ``--warmup`` frames (RNQL's initialisation phase is in the
@@ -24,32 +24,22 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import GymEnv
-from torchrl.modules import MLP, QValueActor
-from torchrl.objectives import DQNLoss
+from torchrl.modules import QValueActor
 
-from torchrl_rnql import BoltzmannModule, GradientUpdater, make_bpql, OSELMQNet, OSELMUpdater, RNQLLoss
+from torchrl_rnql import BoltzmannModule, OSELMQNet, make_learner
 
 
 def build(algo: str, num_hidden: int, env):
     spec = env.action_spec
-    n_obs, n_act = env.observation_spec["observation"].shape[-1], spec.shape[-1]
-    if algo == "DQN":
-        net = MLP(in_features=n_obs, out_features=n_act, num_cells=[128, 128])
+    n_obs = env.observation_spec["observation"].shape[-1]
+    actor, updater = None, None
+    if algo == "policy only":
+        actor = QValueActor(OSELMQNet(n_obs, spec.shape[-1], num_hidden, seed=0), spec=spec, in_keys=["observation"])
     else:
-        net = OSELMQNet(n_obs, n_act, num_hidden, seed=0, trainable_hidden=algo == "BPQL")
-    actor = QValueActor(net, spec=spec, in_keys=["observation"])
-    if algo == "RNQL":
-        loss = RNQLLoss(actor)
-        updater = OSELMUpdater(loss, init_samples=num_hidden, alpha=1.0)
-    elif algo == "BPQL":
-        loss, updater = make_bpql(actor, lr=0.05)
-    elif algo == "DQN":
-        loss = DQNLoss(actor, delay_value=False)
-        updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=1e-3))
-    else:
-        loss = updater = None
-    if loss is not None:
-        loss.make_value_estimator(gamma=0.99)
+        learner = make_learner(algo.lower(), n_obs, spec, num_hidden=num_hidden, seed=0, gamma=0.99,
+                               init_samples=num_hidden, alpha=1.0, covariance="shared", chunk_size=None,
+                               lr=0.05 if algo == "BPQL" else 1e-3, max_grad_norm=None)
+        actor, updater = learner.actor, learner.updater
     exploration = BoltzmannModule(spec)
     return TensorDictSequential(actor, exploration), updater, exploration
 

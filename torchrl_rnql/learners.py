@@ -63,6 +63,7 @@ def make_learner(
     alpha: float = 1.0,
     eta: float = 1.0,
     forgetting: float = 1.0,
+    max_trace: float | None = None,
     covariance: str = "per_action",
     chunk_size: int | None = 1,
     lr: float = 0.1,
@@ -104,7 +105,8 @@ def make_learner(
     if algo == "rnql":
         loss = RNQLLoss(actor, delay_value=delay_value, action_space=action_spec)
         updater = OSELMUpdater(loss, init=init, init_samples=init_samples, alpha=alpha, eta=eta,
-                               forgetting=forgetting, chunk_size=chunk_size, covariance=covariance)
+                               forgetting=forgetting, max_trace=max_trace, chunk_size=chunk_size,
+                               covariance=covariance)
     elif algo == "bpql":
         loss, updater = make_bpql(actor, lr=lr, action_space=action_spec)
     else:
