@@ -238,7 +238,9 @@ def _reproduce_parser() -> ArgumentParser:
                              "maintainers regenerate the docs with --page docs/results.md")
     parser.add_argument("--from_trials", type=bool, default=False,
                         help="re-render the page and figures from the records already in --out, no training")
-    _out_option(parser, "reproduce")
+    parser.add_argument("--out", type=Optional[str], default=None,
+                        help="directory that receives everything this command writes "
+                             "(default: outputs/reproduce, or outputs/reproduce-quick with --quick)")
     return parser
 
 
@@ -247,6 +249,8 @@ def _reproduce(ns) -> None:
         raise UsageError(f"--trials: must be >= 1, got {ns.trials}")
     if ns.workers is not None and ns.workers < 1:
         raise UsageError(f"--workers: must be >= 1, got {ns.workers}")
+    if ns.out is None:  # a quick run never overwrites a full run's records
+        ns.out = "outputs/reproduce-quick" if ns.quick else "outputs/reproduce"
     if ns.from_trials and not os.path.isfile(os.path.join(ns.out, "run.json")):
         raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
     _set_threads()
