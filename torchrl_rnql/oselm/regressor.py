@@ -36,13 +36,15 @@ class OSELM(nn.Module):
     Examples:
         >>> import torch
         >>> from torchrl_rnql import OSELM
-        >>> x = torch.linspace(-1, 1, 400, dtype=torch.float64).unsqueeze(1)
-        >>> y = torch.sin(3 * x)
-        >>> model = OSELM(1, 1, 30, seed=0)
-        >>> lam = model.initialize(x[:50], y[:50], alpha=10.0)
-        >>> for i in range(50, 400):
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.rand(1000, 1, generator=g, dtype=torch.float64) * 6 - 3
+        >>> y = torch.sin(x)
+        >>> model = OSELM(1, 1, 40, activation="rbf", seed=0)
+        >>> lam = model.initialize(x[:20], y[:20], alpha=5.0)  # 20 rows < 40 nodes: LSQI starts anyway
+        >>> for i in range(20, 1000):
         ...     _ = model.partial_fit(x[i], y[i])
-        >>> bool((model.predict(x) - y).abs().max() < 0.05)
+        >>> grid = torch.linspace(-3, 3, 100, dtype=torch.float64).unsqueeze(1)
+        >>> bool((model.predict(grid) - torch.sin(grid)).abs().max() < 0.05)
         True
     """
 
