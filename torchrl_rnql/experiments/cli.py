@@ -230,17 +230,17 @@ def navigate_main(argv=None) -> int:
 def _reproduce_parser() -> ArgumentParser:
     parser = _parser("rnql-reproduce", "The paper's evaluation (Tables 2-5, combined navigation): trains every "
                                        "trial, tests it, and writes the results page, figures and raw records under --out.")
-    parser.add_argument("--quick", type=bool, default=False, help="few trials and small caps: a smoke test of about a minute")
-    parser.add_argument("--trials", type=Optional[int], default=None, help="trials per algorithm")
-    parser.add_argument("--workers", type=Optional[int], default=None, help="worker processes")
+    parser.add_argument("--quick", action="store_true", help="few trials and small caps: a smoke test of about a minute")
+    parser.add_argument("--trials", type=Optional[int], default=None, help="trials per algorithm (null: 20, or 2 with --quick)")
+    parser.add_argument("--workers", type=Optional[int], default=None, help="worker processes (null: one per CPU)")
     parser.add_argument("--page", type=Optional[str], default=None,
                         help="where the results page goes, figures beside it in figures/ (default: <out>/results.md); "
                              "maintainers regenerate the docs with --page docs/results.md")
-    parser.add_argument("--from_trials", type=bool, default=False,
+    parser.add_argument("--from_trials", action="store_true",
                         help="re-render the page and figures from the records already in --out, no training")
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
-                             "(default: outputs/reproduce, or outputs/reproduce-quick with --quick)")
+                             "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
     return parser
 
 
