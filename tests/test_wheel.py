@@ -41,6 +41,10 @@ def test_the_wheel_holds_the_shipped_modules_worlds_and_entry_points(wheel_env):
         for algo in ("rnql", "bpql"):
             assert f"torchrl_rnql/experiments/shipped/{task}_{algo}.pt" in names
     assert {f"rnql_envs/worlds/{w}.yaml" for w in ("simple", "complex", "maze", "open")} <= set(names)
+    # every module of the checkout is in the wheel (the package list in pyproject.toml is explicit)
+    sources = {str(p.relative_to(REPO)) for p in (REPO / "torchrl_rnql").rglob("*.py")}
+    sources |= {"rnql_envs/" + str(p.relative_to(REPO / "envs")) for p in (REPO / "envs").rglob("*.py")}
+    assert sources <= set(names), sorted(sources - set(names))
     entry_points = zipfile.ZipFile(wheel).read(
         next(n for n in names if n.endswith("entry_points.txt"))).decode()
     for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn"):
