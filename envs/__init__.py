@@ -2,13 +2,13 @@
 
 Importing the package registers three environments with ``gymnasium.register``:
 
-============================  ===================  =================  ==================
-id                            class                default world      max_episode_steps
-============================  ===================  =================  ==================
-``RNQL/Avoidance-v0``         :class:`AvoidanceEnv`    ``simple``     1000
-``RNQL/GoalSeeking-v0``       :class:`GoalSeekingEnv`  ``open``       500
-``RNQL/Navigation-v0``        :class:`NavigationEnv`   ``simple``     1000
-============================  ===================  =================  ==================
+=========================  =======================  =============  =================
+id                         class                    default world  max_episode_steps
+=========================  =======================  =============  =================
+``RNQL/Avoidance-v0``      :class:`AvoidanceEnv`    ``simple``     1000
+``RNQL/GoalSeeking-v0``    :class:`GoalSeekingEnv`  ``open``       500
+``RNQL/Navigation-v0``     :class:`NavigationEnv`   ``simple``     1000
+=========================  =======================  =============  =================
 
 Example::
 
@@ -19,13 +19,17 @@ Example::
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(2)  # straight ahead
 
+A worker process started with "spawn" or "forkserver" never runs the parent's ``import rnql_envs``;
+there, name the module in the id: ``gym.make("rnql_envs:RNQL/Avoidance-v0")`` (docs/worlds.md,
+"Vectorised and parallel environments"). Where the project is installed, its ``rnql_envs.pth``
+also registers the bare ids whenever gymnasium is imported (:mod:`rnql_envs.registration`).
+
 The package imports numpy, pymunk, pyyaml and gymnasium only (no torch).
 """
 
 from __future__ import annotations
 
-import gymnasium as gym
-
+from .registration import ENV_IDS, register_envs
 from .robot import (
     BODY_LENGTH,
     BODY_WIDTH,
@@ -33,24 +37,16 @@ from .robot import (
     STEP_SECONDS,
     WHEEL_RADIUS,
     DifferentialDrive,
-    RangeSensor,
     RobotBody,
     ShapeCategory,
     wrap_angle,
 )
-from .tasks import (
-    DEFAULT_ACTIONS,
-    DEFAULT_SENSOR_ANGLES,
-    AvoidanceEnv,
-    GoalSeekingEnv,
-    NavigationEnv,
-    RobotEnv,
-    avoidance_reward,
-    goal_seeking_reward,
-    navigation_reward,
-    repulsive_potential,
-)
-from .world import World, WorldFileError, available_worlds
+from .sensors import RangeSensor
+from .rewards import avoidance_reward, goal_seeking_reward, navigation_reward, repulsive_potential
+from .robot_env import DEFAULT_ACTIONS, DEFAULT_SENSOR_ANGLES, RobotEnv
+from .tasks import AvoidanceEnv, GoalSeekingEnv, NavigationEnv
+from .world import World
+from .world_file import WorldFileError, available_worlds
 from .rendering import plot_trajectory, plot_world, trajectory_from_infos
 
 __all__ = [
@@ -83,14 +79,6 @@ __all__ = [
     "BODY_WIDTH",
 ]
 
-ENV_IDS = {
-    "RNQL/Avoidance-v0": ("rnql_envs.tasks:AvoidanceEnv", 1000),
-    "RNQL/GoalSeeking-v0": ("rnql_envs.tasks:GoalSeekingEnv", 500),
-    "RNQL/Navigation-v0": ("rnql_envs.tasks:NavigationEnv", 1000),
-}
-"""Registered ids -> (entry point, registered max_episode_steps)."""
-
-for _env_id, (_entry_point, _max_steps) in ENV_IDS.items():
-    # Re-importing (e.g. importlib.reload) must not warn about overriding a registration.
-    if _env_id not in gym.registry:
-        gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=_max_steps)
+# The ids may already be registered: the installed rnql_envs.pth registers them (with the same
+# entry points) as soon as gymnasium is imported; see rnql_envs.registration.
+register_envs()

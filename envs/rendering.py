@@ -17,8 +17,10 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-from .robot import RangeSensor, RobotBody
-from .world import Circle, Polygon, Segment, World
+from .obstacles import Circle, Polygon, Segment
+from .robot import RobotBody
+from .sensors import RangeSensor
+from .world import World
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -273,7 +275,7 @@ def _main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .world import available_worlds
+    from .world_file import available_worlds
 
     parser = argparse.ArgumentParser(description=_main.__doc__)
     parser.add_argument("out_dir", type=Path)

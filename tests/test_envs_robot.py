@@ -1,4 +1,4 @@
-"""Kinematics, footprint and range sensors of rnql_envs.robot (spec §6)."""
+"""Kinematics and footprint (rnql_envs.robot) and range sensors (rnql_envs.sensors)."""
 
 import math
 
@@ -13,11 +13,11 @@ from rnql_envs.robot import (
     STEP_SECONDS,
     WHEEL_RADIUS,
     DifferentialDrive,
-    RangeSensor,
     RobotBody,
     ShapeCategory,
     wrap_angle,
 )
+from rnql_envs.sensors import RangeSensor
 from rnql_envs.world import World
 
 W, H = 270.0, 350.0

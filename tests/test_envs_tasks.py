@@ -1,4 +1,4 @@
-"""The three registered environments: API contracts, rewards (spec §7), determinism, checkers."""
+"""The three registered environments: API contracts, rewards (paper eqs. 32-36), determinism, checkers."""
 
 import importlib.util
 import math
@@ -15,7 +15,7 @@ from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
 import rnql_envs
 from rnql_envs import AvoidanceEnv, GoalSeekingEnv, NavigationEnv, World
-from rnql_envs.tasks import avoidance_reward, goal_seeking_reward, navigation_reward, repulsive_potential
+from rnql_envs.rewards import avoidance_reward, goal_seeking_reward, navigation_reward, repulsive_potential
 
 IDS = list(rnql_envs.ENV_IDS)
 WORLDS = ["open", "simple", "complex", "maze"]

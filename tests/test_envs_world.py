@@ -1,4 +1,4 @@
-"""World files, their validation, the shipped layouts and the procedural generators (spec §6, §8)."""
+"""World files, their validation, the shipped layouts and the procedural generators."""
 
 import json
 import math
@@ -9,9 +9,11 @@ import yaml
 
 from rnql_envs import NavigationEnv
 from rnql_envs.robot import RobotBody
-from rnql_envs.world import Circle, Polygon, Segment, World, WorldFileError, available_worlds
+from rnql_envs.obstacles import Circle, Polygon, Segment
+from rnql_envs.world import World
+from rnql_envs.world_file import WorldFileError, available_worlds
 
-# Every start pose the paper quotes (spec §8), by world and name: (x, y, heading in degrees).
+# Every start pose the paper quotes, by world and name: (x, y, heading in degrees).
 QUOTED_STARTS = {
     "open": {"train": (49, 52, 0), "test_1": (41, 38, 0), "test_2": (248, 157, 0), "test_3": (106, 147, 90), "test_4": (97, 108, 180)},
     "simple": {"nav_1": (96, 176, 0), "nav_2": (31, 32, 0), "nav_3": (180, 41, 0), "nav_4": (28, 219, 90)},
@@ -60,7 +62,7 @@ def test_shipped_worlds():
     assert set(available_worlds()) >= {"open", "simple", "complex", "maze"}
     for name in ("open", "simple", "complex", "maze"):
         world = World.load(name)
-        assert (world.width, world.height) == (270, 350)  # spec §6: 270, not 260
+        assert (world.width, world.height) == (270, 350)  # 270, not 260: docs/worlds.md, "The four worlds"
         assert world.walls
         assert world.name == name
     assert len(World.load("open").obstacles) == 0

@@ -1,4 +1,4 @@
-# The avoidance generalisation and combined-navigation world (spec §6, paper Figs. 5b and 14):
+# The avoidance generalisation and combined-navigation world (paper Figs. 5b and 14):
 # many obstacles of several shapes (rectangles, circles, triangles, pentagons, a thick segment).
 # Corridors are at least 30 units wide; the goal is reachable from every start.
 name: complex

@@ -1,4 +1,4 @@
-# The maze (spec §6, paper Figs. 7, 15, 16): a central room with four doorways, and wall spurs
+# The maze (paper Figs. 7, 15, 16): a central room with four doorways, and wall spurs
 # from the arena's edges. Walls are segments of half-thickness 2 (4 units thick). Doorways and
 # corridors are at least 30 units wide. Goal "near" stands 20-30 units from the nearest wall
 # (paper Fig. 15); goal "far" is the room's centre, 40-80 units from every wall (Fig. 16).

@@ -1,4 +1,4 @@
-# The goal-seeking training world (spec §6, paper Fig. 8): an empty walled arena.
+# The goal-seeking training world (paper Fig. 8): an empty walled arena.
 # Lengths are map units (cm); headings are degrees, counter-clockwise from +x.
 name: open
 description: >-

@@ -1,4 +1,4 @@
-# The avoidance training world (spec §6, paper Figs. 5a and 13): four obstacles.
+# The avoidance training world (paper Figs. 5a and 13): four obstacles.
 # Every corridor is at least 30 units wide and there are no pockets narrower than the robot's
 # turning circle, so a robot that turns away from obstacles can wander it forever.
 name: simple

@@ -1,0 +1,317 @@
+"""World files: the YAML/JSON format of a world, its parsing and validation, and writing it back.
+
+A world file is YAML (``.yaml``/``.yml``) or JSON (``.json``). Lengths are map units (cm), headings
+in the file are degrees; in Python a pose is ``(x, y, theta)`` with theta in radians. Example::
+
+    name: example
+    size: [270, 350]           # width (x) and height (y); the arena is [0, width] x [0, height]
+    walls: true                # four walls on the arena's edges (default true)
+    obstacles:
+      - {type: rectangle, center: [90, 100], size: [60, 40], angle_deg: 0}
+      - {type: circle, center: [200, 130], radius: 25}
+      - {type: polygon, vertices: [[60, 260], [130, 250], [110, 300]]}   # convex, any winding
+      - {type: segment, a: [0, 200], b: [150, 200], radius: 2}          # a wall of thickness 4
+      - {type: polyline, points: [[10, 10], [40, 10], [40, 40]], radius: 2}
+    starts:
+      nav_1: {x: 96, y: 176, heading_deg: 0}
+    goals:
+      goal: {x: 200, y: 290}
+    default_goal: goal         # optional; the first goal if omitted
+
+:func:`parse_world_data` checks the fields (unknown keys, missing or mistyped values, non-convex
+polygons) and raises :class:`WorldFileError` naming the file and the field;
+:class:`~rnql_envs.world.World` then checks the layout (obstacles outside the arena, start poses
+whose robot body overlaps an obstacle or a wall, goals inside obstacles). The format is documented
+in docs/worlds.md, "Writing a world file".
+
+The four shipped worlds (``open``, ``simple``, ``complex``, ``maze``) live in ``worlds/`` beside this
+module.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping
+
+import numpy as np
+import yaml
+
+from .obstacles import Circle, Obstacle, Polygon, Segment
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .world import World
+
+__all__ = [
+    "WORLDS_DIR",
+    "WorldFileError",
+    "available_worlds",
+    "find_world_file",
+    "read_world_file",
+    "parse_world_data",
+    "world_to_data",
+    "write_world_file",
+]
+
+WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
+"""Directory of the shipped world files."""
+
+_TOP_KEYS = {"name", "description", "size", "walls", "obstacles", "starts", "goals", "default_goal"}
+_OBSTACLE_KEYS = {
+    "polygon": ({"vertices"}, set()),
+    "rectangle": ({"center", "size"}, {"angle_deg"}),
+    "circle": ({"center", "radius"}, set()),
+    "segment": ({"a", "b"}, {"radius"}),
+    "polyline": ({"points"}, {"radius"}),
+}
+_DEFAULT_SEGMENT_RADIUS = 1.0
+
+
+class WorldFileError(ValueError):
+    """A world file (or dict) is malformed; the message names the source and the field."""
+
+    def __init__(self, source: str, field_name: str, problem: str) -> None:
+        self.source = source
+        self.field = field_name
+        self.problem = problem
+        super().__init__(f"{source}: {field_name}: {problem}")
+
+
+def available_worlds() -> list[str]:
+    """Names of the shipped worlds, for ``World.load(name)``."""
+    return sorted(p.stem for p in WORLDS_DIR.glob("*.yaml"))
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading and writing files.
+
+
+def find_world_file(name_or_path: str | Path) -> Path:
+    """The file of a shipped world name (``"simple"``) or of a path to a ``.yaml``/``.yml``/``.json`` file."""
+    text = str(name_or_path)
+    path = Path(text)
+    if isinstance(name_or_path, Path) or path.suffix.lower() in (".yaml", ".yml", ".json") or path.exists():
+        if not path.is_file():
+            raise FileNotFoundError(f"world file not found: {path}")
+        return path
+    path = WORLDS_DIR / f"{text}.yaml"
+    if not path.is_file():
+        raise ValueError(
+            f"unknown world {text!r}: not a shipped world ({', '.join(available_worlds())}) "
+            "and not a path to a .yaml/.yml/.json file"
+        )
+    return path
+
+
+def read_world_file(path: Path) -> Any:
+    """The parsed contents of a world file (JSON for ``.json``, YAML otherwise), not yet validated."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh) if path.suffix.lower() == ".json" else yaml.safe_load(fh)
+    except (yaml.YAMLError, json.JSONDecodeError) as exc:
+        raise WorldFileError(str(path), "<file>", f"cannot parse: {exc}") from exc
+
+
+def write_world_file(data: Mapping, path: str | Path) -> Path:
+    """Write a world-file mapping (JSON for ``.json``, YAML otherwise)."""
+    path = Path(path)
+    text = json.dumps(data, indent=2) if path.suffix.lower() == ".json" else yaml.safe_dump(dict(data), sort_keys=False)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def world_to_data(world: World) -> dict:
+    """A world as a world-file mapping (obstacles in primitive form, headings in degrees)."""
+    out: dict[str, Any] = {"name": world.name}
+    if world.description:
+        out["description"] = world.description
+    out["size"] = [world.width, world.height]
+    out["walls"] = world.walls
+    out["obstacles"] = [ob.to_dict() for ob in world.obstacles]
+    out["starts"] = {
+        k: {"x": x, "y": y, "heading_deg": round(math.degrees(t), 9)} for k, (x, y, t) in world.starts.items()
+    }
+    out["goals"] = {k: {"x": x, "y": y} for k, (x, y) in world.goals.items()}
+    if world.default_goal is not None:
+        out["default_goal"] = world.default_goal
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Field parsing. Each helper raises WorldFileError(source, field, problem).
+
+
+def _number(source: str, name: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise WorldFileError(source, name, f"expected a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise WorldFileError(source, name, f"must be > 0, got {value!r}")
+    if nonnegative and value < 0:
+        raise WorldFileError(source, name, f"must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _point(source: str, name: str, value: Any) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise WorldFileError(source, name, f"expected a point [x, y], got {value!r}")
+    return (_number(source, f"{name}[0]", value[0]), _number(source, f"{name}[1]", value[1]))
+
+
+def _mapping(source: str, name: str, value: Any) -> Mapping:
+    if not isinstance(value, Mapping):
+        raise WorldFileError(source, name, f"expected a mapping, got {type(value).__name__}")
+    return value
+
+
+def _check_keys(source: str, name: str, value: Mapping, required: set, optional: set) -> None:
+    unknown = sorted(set(value) - required - optional)
+    if unknown:
+        allowed = ", ".join(sorted(required | optional))
+        raise WorldFileError(source, f"{name}.{unknown[0]}", f"unknown key (allowed: {allowed})")
+    missing = sorted(required - set(value))
+    if missing:
+        raise WorldFileError(source, f"{name}.{missing[0]}", "missing required key")
+
+
+def _convex_ccw(source: str, name: str, vertices: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """Validate a simple convex polygon and return it counter-clockwise."""
+    n = len(vertices)
+    if n < 3:
+        raise WorldFileError(source, name, f"a polygon needs at least 3 vertices, got {n}")
+    pts = np.asarray(vertices, dtype=np.float64)
+    edges = np.roll(pts, -1, axis=0) - pts
+    if np.any(np.hypot(edges[:, 0], edges[:, 1]) < 1e-9):
+        raise WorldFileError(source, name, "polygon has repeated consecutive vertices")
+    nxt = np.roll(edges, -1, axis=0)
+    cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
+    scale = float(np.max(np.abs(edges))) ** 2
+    if not (np.all(cross > 1e-12 * scale) or np.all(cross < -1e-12 * scale)):
+        raise WorldFileError(source, name, "polygon is not convex (or has collinear vertices); split it into convex parts")
+    # Same-sign turns can still wind twice (a pentagram); a simple convex polygon turns once.
+    turning = np.arctan2(cross, np.sum(edges * nxt, axis=1)).sum()
+    if abs(abs(turning) - 2 * math.pi) > 1e-6:
+        raise WorldFileError(source, name, "polygon is self-intersecting, not convex")
+    ordered = [tuple(map(float, p)) for p in pts]
+    if cross[0] < 0:
+        ordered.reverse()
+    return tuple(ordered)
+
+
+def _parse_obstacle(source: str, name: str, raw: Any) -> list[Obstacle]:
+    raw = _mapping(source, name, raw)
+    kind = raw.get("type")
+    if kind not in _OBSTACLE_KEYS:
+        raise WorldFileError(source, f"{name}.type", f"expected one of {sorted(_OBSTACLE_KEYS)}, got {kind!r}")
+    required, optional = _OBSTACLE_KEYS[kind]
+    _check_keys(source, name, raw, required | {"type"}, optional)
+    if kind == "polygon":
+        verts = raw["vertices"]
+        if not isinstance(verts, (list, tuple)):
+            raise WorldFileError(source, f"{name}.vertices", "expected a list of points")
+        points = [_point(source, f"{name}.vertices[{i}]", v) for i, v in enumerate(verts)]
+        return [Polygon(_convex_ccw(source, f"{name}.vertices", points))]
+    if kind == "rectangle":
+        cx, cy = _point(source, f"{name}.center", raw["center"])
+        size = raw["size"]
+        if not isinstance(size, (list, tuple)) or len(size) != 2:
+            raise WorldFileError(source, f"{name}.size", f"expected [width, height], got {size!r}")
+        w = _number(source, f"{name}.size[0]", size[0], positive=True)
+        h = _number(source, f"{name}.size[1]", size[1], positive=True)
+        angle = math.radians(_number(source, f"{name}.angle_deg", raw.get("angle_deg", 0.0)))
+        c, s = math.cos(angle), math.sin(angle)
+        corners = [(-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2)]
+        return [Polygon(tuple((cx + c * px - s * py, cy + s * px + c * py) for px, py in corners))]
+    if kind == "circle":
+        center = _point(source, f"{name}.center", raw["center"])
+        return [Circle(center, _number(source, f"{name}.radius", raw["radius"], positive=True))]
+    radius = _number(source, f"{name}.radius", raw.get("radius", _DEFAULT_SEGMENT_RADIUS), nonnegative=True)
+    if kind == "segment":
+        a = _point(source, f"{name}.a", raw["a"])
+        b = _point(source, f"{name}.b", raw["b"])
+        if a == b:
+            raise WorldFileError(source, name, "segment has zero length")
+        return [Segment(a, b, radius)]
+    pts = raw["points"]
+    if not isinstance(pts, (list, tuple)) or len(pts) < 2:
+        raise WorldFileError(source, f"{name}.points", "expected a list of at least 2 points")
+    points = [_point(source, f"{name}.points[{i}]", p) for i, p in enumerate(pts)]
+    out = []
+    for i, (a, b) in enumerate(zip(points, points[1:])):
+        if a == b:
+            raise WorldFileError(source, f"{name}.points[{i + 1}]", "repeats the previous point")
+        out.append(Segment(a, b, radius))
+    return out
+
+
+def parse_world_data(data: Any, *, source: str = "<dict>", default_name: str = "world") -> dict[str, Any]:
+    """Check the parsed contents of a world file field by field; the keyword arguments of ``World``.
+
+    Rectangles become :class:`Polygon` s and polylines chains of :class:`Segment` s;
+    ``obstacle_origin`` maps each primitive back to its file entry, for error messages.
+    """
+    data = _mapping(source, "<top level>", data)
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise WorldFileError(source, unknown[0], f"unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
+    if "size" not in data:
+        raise WorldFileError(source, "size", "missing required key")
+    size = data["size"]
+    if not isinstance(size, (list, tuple)) or len(size) != 2:
+        raise WorldFileError(source, "size", f"expected [width, height], got {size!r}")
+    width = _number(source, "size[0]", size[0], positive=True)
+    height = _number(source, "size[1]", size[1], positive=True)
+    walls = data.get("walls", True)
+    if not isinstance(walls, bool):
+        raise WorldFileError(source, "walls", f"expected true or false, got {walls!r}")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise WorldFileError(source, "name", f"expected a non-empty string, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise WorldFileError(source, "description", "expected a string")
+
+    raw_obstacles = data.get("obstacles") or []
+    if not isinstance(raw_obstacles, (list, tuple)):
+        raise WorldFileError(source, "obstacles", "expected a list")
+    obstacles: list[Obstacle] = []
+    origin: list[int] = []
+    for i, raw in enumerate(raw_obstacles):
+        parts = _parse_obstacle(source, f"obstacles[{i}]", raw)
+        obstacles.extend(parts)
+        origin.extend([i] * len(parts))
+
+    starts = {}
+    for key, raw in _mapping(source, "starts", data.get("starts") or {}).items():
+        fname = f"starts.{key}"
+        raw = _mapping(source, fname, raw)
+        _check_keys(source, fname, raw, {"x", "y"}, {"heading_deg"})
+        heading = math.radians(_number(source, f"{fname}.heading_deg", raw.get("heading_deg", 0.0)))
+        starts[str(key)] = (
+            _number(source, f"{fname}.x", raw["x"]),
+            _number(source, f"{fname}.y", raw["y"]),
+            math.atan2(math.sin(heading), math.cos(heading)),
+        )
+    goals = {}
+    for key, raw in _mapping(source, "goals", data.get("goals") or {}).items():
+        fname = f"goals.{key}"
+        raw = _mapping(source, fname, raw)
+        _check_keys(source, fname, raw, {"x", "y"}, set())
+        goals[str(key)] = (_number(source, f"{fname}.x", raw["x"]), _number(source, f"{fname}.y", raw["y"]))
+    default_goal = data.get("default_goal", next(iter(goals), None))
+    if default_goal is not None and default_goal not in goals:
+        raise WorldFileError(source, "default_goal", f"{default_goal!r} is not one of goals ({', '.join(goals) or 'none'})")
+    return dict(
+        name=name,
+        width=width,
+        height=height,
+        walls=walls,
+        obstacles=tuple(obstacles),
+        starts=starts,
+        goals=goals,
+        default_goal=default_goal,
+        description=description,
+        source=source,
+        obstacle_origin=tuple(origin),
+    )
+
