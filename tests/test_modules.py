@@ -59,6 +59,40 @@ class TestOSELMQNet:
         assert torch.equal(action, greedy)
         assert td["action_value"].dtype == torch.float32
 
+    @pytest.mark.parametrize("trainable_hidden", [False, True])
+    def test_reset_parameters_returns_to_the_seeded_start(self, trainable_hidden):
+        net = OSELMQNet(3, 2, 8, seed=4, trainable_hidden=trainable_hidden, dtype=torch.float32)
+        fresh = OSELMQNet(3, 2, 8, seed=4, trainable_hidden=trainable_hidden, dtype=torch.float32)
+        tensors = [net.beta, net.hidden.weight, net.hidden.bias]
+        with torch.no_grad():
+            for t in tensors:
+                t.add_(torch.randn_like(t))
+        net.reset_parameters()
+        assert torch.count_nonzero(net.beta) == 0  # the zero Q prior again
+        assert torch.equal(net.hidden.weight, fresh.hidden.weight)
+        assert torch.equal(net.hidden.bias, fresh.hidden.bias)
+        # in place: same tensors, dtype and kind (parameter or buffer) as before
+        assert [net.beta, net.hidden.weight, net.hidden.bias] == tensors
+        assert net.beta.dtype == net.hidden.weight.dtype == torch.float32
+        assert isinstance(net.beta, nn.Parameter) and net.beta.requires_grad
+        assert {n for n, _ in net.named_parameters()} == {n for n, _ in fresh.named_parameters()}
+
+    def test_reset_parameters_without_a_seed_draws_afresh(self):
+        torch.manual_seed(0)
+        net = OSELMQNet(3, 2, 8)
+        weight = net.hidden.weight.clone()
+        net.reset_parameters()
+        assert not torch.equal(net.hidden.weight, weight)
+        assert bool((net.hidden.weight.abs() <= 1).all())
+
+    def test_reset_parameters_through_the_qvalue_actor(self):
+        net = OSELMQNet(3, 2, 8, seed=1)
+        actor = QValueActor(net, spec=Categorical(2), in_keys=["observation"])
+        with torch.no_grad():
+            net.beta.fill_(3.0)
+        actor.reset_parameters_recursive()
+        assert torch.count_nonzero(net.beta) == 0
+
     @pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
     def test_activations(self, activation):
         net = OSELMQNet(2, 2, 8, activation=activation, seed=0)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import inspect
 import io
 
 import gymnasium as gym
@@ -11,9 +12,9 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import Categorical, OneHot
+from torchrl.data import Categorical, MultiOneHot, OneHot
 from torchrl.envs import GymWrapper
-from torchrl.modules import QValueActor
+from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from torchrl_rnql import (
@@ -64,7 +65,7 @@ KINDS = ["one_hot", "categorical"]
 class TestRNQLLossKeys:
     def test_default_keys_match_dqnloss(self):
         actor, _ = _actor("one_hot")
-        rnql, dqn = RNQLLoss(actor), DQNLoss(actor, delay_value=False)
+        rnql, dqn = RNQLLoss(actor, delay_value=False), DQNLoss(actor, delay_value=False)
         assert rnql.tensor_keys == dqn.tensor_keys
         assert RNQLLoss.default_value_estimator == DQNLoss.default_value_estimator
 
@@ -80,12 +81,12 @@ class TestRNQLLossKeys:
     )
     def test_set_keys_renamed_and_nested(self, kind, keys):
         actor, _ = _actor(kind, random_beta=True)
-        ref = RNQLLoss(actor)
+        ref = RNQLLoss(actor, delay_value=False)
         ref.make_value_estimator(gamma=0.9)
         expected = ref(_batch(kind))["loss"]
 
         actor2, _ = _actor(kind, random_beta=True)
-        loss = RNQLLoss(actor2)
+        loss = RNQLLoss(actor2, delay_value=False)
         loss.set_keys(**keys)
         loss.make_value_estimator(gamma=0.9)
         td = _batch(kind, keys=keys)
@@ -99,7 +100,7 @@ class TestRNQLLossKeys:
     @pytest.mark.parametrize("kind", KINDS)
     def test_renamed_observation_and_action_value_keys(self, kind):
         actor, _ = _actor(kind, random_beta=True, in_key=("obs", "state"), action_value_key="q")
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)
         loss.set_keys(action_value="q", priority="prio")
         loss.make_value_estimator(gamma=0.9)
         td = _batch(kind, keys={"observation": ("obs", "state")})
@@ -122,7 +123,7 @@ class TestRNQLLossKeys:
 
     def test_without_tensordict(self):
         actor, _ = _actor("one_hot", random_beta=True)
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)
         loss.set_keys(reward="reward2")
         loss.make_value_estimator(gamma=0.9)
         td = _batch("one_hot", n=1, keys={"reward": "reward2"})[0]
@@ -132,11 +133,107 @@ class TestRNQLLossKeys:
         torch.testing.assert_close(loss(**kwargs), loss(td)["loss"])
 
 
+class TestRNQLLossDropIn:
+    """RNQLLoss takes DQNLoss's arguments with DQNLoss's defaults; what RNQL cannot do is an error."""
+
+    def test_signature_matches_dqnloss(self):
+        ours = inspect.signature(RNQLLoss.__init__).parameters
+        theirs = inspect.signature(DQNLoss.__init__).parameters
+        assert list(ours) == list(theirs)
+        for name, param in theirs.items():
+            assert ours[name].kind == param.kind, name
+            assert ours[name].default == param.default, name
+
+    @pytest.mark.parametrize(
+        "target_updater",
+        [lambda loss: SoftUpdate(loss, tau=0.5), lambda loss: HardUpdate(loss, value_network_update_interval=2)],
+        ids=["soft", "hard"],
+    )
+    def test_default_keeps_a_target_network(self, target_updater):
+        actor, net = _actor("categorical", random_beta=True)
+        loss = RNQLLoss(actor)
+        assert loss.delay_value and DQNLoss(actor).delay_value
+        target_updater(loss)  # raised "Did not find any target parameters" with delay_value=False
+        target = loss.target_value_network_params.get(("module", "0", "module", "beta"))
+        assert torch.equal(target, net.beta.detach()) and target.data_ptr() != net.beta.data_ptr()
+
+    @pytest.mark.parametrize("loss_function", ["l1", "smooth_l1", None])
+    def test_loss_function_other_than_l2_is_an_error(self, loss_function):
+        actor, _ = _actor("categorical")
+        with pytest.raises(ValueError, match="loss_function"):
+            RNQLLoss(actor, loss_function=loss_function)
+        assert RNQLLoss(actor, loss_function="l2").loss_function == "l2"
+
+    def test_other_action_spaces_are_an_error(self):
+        net = OSELMQNet(OBS, 4, HID, seed=0)
+        actor = QValueActor(net, spec=MultiOneHot([2, 2]), in_keys=["observation"])
+        with pytest.raises(ValueError, match="one-hot and categorical"):
+            RNQLLoss(actor)
+
+    def test_bad_reduction_is_an_error(self):
+        actor, _ = _actor("categorical")
+        with pytest.raises(ValueError, match="reduction"):
+            RNQLLoss(actor, reduction="max")
+
+    def test_gamma_keyword_is_refused_as_by_dqnloss(self):
+        actor, _ = _actor("categorical")
+        with pytest.raises(TypeError) as theirs:
+            DQNLoss(actor, gamma=0.9)
+        with pytest.raises(TypeError) as ours:
+            RNQLLoss(actor, gamma=0.9)
+        assert str(ours.value) == str(theirs.value)
+
+    def test_priority_key_keyword_is_refused_as_by_dqnloss(self):
+        actor, _ = _actor("categorical")
+        with pytest.raises(RuntimeError) as theirs:
+            DQNLoss(actor, priority_key="prio")
+        with pytest.raises(RuntimeError) as ours:
+            RNQLLoss(actor, priority_key="prio")
+        assert str(ours.value) == str(theirs.value)
+        loss = RNQLLoss(actor, delay_value=False)
+        loss.set_keys(priority="prio")
+        td = _batch("categorical")
+        loss(td)
+        assert "prio" in td.keys() and "td_error" not in td.keys()
+
+    @pytest.mark.parametrize("kind", KINDS)
+    @pytest.mark.parametrize("wrap", [True, False], ids=["qvalue_actor", "plain_module"])
+    def test_any_q_network_gives_dqnloss_values(self, kind, wrap):
+        torch.manual_seed(0)
+        mlp = MLP(in_features=OBS, out_features=ACT, num_cells=[8])
+        network = QValueActor(mlp, spec=_spec(kind), in_keys=["observation"]) if wrap else mlp
+        rnql = RNQLLoss(network, action_space=kind)
+        dqn = DQNLoss(network, action_space=kind)
+        for loss in (rnql, dqn):
+            SoftUpdate(loss, eps=0.5)
+        td = _batch(kind, n=6)
+        td_rnql, td_dqn = td.clone(), td.clone()
+        out = rnql(td_rnql)["loss"]
+        torch.testing.assert_close(out, dqn(td_dqn)["loss"].detach())
+        assert not out.requires_grad
+        torch.testing.assert_close(td_rnql["td_error"], td_dqn["td_error"])
+
+    def test_reset_parameters_recursive_with_an_oselm_network(self):
+        actor, net = _actor("categorical", random_beta=True)
+        loss = RNQLLoss(actor)
+        fresh = OSELMQNet(OBS, ACT, HID, seed=0)
+        with torch.no_grad():
+            for params in (loss.value_network_params, loss.target_value_network_params):
+                for _, value in params.items(True, True):
+                    value += 1000
+        loss.reset_parameters_recursive()
+        for params in (loss.value_network_params, loss.target_value_network_params):
+            assert torch.count_nonzero(params.get(("module", "0", "module", "beta"))) == 0
+            assert torch.equal(params.get(("module", "0", "module", "hidden", "weight")), fresh.hidden.weight)
+            assert torch.equal(params.get(("module", "0", "module", "hidden", "bias")), fresh.hidden.bias)
+        assert torch.count_nonzero(net.beta) == 0
+
+
 class TestTDTarget:
     @pytest.mark.parametrize("kind", KINDS)
     def test_target_by_hand_terminal_vs_truncated(self, kind):
         actor, net = _actor(kind, random_beta=True)
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)  # the paper: bootstrap from the online network
         gamma = 0.7
         loss.make_value_estimator(gamma=gamma)
         td = _batch(kind, n=3)
@@ -157,7 +254,7 @@ class TestTDTarget:
 
     def test_forward_has_no_side_effects_on_the_weights(self):
         actor, net = _actor("categorical", random_beta=True)
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)
         loss.make_value_estimator(gamma=0.9)
         before = copy.deepcopy(loss.state_dict())
         out = loss(_batch("categorical"))
@@ -268,6 +365,27 @@ class TestOSELMUpdater:
         target = loss.target_value_network_params.get(updater._beta_key)
         assert torch.equal(target, net.beta.detach()) and target.data_ptr() != net.beta.data_ptr()
 
+    def test_default_loss_keeps_the_target_at_beta0_until_the_target_updater_steps(self):
+        actor, net = _actor("categorical")
+        loss = RNQLLoss(actor)  # delay_value=True, as DQNLoss
+        loss.make_value_estimator(gamma=0.9)
+        target_updater = SoftUpdate(loss, tau=0.5)
+        updater = OSELMUpdater(loss, init_samples=6, alpha=0.3)
+        updater.step(_batch("categorical", n=6))
+        beta0 = net.beta.detach().clone()
+        target = loss.target_value_network_params.get(updater._beta_key)
+        assert torch.equal(target, beta0)
+        td = _batch("categorical", n=4, seed=9)
+        with torch.no_grad():
+            expected = td["next", "reward"].squeeze(-1).double() + 0.9 * (
+                net.features(td["next", "observation"]) @ beta0
+            ).max(-1).values
+        torch.testing.assert_close(loss.value_target(td).double(), expected, rtol=1e-6, atol=1e-6)
+        updater.step(td)
+        assert not torch.equal(net.beta.detach(), beta0) and torch.equal(target, beta0)
+        target_updater.step()
+        torch.testing.assert_close(target, 0.5 * beta0 + 0.5 * net.beta.detach())
+
     @pytest.mark.parametrize("updater_cls", [HardUpdate, SoftUpdate])
     def test_target_updaters_track_beta(self, updater_cls):
         updater, loss, net = _updater(delay_value=True)
@@ -373,7 +491,7 @@ class TestLearnsChainMDP:
         # unexcited direction for the forgetting factor to wind up.
         net = OSELMQNet(n, 2, n - 1, seed=0)
         actor = QValueActor(net, spec=spec, in_keys=["observation"])
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)  # the paper's setting
         loss.make_value_estimator(gamma=gamma)
         # Forgetting lets the least-squares fit drop the early, not yet propagated targets.
         updater = OSELMUpdater(loss, init_samples=20, alpha=0.1, forgetting=0.98)
@@ -460,7 +578,7 @@ class TestTrainer:
         spec = env.action_spec
         net = OSELMQNet(4, 2, 8, seed=0)
         actor = QValueActor(net, spec=spec, in_keys=["observation"])
-        loss = RNQLLoss(actor)
+        loss = RNQLLoss(actor, delay_value=False)
         loss.make_value_estimator(gamma=0.9)
         updater = OSELMUpdater(loss, init_samples=5, alpha=0.1)
         collector = Collector(env, TensorDictSequential(actor, BoltzmannModule(spec)),

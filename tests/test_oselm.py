@@ -115,6 +115,37 @@ def test_hidden_layer_formulas(activation):
     assert {n for n, _ in trainable.named_parameters()} == {"weight", "bias"}
 
 
+@pytest.mark.parametrize("activation", ["sigmoid", "rbf"])
+@pytest.mark.parametrize("trainable", [False, True])
+def test_hidden_layer_reset_parameters_redraws_from_the_seed(activation, trainable):
+    layer = RandomHiddenLayer(4, 7, activation=activation, seed=3, trainable=trainable, scale=2.0,
+                              dtype=torch.float32)
+    ref = RandomHiddenLayer(4, 7, activation=activation, seed=3, trainable=trainable, scale=2.0,
+                            dtype=torch.float32)
+    weight, bias = layer.weight, layer.bias
+    with torch.no_grad():
+        weight.mul_(-3.0)
+        bias.add_(5.0)
+    layer.reset_parameters()
+    assert torch.equal(layer.weight, ref.weight) and torch.equal(layer.bias, ref.bias)
+    assert layer.weight is weight and layer.bias is bias  # written in place
+    assert layer.weight.dtype == torch.float32
+
+
+def test_hidden_layer_reset_parameters_without_seed_is_a_fresh_draw():
+    torch.manual_seed(0)
+    layer = RandomHiddenLayer(4, 7)
+    before = layer.weight.clone()
+    layer.reset_parameters()
+    assert not torch.equal(layer.weight, before)
+    torch.manual_seed(1)
+    a = RandomHiddenLayer(4, 7).weight.clone()
+    torch.manual_seed(1)
+    b = RandomHiddenLayer(4, 7)
+    b.reset_parameters()  # draws its own seed from the global RNG, as the constructor does
+    assert not torch.equal(a, b.weight)
+
+
 def test_hidden_layer_rejects_bad_options():
     with pytest.raises(ValueError, match="activation"):
         RandomHiddenLayer(3, 5, activation="relu")

@@ -10,10 +10,12 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.data.utils import _find_action_space
 from torchrl.envs.utils import exploration_type, ExplorationType
 
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+
 __all__ = ["BoltzmannModule"]
 
 
-class BoltzmannModule(TensorDictModuleBase):
+class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
     """Boltzmann (softmax) exploration over Q-values (eq. 19-20).
 
     p(a | s) = softmax(Q(s, .) / T), with the temperature annealed per step (docs/torchrl.md):
@@ -39,7 +41,9 @@ class BoltzmannModule(TensorDictModuleBase):
         action_key (NestedKey): where the action is written. Defaults to ``"action"``.
         action_mask_key (NestedKey, optional): boolean mask of allowed actions (``True`` = allowed);
             masked actions get probability 0. Defaults to ``None`` (no mask).
-        device (torch.device, optional): device of the temperature buffers.
+        device (torch.device, optional): device of the temperature buffers. They follow
+            ``.to(device)``; casts (``.float()``, ``.double()``, e.g. of a whole policy) leave them in
+            float64, so the annealing schedule does not depend on the policy's dtype.
 
     The sampling uses torch's global RNG, like ``EGreedyModule``; seed it (``torch.manual_seed``) for
     reproducible runs, and save its state (``torch.get_rng_state()``) with a checkpoint.
@@ -63,6 +67,8 @@ class BoltzmannModule(TensorDictModuleBase):
         >>> round(explore.temperature, 4)
         0.366
     """
+
+    _keep_dtype_buffers = ("temperature_init", "temperature_min", "_temperature")
 
     def __init__(
         self,

@@ -25,11 +25,13 @@ class OSELMQNet(nn.Module):
     The output weights ``beta`` (``num_hidden x num_actions``) are an :class:`torch.nn.Parameter`
     initialised at zero (a zero Q prior), so TorchRL's :class:`~torchrl.objectives.HardUpdate`
     and :class:`~torchrl.objectives.SoftUpdate` track them. RNQL changes them in place, in closed form,
-    through :class:`~torchrl_rnql.objectives.OSELMUpdater`.
+    through :class:`~torchrl_rnql.OSELMUpdater`.
 
     Everything is computed in ``dtype`` (float64 by default, as recursive least squares needs); the
     returned Q-values have the floating dtype of the input, so the network drops into a float32
-    pipeline exactly where an MLP would.
+    pipeline exactly where an MLP would. ``.to(device)``, ``.float()`` and ``.double()`` move and cast
+    ``beta`` and the hidden weights together. :meth:`reset_parameters` returns to the zero prior and
+    re-draws the hidden layer from its seed.
 
     Args:
         in_features (int): size of the observation.
@@ -88,6 +90,21 @@ class OSELMQNet(nn.Module):
         self.beta = nn.Parameter(
             torch.zeros(num_hidden, num_actions, dtype=dtype, device=device)
         )
+
+    def reset_parameters(self) -> None:
+        """Back to the state after construction: ``beta = 0`` (the zero Q prior) and the hidden layer
+        drawn again from its seed (the same weights for a set ``seed``, fresh ones for ``None``).
+
+        Everything is written in place, so dtype, device and tensor identity are kept: a TorchRL
+        loss built on this network (``LossModule.reset_parameters_recursive``) and an optimizer
+        see the new values. An :class:`~torchrl_rnql.OSELMUpdater` on it keeps its own state (P,
+        the stored initial chunk); build a new one to start learning over. With ``seed=None`` every
+        call draws afresh, so a loss's ``reset_parameters_recursive`` gives its online and target
+        copies different hidden layers: set a seed, or copy the target with a ``HardUpdate`` step.
+        """
+        self.hidden.reset_parameters()
+        with torch.no_grad():
+            self.beta.zero_()
 
     def features(self, observation: torch.Tensor) -> torch.Tensor:
         """The hidden-layer output H = h(s), shape ``(..., num_hidden)``, in the layer dtype (eq. 10-11)."""

@@ -14,7 +14,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl.data.tensor_specs import TensorSpec
@@ -22,9 +22,11 @@ from torchrl.modules.tensordict_module.actors import QValueActor
 from torchrl.objectives import DQNLoss
 from torchrl.trainers import OptimizationStepper
 
-from torchrl_rnql.loss import RNQLLoss, action_index
+from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+from torchrl_rnql.oselm.hidden import hidden_features
 
 __all__ = ["OSELMUpdater", "GradientUpdater", "make_bpql"]
 
@@ -46,7 +48,7 @@ def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
     )
 
 
-class OSELMUpdater(nn.Module, OptimizationStepper):
+class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
     """Closed-form update of the output weights beta of an :class:`OSELMQNet` (RNQL).
 
     Two phases (eq. 13 and 15-16; docs/torchrl.md):
@@ -62,8 +64,8 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
        by Q(s, a) + eta * delta (eq. 14; untaken actions get zero error), and P and beta follow the
        recursive least-squares update of eq. 15-16 (a chunk of k rows at once by Woodbury).
 
-    A batch is validated whole before any state changes: a missing key, a wrong shape or dtype, a
-    non-finite observation, next observation or reward, or an invalid action raises
+    A batch is validated whole before any state changes: a missing key, a wrong shape, dtype or
+    device, a non-finite observation, next observation or reward, or an invalid action raises
     :class:`ValueError` naming the key, and beta, P and the counters stay as they were.
 
     ``step`` accepts any batch shape: a ``[1]`` batch from a ``Collector(frames_per_batch=1)`` (the
@@ -73,7 +75,10 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
 
     Its ``state_dict`` holds P, the phase, the counters and the stored initial chunk; beta lives in
     the loss (and the network). The loss is referenced, not owned: save ``loss.state_dict()`` too,
-    and move the loss and the updater to a device separately.
+    and move both: ``loss.to(device)`` moves beta and the hidden weights (the updater reads them from
+    ``loss.value_network_params``, as the loss evaluates them), ``updater.to(device)`` moves P and
+    H0, T0; ``step`` raises ``RuntimeError`` while they are apart. Casts (``.float()``) leave P,
+    H0 and T0 in float64; beta may be cast with the loss: the update is computed in float64 anyway.
 
     Args:
         loss (RNQLLoss): the loss whose value network holds the :class:`OSELMQNet`.
@@ -112,7 +117,7 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         >>> from torchrl_rnql import OSELMQNet, OSELMUpdater, RNQLLoss
         >>> spec = Categorical(2)
         >>> actor = QValueActor(OSELMQNet(3, 2, 16, seed=0), spec=spec, in_keys=["observation"])
-        >>> loss = RNQLLoss(actor)
+        >>> loss = RNQLLoss(actor, delay_value=False)  # the paper: bootstrap from the online network
         >>> loss.make_value_estimator(gamma=0.9)
         >>> updater = OSELMUpdater(loss, init_samples=8, alpha=0.5)
         >>> def batch(n):
@@ -187,13 +192,18 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         self.register_buffer("init_features", torch.zeros(self.init_samples, num_hidden, **f64))
         self.register_buffer("init_targets", torch.zeros(self.init_samples, num_actions, **f64))
         self.register_buffer("init_count", torch.zeros((), dtype=torch.int64, device=device))
-        self._beta_key = self._find_param_key(loss.value_network_params, self.net.beta)
+        params = loss.value_network_params
+        self._beta_key = self._find_param_key(params, self.net.beta)
+        self._weight_key = self._find_param_key(params, self.net.hidden.weight)
+        self._bias_key = self._find_param_key(params, self.net.hidden.bias)
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in ("loss", "net"):
             object.__setattr__(self, name, value)
         else:
             super().__setattr__(name, value)
+
+    _keep_dtype_buffers = ("init_features", "init_targets")
 
     @staticmethod
     def _find_param_key(params: TensorDictBase, parameter: torch.Tensor) -> NestedKey:
@@ -202,7 +212,24 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
                 value.shape == parameter.shape and value.data_ptr() == parameter.data_ptr()
             ):
                 return key
-        raise RuntimeError("beta of the OSELMQNet is not among the loss's value-network parameters.")
+        raise RuntimeError("a weight of the OSELMQNet is not among the loss's value-network parameters.")
+
+    def _weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(beta, hidden weight, hidden bias)`` as the loss holds them; ``RuntimeError`` if misplaced."""
+        params = self.loss.value_network_params
+        beta, weight, bias = (params.get(k) for k in (self._beta_key, self._weight_key, self._bias_key))
+        if not (beta.device == weight.device == bias.device):
+            raise RuntimeError(
+                f"OSELMUpdater: the loss holds beta on {beta.device} but the hidden weights on "
+                f"{weight.device} (a TorchRL loss keeps its own copy of the network's buffers, which "
+                "moving the network leaves behind): move the loss too, with loss.to(device)."
+            )
+        if beta.device != self.init_features.device:
+            raise RuntimeError(
+                f"OSELMUpdater: the loss is on {beta.device} but the updater's state (P, H0, T0) is "
+                f"on {self.init_features.device}: move both, e.g. updater.to({str(beta.device)!r})."
+            )
+        return beta, weight, bias
 
     @property
     def initialized(self) -> bool:
@@ -220,64 +247,12 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
         return self.rls.num_updates
 
     # -- validation -------------------------------------------------------------------------------
-    def _validate(self, td: TensorDictBase) -> None:
-        """Raise ValueError naming the key if ``td`` is not a batch of valid transitions."""
-        keys = self.loss.tensor_keys
-        num_actions = self.net.num_actions
-        batch = td.shape
-
-        def get(key):
-            value = td.get(key, None)
-            if value is None:
-                raise ValueError(f"{key!r}: missing from the batch.")
-            if not isinstance(value, torch.Tensor):
-                raise ValueError(f"{key!r}: expected a tensor, got {type(value).__name__}.")
-            return value
-
-        def check_shape(key, value, allowed):
-            if tuple(value.shape) not in allowed:
-                raise ValueError(
-                    f"{key!r}: expected shape {' or '.join(str(a) for a in allowed)}, got {tuple(value.shape)}."
-                )
-
-        for key in (self.observation_key, unravel_key(("next", self.observation_key))):
-            value = get(key)
-            check_shape(key, value, [(*batch, self.net.in_features)])
-            if not value.is_floating_point():
-                raise ValueError(f"{key!r}: expected a floating dtype, got {value.dtype}.")
-            if not torch.isfinite(value).all():
-                raise ValueError(f"{key!r}: contains NaN or inf.")
-
-        reward_key = unravel_key(("next", keys.reward))
-        reward = get(reward_key)
-        check_shape(reward_key, reward, [(*batch, 1), tuple(batch)])
-        if not reward.is_floating_point():
-            raise ValueError(f"{reward_key!r}: expected a floating dtype, got {reward.dtype}.")
-        if not torch.isfinite(reward).all():
-            raise ValueError(f"{reward_key!r}: contains NaN or inf.")
-
-        for name in (keys.done, keys.terminated):
-            flag_key = unravel_key(("next", name))
-            flag = get(flag_key)
-            check_shape(flag_key, flag, [(*batch, 1), tuple(batch)])
-            if flag.dtype != torch.bool and not (
-                flag.dtype in (torch.uint8, torch.int32, torch.int64)
-                and bool(((flag == 0) | (flag == 1)).all())
-            ):
-                raise ValueError(f"{flag_key!r}: expected booleans, got dtype {flag.dtype}.")
-
-        action = get(keys.action)
-        if self.loss.action_space == "categorical":
-            check_shape(keys.action, action, [tuple(batch), (*batch, 1)])
-            if action.is_floating_point() or action.is_complex() or action.dtype == torch.bool:
-                raise ValueError(f"{keys.action!r}: expected an integer index, got dtype {action.dtype}.")
-            if bool(((action < 0) | (action >= num_actions)).any()):
-                raise ValueError(f"{keys.action!r}: action indices must lie in [0, {num_actions}).")
-        else:
-            check_shape(keys.action, action, [(*batch, num_actions)])
-            valid = ((action == 0) | (action == 1)).all() and (action.sum(-1) >= 1).all()
-            if not bool(valid):
-                raise ValueError(f"{keys.action!r}: one-hot actions must be 0/1 with at least one 1 per row.")
+    def _validate(self, td: TensorDictBase, device: torch.device) -> None:
+        """Raise ValueError naming the key if ``td`` is not a batch of valid transitions on ``device``."""
+        validate_transitions(
+            td, self.loss, observation_key=self.observation_key,
+            in_features=self.net.in_features, num_actions=self.net.num_actions, device=device,
+        )
 
     # -- the update ------------------------------------------------------------------------------
     def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
@@ -292,23 +267,25 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             batch = batch.unsqueeze(0)
         elif batch.batch_dims > 1:
             batch = batch.reshape(-1)
-        self._validate(batch)
+        weights = self._weights()
+        self._validate(batch, weights[0].device)
 
-        f64 = dict(dtype=torch.float64, device=self.net.beta.device)
+        f64 = dict(dtype=torch.float64, device=weights[0].device)
         with torch.no_grad():
             n = batch.shape[0]
             start = 0
-            td_loss = torch.zeros((), dtype=torch.float64, device=self.net.beta.device)
+            td_loss = torch.zeros((), **f64)
             q_sum = torch.zeros_like(td_loss)
             if not self.initialized:
                 start = min(n, self.init_samples - int(self.init_count))
                 # (slicing a TensorDict costs more than the rank-1 update: skip it when it is a no-op)
-                sq, q = self._store_initial(batch if start == n else batch[:start])
+                sq, q = self._store_initial(batch if start == n else batch[:start], weights)
                 td_loss += sq
                 q_sum += q
             size = self.chunk_size or n
             for lo in range(start, n, size):
-                sq, q = self._update(batch if (lo == 0 and size >= n) else batch[lo : lo + size])
+                chunk = batch if (lo == 0 and size >= n) else batch[lo : lo + size]
+                sq, q = self._update(chunk, weights)
                 td_loss += sq
                 q_sum += q
         return TensorDict(
@@ -321,18 +298,21 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             num_updates=torch.tensor(float(self.num_updates), **f64),
         )
 
-    def _observation_features(self, batch: TensorDictBase) -> torch.Tensor:
-        return self.net.features(batch.get(self.observation_key))
+    def _observation_features(self, batch: TensorDictBase, weights) -> torch.Tensor:
+        """H = h(s) (eq. 10-11) with the hidden weights the loss holds."""
+        _, weight, bias = weights
+        return hidden_features(batch.get(self.observation_key), weight, bias, self.net.hidden.activation)
 
-    def _store_initial(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def _store_initial(self, batch: TensorDictBase, weights) -> tuple[torch.Tensor, torch.Tensor]:
         """Phase 1: store H0 rows and T0 rows (T0[j, a_j] = r_j); initialise once N0 are stored."""
         k = batch.shape[0]
-        H = self._observation_features(batch)
+        beta = weights[0]
+        H = self._observation_features(batch, weights)
         index = action_index(
             self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
         )
         reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(k).to(torch.float64)
-        q = (H @ self.net.beta).gather(-1, index.unsqueeze(-1)).squeeze(-1)
+        q = (H @ beta).gather(-1, index.unsqueeze(-1)).squeeze(-1)
         T = torch.zeros(k, self.net.num_actions, dtype=torch.float64, device=H.device)
         T.scatter_(-1, index.unsqueeze(-1), reward.unsqueeze(-1))
         count = int(self.init_count)
@@ -343,21 +323,21 @@ class OSELMUpdater(nn.Module, OptimizationStepper):
             # initialize() validates and raises before writing anything; the stored chunk and the
             # counter are committed only after it succeeded.
             beta0, _ = self.rls.initialize(H0, T0, alpha=alpha)
-            self.net.beta.copy_(beta0.to(self.net.beta.dtype))
+            beta.copy_(beta0)
             if self.loss.delay_value:
                 # The start replaces the zero prior as a whole: the target network starts from it.
-                self.loss.target_value_network_params.get(self._beta_key).data.copy_(self.net.beta)
+                self.loss.target_value_network_params.get(self._beta_key).data.copy_(beta)
         self.init_features[count : count + k] = H
         self.init_targets[count : count + k] = T
         self.init_count += k
         # Reported as the eq. 14 error of a zero prior would be: (r - Q(s, a))^2 with Q = H beta.
         return (reward - q).pow(2).sum(), q.sum()
 
-    def _update(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def _update(self, batch: TensorDictBase, weights) -> tuple[torch.Tensor, torch.Tensor]:
         """Phase 2: eq. 14 targets on the taken actions only, then the recursive update (eq. 15-16)."""
         k = batch.shape[0]
-        H = self._observation_features(batch)
-        beta = self.net.beta
+        beta = weights[0]
+        H = self._observation_features(batch, weights)
         Q = H @ beta
         index = action_index(
             self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape

@@ -2,14 +2,28 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ACTIVATIONS", "RandomHiddenLayer"]
+__all__ = ["ACTIVATIONS", "RandomHiddenLayer", "hidden_features"]
 
 ACTIVATIONS = ("sigmoid", "tanh", "rbf")
+
+
+def hidden_features(x: Tensor, weight: Tensor, bias: Tensor, activation: str) -> Tensor:
+    """``h(x)`` of eq. 10-11 for given weights, shape ``(..., L)``, in the weights' dtype.
+
+    :meth:`RandomHiddenLayer.forward` is this function on the layer's own weights; a caller that
+    holds the weights elsewhere (a TorchRL loss's parameter copy) calls it directly.
+    """
+    x = x.to(weight.dtype)
+    if activation == "rbf":
+        sq_dist = (x.unsqueeze(-2) - weight).pow(2).sum(-1)
+        return torch.exp(-bias * sq_dist)
+    z = torch.nn.functional.linear(x, weight, bias)
+    return torch.sigmoid(z) if activation == "sigmoid" else torch.tanh(z)
 
 
 class RandomHiddenLayer(nn.Module):
@@ -20,9 +34,11 @@ class RandomHiddenLayer(nn.Module):
     * RBF nodes: ``h_i(s) = exp(-b_i ||s - a_i||^2)`` with centres ``a_i ~ U[-1, 1]`` and
       widths ``b_i ~ U[0, 1]``.
 
-    The weights are drawn once from ``seed`` on the CPU in float64 and then cast, so the same seed
-    gives the same layer on every device. They are buffers (fixed, as ELM requires) unless
+    The weights are drawn from ``seed`` on the CPU in float64 and then cast, so the same seed gives
+    the same layer on every device. They are buffers (fixed, as ELM requires) unless
     ``trainable=True``, which makes them parameters (the BPQL baseline trains them).
+    :meth:`reset_parameters` draws them again. They follow ``.to(device)`` and dtype casts
+    (``.float()``, ``.double()``) like any buffer or parameter.
 
     Args:
         in_features: size of the input ``s``.
@@ -67,18 +83,9 @@ class RandomHiddenLayer(nn.Module):
         self.in_features = int(in_features)
         self.num_hidden = int(num_hidden)
         self.activation = activation
-        gen = torch.Generator(device="cpu")
-        if seed is None:
-            gen.manual_seed(int(torch.randint(0, 2**62, (1,)).item()))
-        else:
-            gen.manual_seed(int(seed))
-        weight = torch.rand(num_hidden, in_features, generator=gen, dtype=torch.float64) * 2 - 1
-        if activation == "rbf":
-            bias = torch.rand(num_hidden, generator=gen, dtype=torch.float64)
-            bias = bias * scale * scale  # widths: ||s - a||^2 scales as 1/scale^2 for a fixed sharpness
-        else:
-            weight = weight * scale
-            bias = (torch.rand(num_hidden, generator=gen, dtype=torch.float64) * 2 - 1) * scale
+        self.seed = None if seed is None else int(seed)
+        self.scale = scale
+        weight, bias = self._draw()
         weight = weight.to(device=device, dtype=dtype)
         bias = bias.to(device=device, dtype=dtype)
         if trainable:
@@ -88,14 +95,37 @@ class RandomHiddenLayer(nn.Module):
             self.register_buffer("weight", weight)
             self.register_buffer("bias", bias)
 
+    def _draw(self) -> Tuple[Tensor, Tensor]:
+        """A fresh ``(weight, bias)`` on the CPU in float64 (eq. 10-11), from ``seed`` when it is set."""
+        gen = torch.Generator(device="cpu")
+        if self.seed is None:
+            gen.manual_seed(int(torch.randint(0, 2**62, (1,)).item()))
+        else:
+            gen.manual_seed(self.seed)
+        L, d, scale = self.num_hidden, self.in_features, self.scale
+        weight = torch.rand(L, d, generator=gen, dtype=torch.float64) * 2 - 1
+        if self.activation == "rbf":
+            bias = torch.rand(L, generator=gen, dtype=torch.float64)
+            bias = bias * scale * scale  # widths: ||s - a||^2 scales as 1/scale^2 for a fixed sharpness
+        else:
+            weight = weight * scale
+            bias = (torch.rand(L, generator=gen, dtype=torch.float64) * 2 - 1) * scale
+        return weight, bias
+
+    def reset_parameters(self) -> None:
+        """Draw the weights again (eq. 10-11): the same ones for a set ``seed``, fresh ones for ``None``.
+
+        The draw is written in place, so the weights keep their dtype, device and identity (a TorchRL
+        loss that holds them, and an optimizer of trainable weights, see the new values).
+        """
+        weight, bias = self._draw()
+        with torch.no_grad():
+            self.weight.copy_(weight)
+            self.bias.copy_(bias)
+
     def forward(self, x: Tensor) -> Tensor:
         """``H = h(x)`` of shape ``(..., num_hidden)``, computed in the layer's dtype."""
-        x = x.to(self.weight.dtype)
-        if self.activation == "rbf":
-            sq_dist = (x.unsqueeze(-2) - self.weight).pow(2).sum(-1)
-            return torch.exp(-self.bias * sq_dist)
-        z = torch.nn.functional.linear(x, self.weight, self.bias)
-        return torch.sigmoid(z) if self.activation == "sigmoid" else torch.tanh(z)
+        return hidden_features(x, self.weight, self.bias, self.activation)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, num_hidden={self.num_hidden}, activation={self.activation!r}"

@@ -13,12 +13,13 @@ import torch
 from torch import Tensor, nn
 
 from torchrl_rnql.oselm._checks import as_float_matrix, check_finite
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.lsqi import rank_revealing_svd, solve_secular_equation
 
 __all__ = ["RecursiveLeastSquares", "PerActionRLS"]
 
 
-class RecursiveLeastSquares(nn.Module):
+class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
     """The sequential phase of OS-ELM: recursive least squares on the output weights (eq. 15-16).
 
     It owns the covariance ``P`` (float64, symmetric positive definite) and updates an output weight
@@ -49,6 +50,10 @@ class RecursiveLeastSquares(nn.Module):
     A single row is applied as ``P <- P - g g^T`` with ``g = P h / sqrt(lambda_f + h^T P h)``, which
     keeps ``P`` exactly symmetric; chunks are symmetrised explicitly.
 
+    ``P`` moves with the module (``.to(device)``, ``.cuda()``) but keeps its dtype through every cast
+    (``.float()``, ``.double()``, ``.to(dtype)``): the updates are computed in ``P``'s dtype whatever
+    the dtype of ``beta`` and ``H``.
+
     Args:
         num_features: ``L``, the number of hidden nodes.
 
@@ -58,6 +63,8 @@ class RecursiveLeastSquares(nn.Module):
         dtype: dtype of ``P`` (float64 unless you know better).
         device: where ``P`` lives.
     """
+
+    _keep_dtype_buffers = ("P",)
 
     def __init__(
         self,
@@ -166,14 +173,16 @@ class RecursiveLeastSquares(nn.Module):
         """Update ``P`` and ``beta`` in place from rows ``H (k, L)`` and targets ``Y (k, m)`` (eq. 15-16).
 
         ``beta`` is ``(L, m)``; it may be an ``nn.Parameter`` (the write is done under ``no_grad``).
-        Every input is validated before anything is written: NaN/inf, a wrong shape or a
-        non-floating dtype raises ``ValueError`` and leaves ``P`` and ``beta`` unchanged.
+        Every input is validated before anything is written: NaN/inf, a wrong shape, a
+        non-floating dtype or a device other than ``P``'s raises ``ValueError`` and leaves ``P`` and
+        ``beta`` unchanged.
         """
         if not self._initialized:
             raise RuntimeError("RecursiveLeastSquares.update called before initialize()")
         L = self.num_features
         if not isinstance(beta, Tensor) or beta.ndim != 2 or beta.shape[0] != L:
             raise ValueError(f"beta must be a tensor of shape ({L}, m), got {getattr(beta, 'shape', type(beta))}")
+        _check_device(self, beta=beta, H=H, Y=Y)
         H = as_float_matrix(H, "H", cols=L)
         Y = as_float_matrix(Y, "Y", cols=beta.shape[1])
         if Y.shape[0] != H.shape[0]:
@@ -254,6 +263,7 @@ def _check_taken(rls, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor):
     L = rls.num_features
     if not isinstance(beta, Tensor) or beta.ndim != 2 or beta.shape[0] != L:
         raise ValueError(f"beta must be a tensor of shape ({L}, m), got {getattr(beta, 'shape', type(beta))}")
+    _check_device(rls, beta=beta, H=H, actions=actions, y=y)
     H = as_float_matrix(H, "H", cols=L)
     k, m = H.shape[0], beta.shape[1]
     if not isinstance(actions, Tensor) or actions.shape != (k,) or actions.dtype != torch.int64:
@@ -264,6 +274,21 @@ def _check_taken(rls, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor):
         raise ValueError(f"y must be a floating tensor of shape ({k},), got {getattr(y, 'shape', y)}")
     check_finite(y.unsqueeze(0), "y")
     return H, actions, y
+
+
+def _check_device(rls, **tensors: Tensor) -> None:
+    """Raise ValueError naming the first tensor that is not on the device of the covariance ``P``.
+
+    Checked first, before any value is read: a tensor on another device would otherwise fail deep in
+    the update with a message that names neither.
+    """
+    device = (rls.P if isinstance(rls, RecursiveLeastSquares) else rls.columns[0].P).device
+    for name, tensor in tensors.items():
+        if isinstance(tensor, Tensor) and tensor.device != device:
+            raise ValueError(
+                f"{name} is on {tensor.device} but P is on {device}: move the inputs, or the module "
+                f"with .to({str(tensor.device)!r})"
+            )
 
 
 class PerActionRLS(nn.Module):
@@ -281,6 +306,9 @@ class PerActionRLS(nn.Module):
 
     Keyword Args:
         forgetting, max_trace, dtype, device: as for :class:`RecursiveLeastSquares`, per action.
+
+    Each ``P_a`` moves with ``.to(device)`` and keeps its dtype through casts, as in
+    :class:`RecursiveLeastSquares`.
 
     Examples:
         >>> import torch
