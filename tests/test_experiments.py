@@ -132,12 +132,28 @@ def test_bad_checkpoints_are_refused_by_name(tmp_path):
         load_module(tmp_path / "missing.pt")
     empty = tmp_path / "empty.pt"
     empty.write_bytes(b"")
-    with pytest.raises(CheckpointError, match="empty.pt is not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match=r"not a torchrl-rnql checkpoint \(.*empty.pt\): "):
         load_module(empty)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(good.read_bytes()[:200])
-    with pytest.raises(CheckpointError, match="truncated.pt is not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match=r"not a torchrl-rnql checkpoint \(.*truncated.pt\): "):
         load_module(truncated)
+    corrupted = tmp_path / "corrupted.pt"
+    data = bytearray(good.read_bytes())
+    data[:64] = b"\x00" * 64  # the archive's header
+    corrupted.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"not a torchrl-rnql checkpoint \(.*corrupted.pt\)"):
+        load_module(corrupted)
+    ckpt = torch.load(good, weights_only=True)
+    ckpt["state_dict"]["beta"][0, 0] += 0.5  # finite, silently wrong weights
+    flipped = tmp_path / "flipped.pt"
+    torch.save(ckpt, flipped)
+    with pytest.raises(CheckpointError, match="do not match their recorded SHA-256"):
+        load_module(flipped)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match="missing 'task'"):
+        load_module(other)
     with pytest.raises(CheckpointError, match="not a 'goal_seeking' module"):
         load_module(good, task="goal_seeking")
     net, meta = load_module(good)
@@ -146,9 +162,28 @@ def test_bad_checkpoints_are_refused_by_name(tmp_path):
     nan_path = save_module(tmp_path / "nan.pt", net, task="avoidance", algo="rnql", config={})
     with pytest.raises(CheckpointError, match="beta contains NaN or inf"):
         load_module(nan_path)
+    assert "sha256" in torch.load(nan_path, weights_only=True)
     with pytest.raises(CheckpointError, match="task must be one of"):
         save_module(tmp_path / "x.pt", net, task="flying", algo="rnql", config={})
     assert not (tmp_path / "x.pt").exists()
+    # metadata is checked on load: a BPQL file relabelled as RNQL, a future format, a task of the wrong size
+    bpql_path = shipped_checkpoint("avoidance", "bpql")
+    ckpt = torch.load(bpql_path, weights_only=True)
+    for change, message in ((dict(algo="rnql"), "trainable_hidden"), (dict(format_version=99), "format version 99"),
+                            (dict(kind="something else"), "kind is 'something else'"),
+                            (dict(task="goal_seeking"), "reads 2 inputs"), (dict(observation_size=9), "observation_size 9")):
+        bad = tmp_path / "meta.pt"
+        torch.save({**ckpt, **change}, bad)
+        with pytest.raises(CheckpointError, match=message):
+            load_module(bad)
+
+
+def test_checkpoints_carry_their_metadata(tmp_path):
+    net, meta = load_module(shipped_checkpoint("goal_seeking", "rnql"))
+    from torchrl_rnql import __version__
+    assert meta["kind"] == "torchrl-rnql behaviour module" and meta["format_version"] == 1
+    assert meta["package_version"] == __version__ and meta["algo"] == "rnql"
+    assert meta["observation_size"] == 2 and meta["num_actions"] == 5
 
 
 def test_save_is_atomic_a_failed_write_keeps_the_old_file(tmp_path, monkeypatch):

@@ -1,6 +1,7 @@
 """Behaviour-module checkpoints: save atomically, load with checks, and the modules shipped in the wheel."""
 from __future__ import annotations
 
+import hashlib
 import os
 import pathlib
 import tempfile
@@ -10,10 +11,23 @@ import torch
 
 from torchrl_rnql.modules import OSELMQNet
 
-__all__ = ["CheckpointError", "load_module", "save_module", "shipped_checkpoint", "atomic_write_bytes"]
+__all__ = ["FORMAT_VERSION", "MODULE_KIND", "CheckpointError", "atomic_write_bytes", "load_module",
+           "package_version", "save_module", "shipped_checkpoint"]
 
 _TASKS = ("avoidance", "goal_seeking")
 _ALGOS = ("rnql", "bpql")
+_NUM_ACTIONS = 5
+_OBSERVATION_SIZES = {"avoidance": None, "goal_seeking": 2}  # avoidance: one entry per range sensor
+
+MODULE_KIND = "torchrl-rnql behaviour module"
+FORMAT_VERSION = 1
+"""The checkpoint format this package writes and reads (files without one are read as format 0)."""
+
+
+def package_version() -> str:
+    from torchrl_rnql import __version__
+
+    return __version__
 
 
 class CheckpointError(ValueError):
@@ -48,29 +62,55 @@ def atomic_write_bytes(path: pathlib.Path, write) -> None:
         raise
 
 
+def state_digest(state_dict: dict) -> str:
+    """SHA-256 of the tensors' names, dtypes, shapes and bytes: detects a silently corrupted file."""
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        value = state_dict[name]
+        h.update(name.encode())
+        if isinstance(value, torch.Tensor):
+            value = value.detach().cpu().contiguous()
+            h.update(f"{value.dtype}{tuple(value.shape)}".encode())
+            h.update(value.numpy().tobytes() if value.dtype != torch.bfloat16 else value.float().numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_module(path, net: OSELMQNet, *, task: str, algo: str, config: dict, **extra) -> pathlib.Path:
-    """Save a trained behaviour module: its weights and what rebuilds it (a few KB), atomically."""
+    """Save a trained behaviour module: its weights, what rebuilds it and its metadata, atomically."""
     if task not in _TASKS:
         raise CheckpointError(f"task must be one of {list(_TASKS)}, got {task!r}")
+    if algo not in _ALGOS:
+        raise CheckpointError(f"algo must be one of {list(_ALGOS)}, got {algo!r}")
     payload = {
+        "kind": MODULE_KIND,
+        "format_version": FORMAT_VERSION,
+        "package_version": package_version(),
         "task": task,
         "algo": algo,
+        "observation_size": net.in_features,
+        "num_actions": net.num_actions,
         "net_kwargs": dict(in_features=net.in_features, num_actions=net.num_actions, num_hidden=net.num_hidden,
                            activation=net.hidden.activation, trainable_hidden=algo == "bpql"),
         "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
         "config": config,
         **extra,
     }
+    payload["sha256"] = state_digest(payload["state_dict"])
     path = pathlib.Path(path)
     atomic_write_bytes(path, lambda f: torch.save(payload, f))
     return path
 
 
+def _refuse(path, why: str):
+    raise CheckpointError(f"not a torchrl-rnql checkpoint ({path}): {why}")
+
+
 def load_module(path, *, task: str | None = None) -> tuple[OSELMQNet, dict]:
     """Rebuild a module saved by :func:`save_module`; returns ``(net, checkpoint_dict)``.
 
-    Raises :class:`CheckpointError` naming the file if it is missing, unreadable, not a behaviour
-    module, holds non-finite weights, or (with ``task``) holds another task's module.
+    Raises :class:`CheckpointError` naming the file if it is missing, unreadable (empty, truncated,
+    corrupted), not a behaviour module, of another format version, inconsistent with its metadata,
+    holds non-finite weights, or (with ``task``) holds another task's module.
     """
     path = pathlib.Path(path)
     if not path.is_file():
@@ -78,21 +118,45 @@ def load_module(path, *, task: str | None = None) -> tuple[OSELMQNet, dict]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises EOFError, OSError, RuntimeError, UnpicklingError...
-        raise CheckpointError(f"{path} is not a readable checkpoint ({type(err).__name__}: {err})") from None
+        _refuse(path, f"{type(err).__name__}: {err}" if str(err) else type(err).__name__)
     if not isinstance(ckpt, dict):
-        raise CheckpointError(f"{path} is not a behaviour-module checkpoint")
+        _refuse(path, f"it holds a {type(ckpt).__name__}, not a checkpoint dict")
+    version = ckpt.get("format_version", 0)
+    if version not in (0, FORMAT_VERSION):
+        _refuse(path, f"format version {version!r}; this torchrl-rnql reads 0 and {FORMAT_VERSION}")
+    if version >= 1 and ckpt.get("kind") != MODULE_KIND:
+        _refuse(path, f"kind is {ckpt.get('kind')!r}, not {MODULE_KIND!r}")
     for key in ("task", "net_kwargs", "state_dict"):
         if key not in ckpt:
-            raise CheckpointError(f"{path} is not a behaviour-module checkpoint (missing {key!r})")
+            _refuse(path, f"missing {key!r}")
     if ckpt["task"] not in _TASKS:
         raise CheckpointError(f"{path} holds an unknown task {ckpt['task']!r}; tasks are {list(_TASKS)}")
     if task is not None and ckpt["task"] != task:
         raise CheckpointError(f"{path} holds a {ckpt['task']!r} module, not a {task!r} module")
+    kwargs = ckpt["net_kwargs"]
+    if not isinstance(kwargs, dict) or not isinstance(ckpt["state_dict"], dict):
+        _refuse(path, "net_kwargs and state_dict must be mappings")
+    algo = ckpt.get("algo", ckpt.get("config", {}).get("algo") if isinstance(ckpt.get("config"), dict) else None)
+    if version >= 1:
+        if algo not in _ALGOS:
+            raise CheckpointError(f"{path}: unknown algo {algo!r}; algos are {list(_ALGOS)}")
+        if kwargs.get("trainable_hidden") != (algo == "bpql"):
+            raise CheckpointError(f"{path}: a {algo} module must have trainable_hidden={algo == 'bpql'}")
+        for key, expected in (("observation_size", kwargs.get("in_features")), ("num_actions", kwargs.get("num_actions"))):
+            if ckpt.get(key) != expected:
+                raise CheckpointError(f"{path}: {key} {ckpt.get(key)!r} does not match the network's {expected!r}")
+    if kwargs.get("num_actions") != _NUM_ACTIONS:
+        raise CheckpointError(f"{path}: a behaviour module has {_NUM_ACTIONS} actions, got {kwargs.get('num_actions')!r}")
+    expected_obs = _OBSERVATION_SIZES[ckpt["task"]]
+    if expected_obs is not None and kwargs.get("in_features") != expected_obs:
+        raise CheckpointError(f"{path}: a {ckpt['task']} module reads {expected_obs} inputs, got {kwargs.get('in_features')!r}")
+    if version >= 1 and ckpt.get("sha256") != state_digest(ckpt["state_dict"]):
+        _refuse(path, "its weights do not match their recorded SHA-256 (the file is corrupted)")
     for name, value in ckpt["state_dict"].items():
         if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise CheckpointError(f"{path}: {name} contains NaN or inf")
     try:
-        net = OSELMQNet(**ckpt["net_kwargs"])
+        net = OSELMQNet(**kwargs)
         net.load_state_dict(ckpt["state_dict"])
     except (TypeError, RuntimeError, ValueError) as err:
         raise CheckpointError(f"{path} does not fit an OSELMQNet: {err}") from None
