@@ -86,8 +86,10 @@ def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], A
         _fail(prog, " ".join(str(err).split()))
     try:
         body(ns)
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        state = getattr(err, "state_path", None)
+        message = f"interrupted: {err}; continue with: {prog} --resume {state}" if state else "interrupted"
+        print(f"{prog}: {message}", file=sys.stderr)
         return 130
     except Exception as err:
         if isinstance(err, _user_errors()):
@@ -129,18 +131,39 @@ def _train_parser() -> ArgumentParser:
                                    "Writes the module (.pt) and TensorBoard logs under --out.")
     parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
     parser.add_class_arguments(TrainConfig, None, fail_untyped=True)
+    parser.add_argument("--resume", type=Optional[str], default=None,
+                        help="continue the run whose state file this is (<out>/<run>.state.pt), exactly as if it "
+                             "had not stopped; its recorded options are used, --out defaults to the file's folder")
     _out_option(parser, "train")
     return parser
 
 
+_PRESENTATION = ("progress", "tensorboard", "checkpoint_every")
+
+
 def _train(ns) -> None:
-    cfg = make_config(**_config_values(ns, TrainConfig))
+    values = _config_values(ns, TrainConfig)
+    out = ns.out
+    if ns.resume is not None:
+        from torchrl_rnql.experiments.run_state import load_run_state
+
+        recorded = load_run_state(ns.resume)["config"]
+        defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+        clash = sorted(k for k, v in values.items()
+                       if k not in _PRESENTATION and v != defaults[k] and v != recorded.get(k))
+        if clash:
+            raise UsageError(f"--resume: the run was recorded with other options: "
+                             + ", ".join(f"--{k} {recorded.get(k)!r} (not {values[k]!r})" for k in clash))
+        values = {**recorded, **{k: values[k] for k in _PRESENTATION if values[k] != defaults[k]}}
+        if out == "outputs/train":
+            out = os.path.dirname(os.path.abspath(ns.resume))
+    cfg = make_config(**values)
     if cfg.world:
         _check_world(cfg.world)
     _set_threads()
     from torchrl_rnql.experiments.training import report, train
 
-    report(train(cfg, ns.out))
+    report(train(cfg, out, resume=ns.resume))
 
 
 def train_main(argv=None) -> int:

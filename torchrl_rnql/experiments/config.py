@@ -67,6 +67,8 @@ class TrainConfig:
     """give up after this many learning steps (the run is then reported as not converged)"""
     max_episode_steps: int = 1000
     """training episodes are truncated after this many steps"""
+    checkpoint_every: int = 1000
+    """write the run's resumable state to <out>/<run>.state.pt every this many steps (0 = only on Ctrl-C)"""
     tensorboard: bool = True
     """log to TensorBoard under <out>/tensorboard/"""
     progress: bool = True
@@ -138,6 +140,8 @@ def make_config(**values: Any) -> TrainConfig:
     for name in _POSITIVE_INTS:
         if getattr(cfg, name) < 1:
             raise ConfigError(f"{name}: must be >= 1, got {getattr(cfg, name)}")
+    if cfg.checkpoint_every < 0:
+        raise ConfigError(f"checkpoint_every: must be >= 0, got {cfg.checkpoint_every}")
     for name in _POSITIVE_FLOATS:
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"{name}: must be > 0, got {getattr(cfg, name)}")

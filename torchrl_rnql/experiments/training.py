@@ -10,15 +10,18 @@ Training time counts the loop (collection and learning), not the greedy checks.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import pathlib
+import signal
 import sys
+import threading
 import time
 from typing import Optional
 
 import numpy as np
 import torch
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import GymEnv
 from tqdm.auto import tqdm
@@ -26,12 +29,13 @@ from tqdm.auto import tqdm
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask, make_check_env
 from torchrl_rnql.experiments.checkpoints import save_module
-from torchrl_rnql.experiments.config import TrainConfig
+from torchrl_rnql.experiments.config import ConfigError, TrainConfig
+from torchrl_rnql.experiments.run_state import load_run_state, restore_rng, save_run_state
 from torchrl_rnql.exploration import BoltzmannModule
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.modules import OSELMQNet
 
-__all__ = ["TrainResult", "report", "train"]
+__all__ = ["TrainResult", "TrainingInterrupted", "report", "state_path_for", "train"]
 
 
 @dataclasses.dataclass
@@ -52,15 +56,70 @@ class TrainResult:
     config: TrainConfig
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by SIGINT (Ctrl-C) after saving its state; resume it from :attr:`state_path`."""
+
+    def __init__(self, state_path: pathlib.Path, steps: int) -> None:
+        super().__init__(f"interrupted after {steps} learning steps; state saved to {state_path}")
+        self.state_path = pathlib.Path(state_path)
+        self.steps = steps
+
+
+# What may differ between a run and its resumption: how it is shown, not what it computes.
+_PRESENTATION = ("progress", "tensorboard", "checkpoint_every")
+
+
+def state_path_for(cfg: TrainConfig, out) -> pathlib.Path:
+    """Where a run writes its resumable state: ``<out>/<run_name>.state.pt``."""
+    return pathlib.Path(out) / f"{cfg.run_name}.state.pt"
+
+
+class _ReplayThenPolicy(TensorDictModuleBase):
+    """The training policy, preceded by a replay of recorded actions (to rebuild the env on resume).
+
+    While actions remain, the actor computes its Q-values (no randomness) and the recorded action
+    replaces the exploring one; afterwards the policy acts as usual.
+    """
+
+    def __init__(self, actor, policy, actions, action_spec) -> None:
+        super().__init__()
+        self.actor, self.policy = actor, policy
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+        self.queue = collections.deque(actions)
+        self._dtype, self._shape = action_spec.dtype, action_spec.shape
+        self.armed = False  # the collector probes its policy when it is built: those calls replay nothing
+
+    def forward(self, tensordict):
+        if not self.queue or not self.armed:
+            return self.policy(tensordict)
+        tensordict = self.actor(tensordict)
+        shape = (*tensordict.batch_size, *self._shape)
+        tensordict.set("action", torch.full(shape, self.queue.popleft(), dtype=self._dtype))
+        return tensordict
+
+
 def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask] = None,
-          env_kwargs: Optional[dict] = None) -> TrainResult:
+          env_kwargs: Optional[dict] = None, resume=None) -> TrainResult:
     """Train one behaviour module online until the stop rule holds or ``cfg.max_train_steps`` pass.
 
     Writes ``<out>/<run_name>.pt`` (the module) and, with ``cfg.tensorboard``,
-    ``<out>/tensorboard/<run_name>/``. ``task`` overrides ``cfg.task`` (for custom tasks).
+    ``<out>/tensorboard/<run_name>/``. Every ``cfg.checkpoint_every`` steps (and on SIGINT) it writes
+    its whole state to ``<out>/<run_name>.state.pt``; ``resume=`` that file continues the run
+    exactly as if it had not stopped (the same final weights), and the file is removed when the run
+    ends. On SIGINT it saves, then raises :class:`TrainingInterrupted`. ``task`` overrides
+    ``cfg.task`` (for custom tasks).
     """
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
+    state = None
+    if resume is not None:
+        state = load_run_state(resume)
+        recorded = state["config"]
+        differ = sorted(k for k, v in dataclasses.asdict(cfg).items()
+                        if k not in _PRESENTATION and recorded.get(k) != v)
+        if differ:
+            raise ConfigError(f"--resume: {resume} was recorded with other options: "
+                              + ", ".join(f"{k}={recorded.get(k)!r} (not {getattr(cfg, k)!r})" for k in differ))
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     world = cfg.world or task.default_world
@@ -82,8 +141,14 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     exploration = BoltzmannModule(env.action_spec, temperature=cfg.temperature,
                                   temperature_min=cfg.temperature_min, decay=cfg.temperature_decay)
     policy = TensorDictSequential(learner.actor, exploration)
+    if state is not None and (state["observation_size"] != n_obs or state["num_actions"] != net.num_actions):
+        raise ConfigError(f"--resume: {resume} holds a {state['observation_size']}-input, {state['num_actions']}-action "
+                          f"learner; this task has {n_obs} inputs and {net.num_actions} actions")
+    actions: list[int] = [int(a) for a in state["actions"].tolist()] if state is not None else []
+    replay = _ReplayThenPolicy(learner.actor, policy, actions, env.action_spec)
 
     run_name = cfg.run_name
+    state_path = state_path_for(cfg, out)
     logger = None
     tb_dir = ""
     if cfg.tensorboard:
@@ -91,69 +156,117 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
 
         tb_dir = str(out / "tensorboard")
         logger = get_logger("tensorboard", logger_name=tb_dir, experiment_name=run_name)
-        logger.log_hparams({k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, bool)})
+        if state is None:
+            logger.log_hparams({k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, bool)})
 
-    collector = Collector(env, policy, frames_per_batch=1, total_frames=cfg.max_train_steps,
+    counters = dict(steps=0, collisions=0, episodes=0, checks=0, episode_return=0.0, check_time=0.0,
+                    train_time=0.0)
+
+    def restore() -> None:
+        learner.loss.load_state_dict(state["loss"])
+        updater.load_state_dict(state["updater"])
+        exploration.load_state_dict(state["exploration"])
+        counters.update(state["counters"])
+        restore_rng(state["rng"])
+
+    def save_state() -> pathlib.Path:
+        return save_run_state(state_path, config=dataclasses.asdict(cfg), algo=cfg.algo, task=task.name,
+                              observation_size=n_obs, num_actions=net.num_actions, loss=learner.loss,
+                              updater=updater, exploration=exploration,
+                              counters={**counters, "train_time": counters["train_time"] + time.perf_counter() - t_start - check_time},
+                              actions=actions)
+
+    interrupted = []
+    previous_handler = None
+    if threading.current_thread() is threading.main_thread():
+        previous_handler = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+
+    collector = Collector(env, replay, frames_per_batch=1, total_frames=cfg.max_train_steps,
                           auto_register_policy_transforms=False)
-    bar = tqdm(total=cfg.max_train_steps, desc=run_name, disable=not cfg.progress, mininterval=0.5)
-    steps = collisions = episodes = checks = 0
-    episode_return = 0.0
-    check_time = 0.0
+    replay.armed = True
+    to_replay = len(actions)
+    if state is not None and to_replay == 0:
+        restore()
+    bar = tqdm(total=cfg.max_train_steps, initial=to_replay, desc=run_name, disable=not cfg.progress, mininterval=0.5)
     converged = False
     metrics = {}
+    check_time = 0.0
     t_start = time.perf_counter()
-    t_window, steps_window = t_start, 0
-    for batch in collector:
-        metrics = updater.step(batch)
-        exploration.step(1)
-        steps += 1
-        nxt = batch["next"]
-        episode_return += float(nxt["reward"].sum())
-        if bool(nxt["done"].any()):
-            episodes += 1
-            if bool(nxt["terminated"].any()) and task.name == "avoidance":
-                collisions += 1
-            if logger is not None:
-                logger.log_scalar("charts/episodic_return", episode_return, step=steps)
-            episode_return = 0.0
-        if logger is not None and steps % 100 == 0:
-            now = time.perf_counter()
-            logger.log_scalar("charts/SPS", (steps - steps_window) / max(now - t_window, 1e-9), step=steps)
-            t_window, steps_window = now, steps
-            logger.log_scalar("losses/td_loss", float(metrics["td_loss"]), step=steps)
-            if "q_values" in metrics.keys():
-                logger.log_scalar("losses/q_values", float(metrics["q_values"]), step=steps)
-            if "trace_P" in metrics.keys():
-                logger.log_scalar("rnql/lsqi_lambda", float(metrics["lsqi_lambda"]), step=steps)
-                logger.log_scalar("rnql/trace_P", float(metrics["trace_P"]), step=steps)
-            logger.log_scalar("charts/temperature", exploration.temperature, step=steps)
-            logger.log_scalar("charts/collisions", collisions, step=steps)
-        if learner.ready and steps % cfg.check_every == 0:
-            t_check = time.perf_counter()
-            rollout = task.greedy(check_env, GreedyQPolicy(net), cfg.success_steps)
-            check_time += time.perf_counter() - t_check
-            checks += 1
-            if logger is not None:
-                logger.log_scalar("charts/greedy_check_steps", rollout.steps, step=steps)
-            bar.set_postfix(T=f"{exploration.temperature:.3f}", check=rollout.steps, collisions=collisions,
-                            refresh=False)
-            if task.succeeded(rollout, cfg):
-                converged = True
-                break
-        bar.update(1)
-    train_time = time.perf_counter() - t_start - check_time
-    bar.close()
-    collector.shutdown()
-    env.close()
-    lam = float(metrics["lsqi_lambda"]) if "lsqi_lambda" in metrics.keys() else 0.0
+    t_window, steps_window = t_start, counters["steps"]
+    try:
+        for batch in collector:
+            if to_replay:
+                to_replay -= 1
+                if to_replay == 0:
+                    restore()  # the env is where it was; the learner, schedule and RNGs are restored
+                    t_start, check_time = time.perf_counter(), 0.0
+                    t_window, steps_window = t_start, counters["steps"]
+                continue
+            metrics = updater.step(batch)
+            exploration.step(1)
+            actions.append(int(batch["action"].reshape(-1)[0]))
+            counters["steps"] += 1
+            steps = counters["steps"]
+            nxt = batch["next"]
+            counters["episode_return"] += float(nxt["reward"].sum())
+            if bool(nxt["done"].any()):
+                counters["episodes"] += 1
+                if bool(nxt["terminated"].any()) and task.name == "avoidance":
+                    counters["collisions"] += 1
+                if logger is not None:
+                    logger.log_scalar("charts/episodic_return", counters["episode_return"], step=steps)
+                counters["episode_return"] = 0.0
+            if logger is not None and steps % 100 == 0:
+                now = time.perf_counter()
+                logger.log_scalar("charts/SPS", (steps - steps_window) / max(now - t_window, 1e-9), step=steps)
+                t_window, steps_window = now, steps
+                logger.log_scalar("losses/td_loss", float(metrics["td_loss"]), step=steps)
+                if "q_values" in metrics.keys():
+                    logger.log_scalar("losses/q_values", float(metrics["q_values"]), step=steps)
+                if "trace_P" in metrics.keys():
+                    logger.log_scalar("rnql/lsqi_lambda", float(metrics["lsqi_lambda"]), step=steps)
+                    logger.log_scalar("rnql/trace_P", float(metrics["trace_P"]), step=steps)
+                logger.log_scalar("charts/temperature", exploration.temperature, step=steps)
+                logger.log_scalar("charts/collisions", counters["collisions"], step=steps)
+            if learner.ready and steps % cfg.check_every == 0:
+                t_check = time.perf_counter()
+                rollout = task.greedy(check_env, GreedyQPolicy(net), cfg.success_steps)
+                check_time += time.perf_counter() - t_check
+                counters["checks"] += 1
+                if logger is not None:
+                    logger.log_scalar("charts/greedy_check_steps", rollout.steps, step=steps)
+                bar.set_postfix(T=f"{exploration.temperature:.3f}", check=rollout.steps,
+                                collisions=counters["collisions"], refresh=False)
+                if task.succeeded(rollout, cfg):
+                    converged = True
+                    break
+            bar.update(1)
+            if interrupted:
+                save_state()
+                raise TrainingInterrupted(state_path, steps)
+            if cfg.checkpoint_every and steps % cfg.checkpoint_every == 0:
+                save_state()
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
+        bar.close()
+        collector.shutdown()
+        env.close()
+        if logger is not None:
+            logger.experiment.flush()
+    train_time = counters["train_time"] + time.perf_counter() - t_start - check_time
+    steps = counters["steps"]
+    lam = float(updater.rls.lam) if hasattr(updater, "rls") else 0.0
     if logger is not None:
         logger.log_scalar("charts/converged", float(converged), step=steps)
         logger.experiment.flush()
 
     path = save_module(out / f"{run_name}.pt", net, task=task.name, algo=cfg.algo, config=dataclasses.asdict(cfg),
                        train_steps=steps, converged=converged)
-    return TrainResult(converged=converged, train_steps=steps, train_time_s=train_time, check_time_s=check_time,
-                       checks=checks, collisions=collisions, episodes=episodes, lsqi_lambda=lam,
+    state_path.unlink(missing_ok=True)  # the run is over: its module is the result
+    return TrainResult(converged=converged, train_steps=steps, train_time_s=train_time,
+                       check_time_s=counters["check_time"] + check_time, checks=counters["checks"],
+                       collisions=counters["collisions"], episodes=counters["episodes"], lsqi_lambda=lam,
                        checkpoint=str(path), tensorboard=tb_dir, net=net, config=cfg)
 
 
