@@ -36,7 +36,7 @@ def main() -> None:
     print("|---|---|---|---|")
     print(f"| python -c pass (floor) | {floor:.3f} | 1.00 | {floor / heavy:.2f} |")
     print(f"| python -c 'import torch, torchrl' | {heavy:.3f} | {heavy / floor:.2f} | 1.00 |")
-    for name in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn"):
+    for name in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):
         t = wall([os.path.join(bindir, name), "--help"], args.repeats)
         print(f"| {name} --help | {t:.3f} | {t / floor:.2f} | {t / heavy:.2f} |")
 

@@ -47,7 +47,7 @@ def test_the_wheel_holds_the_shipped_modules_worlds_and_entry_points(wheel_env):
     assert sources <= set(names), sorted(sources - set(names))
     entry_points = zipfile.ZipFile(wheel).read(
         next(n for n in names if n.endswith("entry_points.txt"))).decode()
-    for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn"):
+    for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):
         assert command in entry_points
 
 

@@ -17,7 +17,7 @@ from jsonargparse import ActionConfigFile, ArgumentParser, set_parsing_settings
 
 from torchrl_rnql.experiments.config import ConfigError, SwapArgs, TrainConfig, check_type, make_config
 
-__all__ = ["navigate_main", "reproduce_main", "swap_main", "train_main"]
+__all__ = ["navigate_main", "reproduce_main", "swap_main", "sweep_main", "train_main"]
 
 set_parsing_settings(docstring_parse_attribute_docstrings=True)
 
@@ -315,3 +315,72 @@ def _swap(ns) -> None:
 def swap_main(argv=None) -> int:
     """``rnql-swap-dqn``: RNQL swapped into a TorchRL DQN pipeline."""
     return _run("rnql-swap-dqn", _swap_parser, _swap, argv)
+
+
+# ------------------------------------------------------------------------------------ rnql-sweep
+@dataclasses.dataclass
+class SweepOptions:
+    """Train every combination of --grid with every seed, on Ray or in local processes."""
+
+    grid: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
+    """options to sweep and their values, e.g. '{alpha: [0.3, 1.0], num_hidden: [20, 50]}'"""
+    seeds: list[int] = dataclasses.field(default_factory=lambda: [1000, 1001, 1002])
+    """seeds of every grid point (tune on seeds disjoint from those you report)"""
+    base: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """options shared by every cell, e.g. '{task: avoidance, algo: rnql, max_train_steps: 5000}'"""
+    test_steps: Optional[int] = None
+    """greedy steps of each test run (null: the cells' success_steps)"""
+    backend: str = "ray"
+    """ray (a local Ray instance, or the cluster at --address) or local (spawned processes)"""
+    address: Optional[str] = None
+    """address of a running Ray cluster (e.g. 10.0.0.1:6379 or auto); null starts a local instance"""
+    workers: Optional[int] = None
+    """CPUs of a local Ray instance, or local processes (null: the number of CPUs)"""
+    cells_per_unit: int = 1
+    """cells trained by one Ray task or process"""
+    plot: list[str] = dataclasses.field(default_factory=list)
+    """options to plot the success rate against, one figure each (default: every option of the grid)"""
+
+
+def _sweep_parser() -> ArgumentParser:
+    parser = _parser("rnql-sweep", SweepOptions.__doc__ + " Results stream to <out>/results.jsonl; a sweep run "
+                                   "again skips the cells already there. Writes a table and figures under --out.")
+    parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
+    parser.add_class_arguments(SweepOptions, None, fail_untyped=True)
+    _out_option(parser, "sweep")
+    return parser
+
+
+def _sweep(ns) -> None:
+    opts = SweepOptions(**{f.name: ns[f.name] for f in dataclasses.fields(SweepOptions)})
+    if opts.backend not in ("ray", "local"):
+        raise UsageError(f"--backend: expected ray or local, got {opts.backend!r}")
+    if opts.cells_per_unit < 1 or (opts.workers is not None and opts.workers < 1):
+        raise UsageError("--cells_per_unit and --workers must be >= 1")
+    if not opts.grid:
+        raise UsageError("--grid: name at least one option and its values, e.g. --grid '{alpha: [0.3, 1.0]}'")
+    unknown = [p for p in opts.plot if p not in opts.grid]
+    if unknown:
+        raise UsageError(f"--plot: {unknown} are not options of the grid {sorted(opts.grid)}")
+    import pathlib
+
+    from torchrl_rnql.experiments.sweep import SweepSpec, make_cells, plot_success, run_sweep, success_table
+
+    spec = SweepSpec(grid=opts.grid, seeds=opts.seeds, base=opts.base, test_steps=opts.test_steps)
+    make_cells(spec)  # validates every cell's options before anything starts
+    if opts.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise UsageError("--backend ray needs Ray: pip install 'torchrl-rnql[ray]', or pass --backend local") from None
+    records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
+                        cells_per_unit=opts.cells_per_unit)
+    for param in opts.plot or sorted(opts.grid):
+        print(success_table(records, param))
+        figure = plot_success(records, param, pathlib.Path(ns.out) / f"success_{param}.png")
+        print(f"wrote {figure}")
+
+
+def sweep_main(argv=None) -> int:
+    """``rnql-sweep``: seeds x hyperparameters, on Ray or local processes."""
+    return _run("rnql-sweep", _sweep_parser, _sweep, argv)

@@ -1,0 +1,287 @@
+"""Sweeps over seeds x hyperparameters (``rnql-sweep``; docs/sweeps.md).
+
+A sweep is a grid: every combination of the ``grid`` values, each trained with every seed, on top
+of a base :class:`~torchrl_rnql.experiments.config.TrainConfig`. A *cell* is one (configuration,
+seed). Cells are grouped into work units of ``cells_per_unit``; a unit runs on one worker - a Ray
+task (``backend="ray"``, a local Ray instance or a cluster at ``address``) or a spawned process
+(``backend="local"``). Each finished cell is one JSON line in ``<out>/results.jsonl``; a sweep started
+again skips the cells already there, so an interrupted sweep resumes without rerunning them.
+
+A cell's record says how its training ended and how its frozen greedy policy does from every start
+of its test, counting each way a run can end: ``reached`` (the step cap without collision, or the
+goal), ``collision``, ``stall`` (:class:`~torchrl_rnql.experiments.behaviours.StallDetector`) and
+``cap`` (goal seeking only: the step cap without reaching the goal).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import pathlib
+from typing import Any, Callable, Iterable, Optional
+
+__all__ = ["Cell", "SweepSpec", "cell_key", "make_cells", "plot_success", "read_results", "run_cells", "run_sweep",
+           "success_table"]
+
+_TEST_STARTS = {"avoidance": ["nav_1", "nav_2", "nav_3", "nav_4"],
+                "goal_seeking": ["train", "test_1", "test_2", "test_3", "test_4"]}
+
+
+@dataclasses.dataclass
+class SweepSpec:
+    """What to sweep: ``grid`` (option -> values) x ``seeds`` on top of ``base`` options."""
+
+    grid: dict[str, list[Any]]
+    seeds: list[int]
+    base: dict[str, Any] = dataclasses.field(default_factory=dict)
+    test_steps: Optional[int] = None
+    """greedy steps of each test run (default: the config's success_steps)"""
+
+
+Cell = dict  # {"key": str, "config": dict} - plain data, so that it pickles to any worker
+
+
+def cell_key(config: dict) -> str:
+    """A stable name of a cell: its options (those of the grid, the base and the seed), as sorted JSON."""
+    return json.dumps(config, sort_keys=True)
+
+
+def make_cells(spec: SweepSpec) -> list[Cell]:
+    """Every (grid point, seed), validated by :func:`make_config` before anything runs."""
+    from torchrl_rnql.experiments.config import ConfigError, make_config
+
+    if not spec.seeds:
+        raise ConfigError("seeds: a sweep needs at least one seed")
+    if "seed" in spec.grid or "seed" in spec.base:
+        raise ConfigError("seed: give the seeds as the sweep's seeds, not in the grid or the base")
+    names = sorted(spec.grid)
+    for name in names:
+        if not isinstance(spec.grid[name], list) or not spec.grid[name]:
+            raise ConfigError(f"grid.{name}: expected a non-empty list of values, got {spec.grid[name]!r}")
+    cells = []
+    for values in itertools.product(*(spec.grid[n] for n in names)):
+        for seed in spec.seeds:
+            config = {**spec.base, **dict(zip(names, values)), "seed": seed, "progress": False, "tensorboard": False}
+            make_config(**config)  # raises ConfigError naming the key
+            cells.append({"key": cell_key(config), "config": config, "test_steps": spec.test_steps})
+    return cells
+
+
+def _test(task_name: str, net, cfg, test_steps: int) -> dict:
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.experiments.behaviours import TASKS, StallDetector, make_check_env
+
+    task = TASKS[task_name]
+    world = cfg.world or task.default_world
+    policy = GreedyQPolicy(net)
+    outcomes = {}
+    for start in _TEST_STARTS[task_name]:
+        env = make_check_env(task, world, start=start)
+        stall = StallDetector()
+        stalled = []
+
+        def until(info, stall=stall, stalled=stalled):
+            if task_name == "avoidance" and stall(info):
+                stalled.append(True)
+                return True
+            return False
+
+        from torchrl_rnql.evaluation import greedy_rollout
+
+        r = greedy_rollout(env, policy, max_steps=test_steps, until=until)
+        if r.info.get("collision"):
+            outcome = "collision"
+        elif stalled:
+            outcome = "stall"
+        elif task_name == "avoidance":
+            outcome = "reached"  # the step cap without collision or stall
+        else:
+            outcome = "reached" if r.terminated else "cap"
+        outcomes[start] = {"outcome": outcome, "steps": r.steps}
+    return outcomes
+
+
+def run_cells(cells: list[Cell], root: str) -> list[dict]:
+    """Train and test the cells of one work unit, one after another; returns one record per cell."""
+    import time
+
+    import torch
+
+    from torchrl_rnql.experiments.config import make_config
+    from torchrl_rnql.experiments.training import train
+
+    torch.set_num_threads(1)
+    records = []
+    for cell in cells:
+        cfg = make_config(**cell["config"])
+        t0 = time.perf_counter()
+        out = pathlib.Path(root) / "modules" / hashlib.sha1(cell["key"].encode()).hexdigest()[:12]
+        try:
+            result = train(cfg, out)
+        except ValueError as err:  # a start that cannot be made (e.g. the original OS-ELM start) is a result
+            records.append({"key": cell["key"], "config": cell["config"], "converged": False, "error": str(err),
+                            "train_steps": 0, "wall_s": time.perf_counter() - t0, "tests": {}})
+            continue
+        tests = _test(cfg.task, result.net, cfg, cell.get("test_steps") or cfg.success_steps)
+        records.append({"key": cell["key"], "config": cell["config"], "converged": result.converged,
+                        "train_steps": result.train_steps, "train_time_s": result.train_time_s,
+                        "collisions": result.collisions, "wall_s": time.perf_counter() - t0, "tests": tests})
+    return records
+
+
+def read_results(path) -> dict[str, dict]:
+    """The finished cells of ``results.jsonl`` by key; a torn last line (a killed sweep) is dropped."""
+    path = pathlib.Path(path)
+    done = {}
+    if not path.exists():
+        return done
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break  # the line a killed sweep was writing
+            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
+        done[record["key"]] = record
+    return done
+
+
+def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", address: Optional[str] = None,
+              workers: Optional[int] = None, cells_per_unit: int = 1, progress: bool = True,
+              log: Callable[[str], Any] = print) -> list[dict]:
+    """Run every cell of ``spec`` not already in ``<out>/results.jsonl``; return all the records."""
+    import os
+
+    from tqdm.auto import tqdm
+
+    if backend not in ("ray", "local"):
+        raise ValueError(f"backend must be 'ray' or 'local', got {backend!r}")
+    if cells_per_unit < 1:
+        raise ValueError(f"cells_per_unit must be >= 1, got {cells_per_unit}")
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.jsonl"
+    cells = make_cells(spec)
+    done = read_results(results_path)
+    # rewrite without a torn last line, so that appends start on a fresh line
+    results_path.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
+    todo = [c for c in cells if c["key"] not in done]
+    units = [todo[i:i + cells_per_unit] for i in range(0, len(todo), cells_per_unit)]
+    log(f"{len(cells)} cells, {len(cells) - len(todo)} already done, {len(units)} work units on {backend}")
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", disable=not progress)
+    with open(results_path, "a") as sink:
+        for records in _execute(units, str(out), backend, address, workers):
+            for record in records:
+                sink.write(json.dumps(record) + "\n")
+                sink.flush()
+                done[record["key"]] = record
+            bar.update(len(records))
+    bar.close()
+    log(f"wrote {results_path}")
+    return [done[c["key"]] for c in cells]
+
+
+def _execute(units: list[list[Cell]], root: str, backend: str, address: Optional[str],
+             workers: int) -> Iterable[list[dict]]:
+    if not units:
+        return
+    if backend == "local":
+        import concurrent.futures as futures
+        import multiprocessing as mp
+
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for done in futures.as_completed([pool.submit(run_cells, unit, root) for unit in units]):
+                yield done.result()
+        return
+    try:
+        import ray
+    except ImportError:
+        raise ImportError("the ray backend needs Ray: pip install 'torchrl-rnql[ray]', or use --backend local") from None
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(run_cells)
+        pending = [remote.remote(unit, root) for unit in units]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------------------------ reading
+def _success(record: dict) -> bool:
+    """A cell succeeds when its training met the stop rule and every test run reached (no collision,
+    no stall, no cap)."""
+    tests = record.get("tests") or {}
+    return bool(record["converged"]) and bool(tests) and all(t["outcome"] == "reached" for t in tests.values())
+
+
+def success_table(records: list[dict], param: str) -> str:
+    """Per value of ``param``: cells, converged, every test reached, and the test outcomes counted."""
+    by_value: dict[Any, list[dict]] = {}
+    for r in records:
+        by_value.setdefault(json.dumps(r["config"].get(param)), []).append(r)
+    lines = [f"| {param} | cells | converged | success (converged, every test reached) "
+             "| test runs: reached / collision / stall / cap |", "|---|---|---|---|---|"]
+    for value in sorted(by_value, key=lambda v: (isinstance(json.loads(v), str), json.loads(v))):
+        rows = by_value[value]
+        outcomes = [t["outcome"] for r in rows for t in (r.get("tests") or {}).values()]
+        counts = " / ".join(str(outcomes.count(o)) for o in ("reached", "collision", "stall", "cap"))
+        lines.append(f"| {json.loads(value)} | {len(rows)} | {sum(r['converged'] for r in rows)} | "
+                     f"{sum(map(_success, rows))} | {counts} |")
+    return "\n".join(lines)
+
+
+def plot_success(records: list[dict], param: str, path) -> pathlib.Path:
+    """Success rate against ``param``, with the spread over seeds (a 95% Wilson interval), and the
+    per-seed outcomes as points; written atomically to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    by_value: dict[Any, list[dict]] = {}
+    for r in records:
+        by_value.setdefault(r["config"].get(param), []).append(r)
+    values = sorted(by_value)
+    xs = np.arange(len(values))
+    rate, lo, hi = [], [], []
+    for v in values:
+        n, k = len(by_value[v]), sum(map(_success, by_value[v]))
+        p, z = k / n, 1.96
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        rate.append(p)
+        lo.append(max(0.0, centre - half))
+        hi.append(min(1.0, centre + half))
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    ax.fill_between(xs, lo, hi, alpha=0.25, label="95% interval over seeds")
+    ax.plot(xs, rate, "o-", label="success rate")
+    rng = np.random.default_rng(0)
+    for x, v in zip(xs, values):
+        per_seed = [float(_success(r)) for r in by_value[v]]
+        ax.scatter(x + rng.uniform(-0.08, 0.08, len(per_seed)), per_seed, s=12, color="k", alpha=0.5,
+                   label="one seed" if x == 0 else None)
+    ax.set_xticks(xs, [str(v) for v in values])
+    ax.set_xlabel(param)
+    ax.set_ylabel("success (stop rule met, every test reached)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    atomic_write_bytes(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    plt.close(fig)
+    return path
