@@ -323,11 +323,11 @@ class SweepOptions:
     """Train every combination of --grid with every seed, on Ray or in local processes."""
 
     grid: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
-    """options to sweep and their values, e.g. '{alpha: [0.3, 1.0], num_hidden: [20, 50]}'"""
+    """options to sweep and their values, as a YAML/JSON mapping of lists (an example is in docs/sweeps.md)"""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [1000, 1001, 1002])
     """seeds of every grid point (tune on seeds disjoint from those you report)"""
     base: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """options shared by every cell, e.g. '{task: avoidance, algo: rnql, max_train_steps: 5000}'"""
+    """rnql-train options shared by every cell, as a YAML/JSON mapping"""
     test_steps: Optional[int] = None
     """greedy steps of each test run (null: the cells' success_steps)"""
     backend: str = "ray"
