@@ -30,6 +30,7 @@ The package imports numpy, pymunk, pyyaml and gymnasium only (no torch).
 from __future__ import annotations
 
 from .registration import ENV_IDS, register_envs
+from .actions import InvalidActionError
 from .robot import (
     BODY_LENGTH,
     BODY_WIDTH,
@@ -57,6 +58,7 @@ __all__ = [
     "RobotEnv",
     "World",
     "WorldFileError",
+    "InvalidActionError",
     "available_worlds",
     "DifferentialDrive",
     "RobotBody",

@@ -3,19 +3,28 @@
 :class:`RobotEnv` is a gymnasium environment without an observation or a reward of its own; the
 tasks in :mod:`rnql_envs.tasks` add them. docs/worlds.md, "Constructor options", lists the
 options; the module docstring of :mod:`rnql_envs.tasks` lists the ``info`` keys.
+
+The episode order is enforced on the unwrapped env too (docs/worlds.md, "Limits and bad input"):
+:meth:`RobotEnv.step` before the first :meth:`~RobotEnv.reset`, or after a step that returned
+``terminated`` (or ``truncated`` by the env's own ``max_episode_steps``), raises
+``gymnasium.error.ResetNeeded``, the error gymnasium's ``OrderEnforcing`` wrapper raises for a step
+before reset; an invalid action raises :class:`~rnql_envs.actions.InvalidActionError`. Either leaves
+the env as it was.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
+from .actions import discrete_action, wheel_action
 from .rewards import repulsive_potential
 from .robot import OBSTACLE_FILTER, DifferentialDrive, RobotBody, ShapeCategory, wrap_angle
 from .sensors import RangeSensor
@@ -221,6 +230,8 @@ class RobotEnv(gym.Env):
         self._renderer = None
         self._viewer = None
         self.trajectory: list[tuple[float, float, float]] = []
+        # Why step() must wait for reset(), or None while an episode runs.
+        self._reset_needed: str | None = "before calling env.reset()"
 
     # ------------------------------------------------------------------------------ subclass API
     requires_goal = False
@@ -275,7 +286,7 @@ class RobotEnv(gym.Env):
             return True
         return self.body.collides(self.space, x, y, theta)
 
-    def _random_start(self) -> tuple[float, float, float]:
+    def _random_start(self, goal: tuple[float, float] | None) -> tuple[float, float, float]:
         rng = self.np_random
         margin = self.body.circumradius + self.safe_distance
         w, h = self.world.width, self.world.height
@@ -287,7 +298,7 @@ class RobotEnv(gym.Env):
             y = float(rng.uniform(margin, h - margin))
             if self.space.point_query_nearest((x, y), margin, OBSTACLE_FILTER) is not None:
                 continue
-            if self.goal is not None and math.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius + 2 * self.speed:
+            if goal is not None and math.hypot(x - goal[0], y - goal[1]) <= self.goal_radius + 2 * self.speed:
                 continue
             return (x, y, float(rng.uniform(-math.pi, math.pi)))
         raise RuntimeError(f"no start pose with {self.safe_distance} units of clearance found in world {self.world.name!r}")
@@ -301,36 +312,55 @@ class RobotEnv(gym.Env):
     # ------------------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode. ``options`` may hold ``"start"`` (as the ``start`` kwarg) and
-        ``"goal"`` (as the ``goal`` kwarg) to override them for this episode only."""
-        super().reset(seed=seed)
+        ``"goal"`` (as the ``goal`` kwarg) to override them for this episode only.
+
+        Options are checked before anything changes: a reset that raises leaves the env (its
+        random generator included) as it was."""
         options = {} if options is None else options
+        if not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict or None, got {options!r}")
         unknown = set(options) - {"start", "goal"}
         if unknown:
             raise ValueError(f"reset options may hold 'start' and 'goal' only, got {sorted(unknown)}")
         goal = self._parse_goal(options["goal"], "options['goal']") if options.get("goal") is not None else self._goal_spec
         if goal is None and self.requires_goal:
             raise ValueError(f"world {self.world.name!r} has no goals; pass goal=(x, y)")
-        self._set_goal(goal)
         start = self._parse_start(options["start"], "options['start']") if options.get("start") is not None else self._start_spec
-        self.pose = self._random_start() if start == _RANDOM else start
+        saved_rng = (self._np_random, self._np_random_seed)
+        try:
+            super().reset(seed=seed)
+            pose = self._random_start(goal) if start == _RANDOM else start
+        except BaseException:
+            self._np_random, self._np_random_seed = saved_rng
+            raise
+        self._set_goal(goal)
+        self.pose = pose
         self.steps = 0
         x, y, _ = self.pose
         self._fractions = self.sensor.read_fractions(self.space, *self.pose)
         self._potential = repulsive_potential(self.ranges, self.influence_distance, self.repulsive_gain)
         self._distance = math.nan if goal is None else math.hypot(goal[0] - x, goal[1] - y)
         self.trajectory = [self.pose]
+        self._reset_needed = None
         if self.render_mode == "human":
             self.render()
         return self._observe(), self._info(False)
 
     def step(self, action):
-        """Advance one step (one second). Raises ValueError on an action outside the action space."""
+        """Advance one step (one second).
+
+        Raises ``gymnasium.error.ResetNeeded`` before the first :meth:`reset` and after a step
+        that returned ``terminated`` (or ``truncated`` by the env's own ``max_episode_steps``), and
+        :class:`~rnql_envs.actions.InvalidActionError` on an invalid action; either changes nothing.
+        """
+        if self._reset_needed is not None:
+            raise ResetNeeded(f"{type(self).__name__}: cannot call env.step() {self._reset_needed}")
         if self.continuous:
-            w_left, w_right = self._wheel_action(action)
-            v, omega = self.drive.body_velocity(w_left, w_right)
+            u_left, u_right = wheel_action(action, self.action_space)
+            v, omega = self.drive.body_velocity(u_left * self.max_wheel_speed, u_right * self.max_wheel_speed)
             self._turn_fraction = min(1.0, abs(omega) * self._inv_max_omega)
         else:
-            index = self._discrete_action(action)
+            index = discrete_action(action, self.action_space)
             v, omega = self._action_table[index]
             self._turn_fraction = self._turn_fraction_table[index]
         x, y, theta = self.drive.advance(*self.pose, v, omega)
@@ -347,33 +377,17 @@ class RobotEnv(gym.Env):
         reached = self._distance < self.goal_radius
         reward, terminated = self._outcome(collided, reached, potential_before, distance_before)
         truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps and not terminated
+        if terminated:
+            why = "a collision" if collided else "the goal reached"
+            self._reset_needed = f"after the episode terminated ({why} at step {self.steps}); call env.reset() to start a new one"
+        elif truncated:
+            self._reset_needed = (f"after the episode was truncated (max_episode_steps={self.max_episode_steps} reached); "
+                                  "call env.reset() to start a new one")
         if self.render_mode is not None:
             self.trajectory.append(self.pose)
             if self.render_mode == "human":
                 self.render()
         return self._observe(), reward, terminated, truncated, self._info(collided)
-
-    def _discrete_action(self, action) -> int:
-        if isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_)):
-            index = int(action)
-        else:
-            arr = np.asarray(action)
-            if arr.size != 1 or arr.dtype.kind not in "iu":
-                raise ValueError(f"invalid action {action!r} for {self.action_space}: expected an integer in [0, {self.action_space.n})")
-            index = int(arr.reshape(-1)[0])
-        if not 0 <= index < self.action_space.n:
-            raise ValueError(f"invalid action {action!r} for {self.action_space}: expected an integer in [0, {self.action_space.n})")
-        return index
-
-    def _wheel_action(self, action) -> tuple[float, float]:
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = np.empty(0)
-        if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"invalid action {action!r} for {self.action_space}: expected 2 finite numbers [u_left, u_right] in [-1, 1]")
-        scale = self.max_wheel_speed
-        return scale * max(-1.0, min(1.0, float(arr[0]))), scale * max(-1.0, min(1.0, float(arr[1])))
 
     @property
     def ranges(self) -> list[float]:

@@ -24,6 +24,12 @@ polygons) and raises :class:`WorldFileError` naming the file and the field;
 whose robot body overlaps an obstacle or a wall, goals inside obstacles). The format is documented
 in docs/worlds.md, "Writing a world file".
 
+Reading is guarded (docs/worlds.md, "Limits and bad input"): a file over
+:data:`MAX_WORLD_FILE_BYTES` is refused before it is parsed, the text must be UTF-8, a key may
+appear once per mapping (YAML and JSON), numbers follow YAML 1.2 (``1e308``, ``5e2`` and ``1e-3`` are
+floats, ``010`` is ten) and non-finite numbers are refused, and a world may have at most
+:data:`MAX_OBSTACLES` obstacles. :func:`write_world_file` writes atomically.
+
 The four shipped worlds (``open``, ``simple``, ``complex``, ``maze``) live in ``worlds/`` beside this
 module.
 """
@@ -32,30 +38,47 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import yaml
 
+from ._world_io import DuplicateKey, atomic_write, dump_yaml, load_json, load_yaml
 from .obstacles import Circle, Obstacle, Polygon, Segment
 
 if TYPE_CHECKING:  # pragma: no cover
     from .world import World
 
 __all__ = [
+    "MAX_OBSTACLES",
+    "MAX_WORLD_FILE_BYTES",
     "WORLDS_DIR",
     "WorldFileError",
     "available_worlds",
     "find_world_file",
     "read_world_file",
     "parse_world_data",
+    "parse_world_text",
     "world_to_data",
     "write_world_file",
 ]
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 """Directory of the shipped world files."""
+
+MAX_WORLD_FILE_BYTES = 1 << 20
+"""The largest world file :func:`read_world_file` reads, bytes (1 MiB): checked before parsing.
+
+The shipped worlds are under 2 KB; 1 MiB holds about 10,000 obstacles written one per line, so the
+two limits agree. Loading 1 MiB of YAML takes 2-3 s; with no limit a 10.8 MB file of 200,000
+obstacles took 87 s and 1.3 GB of memory."""
+
+MAX_OBSTACLES = 10_000
+"""The most obstacles a world file may describe, counted after expansion (each segment of a
+polyline is one obstacle). The shipped worlds have at most 14; a random maze of 50 x 50 cells has
+about 2,400 walls. Validating 10,000 obstacles takes about half a second."""
 
 _TOP_KEYS = {"name", "description", "size", "walls", "obstacles", "starts", "goals", "default_goal"}
 _OBSTACLE_KEYS = {
@@ -104,20 +127,87 @@ def find_world_file(name_or_path: str | Path) -> Path:
     return path
 
 
-def read_world_file(path: Path) -> Any:
-    """The parsed contents of a world file (JSON for ``.json``, YAML otherwise), not yet validated."""
+def read_world_file(path: str | Path) -> Any:
+    """The parsed contents of a world file (JSON for ``.json``, YAML otherwise), not yet validated.
+
+    Raises :class:`WorldFileError` naming the file when it is larger than
+    :data:`MAX_WORLD_FILE_BYTES` (checked before anything is parsed), is not UTF-8 text, cannot be
+    parsed, or repeats a key within a mapping (the error names the key and its line).
+    """
+    path = Path(path)
+    source = str(path)
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size <= MAX_WORLD_FILE_BYTES:
+            # read one byte more than the cap: a file that grows (or lies about its size) is caught too
+            raw = fh.read(MAX_WORLD_FILE_BYTES + 1)
+            size = len(raw)
+    if size > MAX_WORLD_FILE_BYTES:
+        raise WorldFileError(
+            source, "<file>",
+            f"{size:,} bytes is over the limit of {MAX_WORLD_FILE_BYTES:,} bytes (1 MiB) for a world file "
+            "(rnql_envs.world_file.MAX_WORLD_FILE_BYTES)",
+        )
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh) if path.suffix.lower() == ".json" else yaml.safe_load(fh)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise WorldFileError(
+            source, "<file>",
+            f"not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset {exc.start} (line {line}) {exc.reason}; "
+            "a world file is YAML or JSON text in UTF-8",
+        ) from None
+    return parse_world_text(text, source=source, json_format=path.suffix.lower() == ".json")
+
+
+def parse_world_text(text: str, *, source: str = "<text>", json_format: bool = False) -> Any:
+    """The parsed contents of world-file text (JSON if ``json_format``, else YAML), not yet validated.
+
+    The rules of :func:`read_world_file` apply, except the size limit, which is on files: duplicate
+    keys are refused, YAML numbers follow YAML 1.2, a leading byte-order mark is ignored.
+    """
+    if len(text) > MAX_WORLD_FILE_BYTES:  # characters: at least as many bytes
+        raise WorldFileError(source, "<file>", f"{len(text):,} characters is over the limit of {MAX_WORLD_FILE_BYTES:,} bytes")
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    try:
+        return load_json(text) if json_format else load_yaml(text)
+    except DuplicateKey as dup:
+        raise WorldFileError(
+            source, f"line {dup.line}", f"duplicate key {dup.key!r} (first at line {dup.first}); a key may appear once per mapping",
+        ) from None
     except (yaml.YAMLError, json.JSONDecodeError) as exc:
-        raise WorldFileError(str(path), "<file>", f"cannot parse: {exc}") from exc
+        raise WorldFileError(source, "<file>", "cannot parse: " + str(exc).replace('in "<unicode string>", ', "at ")) from exc
+    except RecursionError:
+        raise WorldFileError(source, "<file>", "cannot parse: lists or mappings nested too deeply") from None
 
 
 def write_world_file(data: Mapping, path: str | Path) -> Path:
-    """Write a world-file mapping (JSON for ``.json``, YAML otherwise)."""
+    """Write a world-file mapping (JSON for ``.json``, YAML otherwise), atomically.
+
+    The text goes to a temporary file beside ``path``, is flushed and fsync'ed, and replaces
+    ``path`` in one rename: a crash leaves the old file or the new one, never a part. A world that
+    :func:`read_world_file` would refuse (over :data:`MAX_WORLD_FILE_BYTES` or
+    :data:`MAX_OBSTACLES`) raises :class:`WorldFileError` and writes nothing.
+    """
     path = Path(path)
-    text = json.dumps(data, indent=2) if path.suffix.lower() == ".json" else yaml.safe_dump(dict(data), sort_keys=False)
-    path.write_text(text, encoding="utf-8")
+    source = str(path)
+    obstacles = data.get("obstacles") or ()
+    if isinstance(obstacles, (list, tuple)) and len(obstacles) > MAX_OBSTACLES:
+        raise WorldFileError(source, "obstacles", f"{len(obstacles):,} obstacles is over the limit of {MAX_OBSTACLES:,}; "
+                                                  "the file could not be loaded again, so nothing was written")
+    if path.suffix.lower() == ".json":
+        text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    else:
+        text = dump_yaml(dict(data))
+    raw = text.encode("utf-8")
+    if len(raw) > MAX_WORLD_FILE_BYTES:
+        raise WorldFileError(source, "<file>", f"{len(raw):,} bytes is over the limit of {MAX_WORLD_FILE_BYTES:,} bytes; "
+                                               "the file could not be loaded again, so nothing was written")
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"cannot write world file {path}: directory {path.parent} does not exist")
+    # through a symbolic link, replace the file it points to (as writing to it would), not the link
+    atomic_write(Path(os.path.realpath(path)) if path.is_symlink() else path, raw)
     return path
 
 
@@ -143,8 +233,15 @@ def world_to_data(world: World) -> dict:
 
 
 def _number(source: str, name: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise WorldFileError(source, name, f"expected a finite number, got {value!r}")
+    try:
+        value = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise WorldFileError(source, name, "expected a finite number, got an integer too large for a float") from None
+    if not math.isfinite(value):
+        why = "" if math.isnan(value) else " (infinity; a number beyond +-1.8e308, such as 1e400, reads as infinity too)"
+        raise WorldFileError(source, name, f"expected a finite number, got {value!r}{why}")
     if positive and value <= 0:
         raise WorldFileError(source, name, f"must be > 0, got {value!r}")
     if nonnegative and value < 0:
@@ -250,6 +347,8 @@ def parse_world_data(data: Any, *, source: str = "<dict>", default_name: str = "
     Rectangles become :class:`Polygon` s and polylines chains of :class:`Segment` s;
     ``obstacle_origin`` maps each primitive back to its file entry, for error messages.
     """
+    if data is None:
+        raise WorldFileError(source, "<top level>", "the file is empty; a world needs at least 'size: [width, height]'")
     data = _mapping(source, "<top level>", data)
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
@@ -274,9 +373,16 @@ def parse_world_data(data: Any, *, source: str = "<dict>", default_name: str = "
     raw_obstacles = data.get("obstacles") or []
     if not isinstance(raw_obstacles, (list, tuple)):
         raise WorldFileError(source, "obstacles", "expected a list")
+    if len(raw_obstacles) > MAX_OBSTACLES:
+        raise WorldFileError(source, "obstacles", f"{len(raw_obstacles):,} obstacles is over the limit of {MAX_OBSTACLES:,} "
+                                                  "(rnql_envs.world_file.MAX_OBSTACLES)")
     obstacles: list[Obstacle] = []
     origin: list[int] = []
     for i, raw in enumerate(raw_obstacles):
+        points = raw.get("points") if isinstance(raw, Mapping) and raw.get("type") == "polyline" else None
+        if isinstance(points, (list, tuple)) and len(obstacles) + len(points) - 1 > MAX_OBSTACLES:
+            raise WorldFileError(source, f"obstacles[{i}].points", f"the world would have more than {MAX_OBSTACLES:,} obstacles "
+                                                                   "(each segment of a polyline counts as one; rnql_envs.world_file.MAX_OBSTACLES)")
         parts = _parse_obstacle(source, f"obstacles[{i}]", raw)
         obstacles.extend(parts)
         origin.extend([i] * len(parts))
