@@ -1,0 +1,331 @@
+"""N learners in one pipeline (torchrl_rnql.batched, torchrl_rnql.oselm.batched; docs/batched.md).
+
+The key property: learner i of a batch computes what the same code computes with N = 1 and seed_i
+(hidden layer, exploration generator and environment), for RNQL (shared and per-action covariance)
+and BPQL; and the batched math equals the single-learner classes it batches.
+"""
+import gymnasium
+import pytest
+import rnql_envs  # noqa: F401  (registers RNQL/*)
+import torch
+from tensordict import TensorDict
+from torchrl.data import Categorical
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_rnql.batched import (BatchedBoltzmann, BatchedBPQLUpdater, BatchedOSELMQNet, BatchedRNQLUpdater,
+                                  exploration_seed, make_batched_learner)
+from torchrl_rnql.learners import make_learner
+from torchrl_rnql.oselm import PerActionRLS, RandomHiddenLayer, RecursiveLeastSquares
+from torchrl_rnql.oselm.batched import BatchedRandomHiddenLayer, BatchedRLS
+
+F64 = torch.float64
+SEEDS = [3, 11, 42, 7]
+STEPS = 2000
+CASES = [("rnql", "shared"), ("rnql", "per_action"), ("bpql", None)]
+
+
+def _rand(*shape, g):
+    return torch.rand(*shape, generator=g, dtype=F64)
+
+
+# -- the math core ------------------------------------------------------------------------------
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
+def test_hidden_layers_are_the_single_layers(activation):
+    seeds = [0, 5, 9]
+    layers = BatchedRandomHiddenLayer(4, 12, seeds, activation=activation, scale=2.0)
+    x = torch.randn(3, 6, 4, dtype=F64)
+    for i, s in enumerate(seeds):
+        single = RandomHiddenLayer(4, 12, activation=activation, seed=s, scale=2.0)
+        assert torch.equal(layers.weight[i], single.weight) and torch.equal(layers.bias[i], single.bias)
+        torch.testing.assert_close(layers(x)[i], single(x[i]), rtol=0, atol=1e-14)
+        torch.testing.assert_close(layers(x[:, 0])[i], single(x[i, 0]), rtol=0, atol=1e-14)
+    alone = BatchedRandomHiddenLayer(4, 12, seeds[1:2], activation=activation, scale=2.0)
+    assert torch.equal(layers(x)[1], alone(x[1:2])[0]) and torch.equal(layers(x[:, 0])[1], alone(x[1:2, 0])[0])
+    assert isinstance(BatchedRandomHiddenLayer(4, 3, [1], trainable=True).weight, torch.nn.Parameter)
+    with pytest.raises(ValueError, match="x must be"):
+        layers(torch.zeros(2, 4))
+
+
+@pytest.mark.parametrize("covariance", ["shared", "per_action"])
+def test_batched_rls_equals_separate_single_updates(covariance):
+    N, L, A, g = 5, 15, 3, torch.Generator().manual_seed(1)
+    H0, T0 = _rand(N, 20, L, g=g), _rand(N, 20, A, g=g)
+    rls = BatchedRLS(N, L, A, covariance=covariance)
+    beta, lam = rls.initialize(H0, T0, alpha=0.3)
+    singles = [RecursiveLeastSquares(L) if covariance == "shared" else PerActionRLS(A, L) for _ in range(N)]
+    betas = []
+    for i, s in enumerate(singles):
+        b0, l0 = s.initialize(H0[i], T0[i], alpha=0.3)
+        betas.append(b0)
+        assert torch.equal(beta[i], b0) and lam[i].item() == l0
+    for _ in range(400):
+        h, a, y = _rand(N, L, g=g), torch.randint(0, A, (N,), generator=g), _rand(N, g=g) * 2 - 1
+        active = torch.rand(N, generator=g) < 0.7
+        rls.update_taken(beta, h, a, y, active)
+        for i in active.nonzero().flatten().tolist():
+            singles[i].update_taken(betas[i], h[i:i + 1], a[i:i + 1], y[i:i + 1])
+    for i, s in enumerate(singles):
+        torch.testing.assert_close(beta[i], betas[i], rtol=0, atol=1e-12)
+        Ps = s.P if covariance == "shared" else torch.stack([c.P for c in s.columns])
+        torch.testing.assert_close(rls.P[i], Ps, rtol=0, atol=1e-12)
+        assert rls.num_updates[i].item() == s.num_updates
+    assert torch.equal(rls.P, rls.P.mT)  # exactly symmetric
+    torch.testing.assert_close(rls.trace, torch.stack([s.trace for s in singles]), rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("covariance", ["shared", "per_action"])
+def test_batched_rls_frozen_learners_and_rejected_calls_change_nothing(covariance):
+    N, L, A, g = 4, 8, 3, torch.Generator().manual_seed(2)
+    rls = BatchedRLS(N, L, A, covariance=covariance)
+    beta, _ = rls.initialize(_rand(N, 12, L, g=g), _rand(N, 12, A, g=g), alpha=1.0)
+    P1, b1 = rls.P[1].clone(), beta[1].clone()
+    active = torch.tensor([True, False, True, True])
+    for _ in range(50):
+        h = _rand(N, L, g=g)
+        h[1] = float("nan")  # an inactive learner's row is not read
+        rls.update_taken(beta, h, torch.randint(0, A, (N,), generator=g), _rand(N, g=g), active)
+    assert torch.equal(rls.P[1], P1) and torch.equal(beta[1], b1) and rls.num_updates.tolist() == [50, 0, 50, 50]
+    state, b_before = {k: v.clone() for k, v in rls.state_dict().items()}, beta.clone()
+    h, a, y = _rand(N, L, g=g), torch.zeros(N, dtype=torch.int64), _rand(N, g=g)
+    bad_h = h.clone()
+    bad_h[2, 3] = float("inf")
+    for args, err, match in [((beta, bad_h, a, y), ValueError, r"learners \[2\]"),
+                             ((beta, h, a + 3, y), ValueError, r"actions must lie in \[0, 3\)"),
+                             ((beta, h[:, :-1], a, y), ValueError, "h must be"),
+                             ((beta, h, a.int(), y), ValueError, "actions must be an int64"),
+                             ((beta[:, :, :2], h, a, y), ValueError, "beta must be"),
+                             ((beta, h, a, y, torch.ones(N)), ValueError, "active must be")]:
+        with pytest.raises(err, match=match):
+            rls.update_taken(*args)
+    fresh = BatchedRLS(N, L, A, covariance=covariance)
+    fresh.initialize(_rand(2, 12, L, g=g), _rand(2, 12, A, g=g), alpha=1.0, learners=[0, 2])
+    with pytest.raises(RuntimeError, match=r"learners \[1\] are not initialized"):
+        fresh.update_taken(beta, h, a, y, torch.tensor([True, True, False, False]))
+    with pytest.raises(ValueError, match="learner 3: H0"):  # the original start needs N0 >= L
+        rls.initialize(_rand(2, 5, L, g=g), _rand(2, 5, A, g=g), None, learners=[3, 1])
+    for k, v in rls.state_dict().items():
+        assert torch.equal(v, state[k]), k
+    assert torch.equal(beta, b_before)
+    with pytest.raises(ValueError, match="only forgetting=1.0"):
+        BatchedRLS(N, L, A, forgetting=0.99)
+    copy = BatchedRLS(N, L, A, covariance=covariance)
+    copy.load_state_dict(rls.state_dict())
+    assert torch.equal(copy.P, rls.P) and torch.equal(copy.initialized, rls.initialized)
+    assert rls.double().float().P.dtype == F64
+
+
+# -- exploration -------------------------------------------------------------------------------
+def test_boltzmann_streams_do_not_depend_on_the_batch():
+    seeds, g = [4, 8, 15], torch.Generator().manual_seed(3)
+    batch = BatchedBoltzmann(seeds, temperature=[2.0, 1.0, 0.5], decay=0.99, block_size=7)
+    alone = BatchedBoltzmann([8], temperature=1.0, decay=0.99, block_size=7)
+    for t in range(40):
+        q = torch.randn(3, 4, generator=g)
+        a = batch.sample(q)
+        assert a[1] == alone.sample(q[1:2])[0]
+        batch.step(1, active=torch.tensor([True, t < 20, True]))
+        if t < 20:
+            alone.step(1)
+        assert batch.temperature[1] == alone.temperature[0]
+    # one uniform per learner and row, from generator exploration_seed(seed), in order
+    gen = torch.Generator().manual_seed(exploration_seed(8))
+    ref = torch.cat([torch.rand(7, generator=gen, dtype=F64) for _ in range(7)])[40:45]
+    assert torch.equal(alone.uniforms(5)[0], ref)
+    # a state_dict holds the generators and the unused uniforms: a copy continues identically
+    copy = BatchedBoltzmann(seeds, temperature=[2.0, 1.0, 0.5], decay=0.99, block_size=7)
+    copy.load_state_dict(batch.state_dict())
+    q = torch.randn(3, 10, 4, generator=g)
+    assert torch.equal(copy.sample(q), batch.sample(q)) and torch.equal(copy.temperature, batch.temperature)
+
+
+def test_boltzmann_samples_the_softmax_and_is_greedy_when_deterministic():
+    explore = BatchedBoltzmann([0, 1], temperature=[1.0, 0.25])
+    q = torch.tensor([[0.0, 1.0, 2.0], [0.0, 1.0, 2.0]])
+    counts = torch.stack([torch.bincount(explore.sample(q.unsqueeze(1).expand(2, 4000, 3))[i], minlength=3)
+                          for i in range(2)]) / 4000
+    torch.testing.assert_close(counts, explore.probabilities(q).float(), rtol=0, atol=0.03)
+    td = TensorDict(action_value=q, batch_size=[2])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert explore(td)["action"].tolist() == [2, 2]
+    with pytest.raises(ValueError, match="temperature"):
+        BatchedBoltzmann([0, 1], temperature=[1.0, 0.01], temperature_min=0.02)
+
+
+# -- BPQL's gradients ---------------------------------------------------------------------------
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
+def test_bpql_step_is_the_autograd_step(activation):
+    from torch.func import functional_call, grad, vmap
+
+    N, g = 3, torch.Generator().manual_seed(4)
+    net = BatchedOSELMQNet(4, 3, 10, [1, 2, 3], activation=activation, trainable_hidden=True)
+    with torch.no_grad():
+        net.beta.copy_(torch.randn(N, 10, 3, generator=g, dtype=F64))
+    params = {k: v.detach().clone() for k, v in net.named_parameters()}
+    obs, nxt = _rand(N, 4, g=g), _rand(N, 4, g=g)
+    a, r, term = torch.tensor([0, 2, 1]), _rand(N, g=g), torch.tensor([False, True, False])
+    upd = BatchedBPQLUpdater(net, gamma=0.9, lr=0.3)
+    single = OSELMNetOf(net)
+
+    def loss(p, o, n, a, r, t):
+        q = functional_call(single, p, (o,))
+        y = (r + 0.9 * (1 - t.to(F64)) * functional_call(single, p, (n,)).max()).detach()
+        return 0.5 * (y - q.gather(0, a.unsqueeze(0))[0]) ** 2
+
+    per = {"hidden.weight": params["hidden.weight"], "hidden.bias": params["hidden.bias"], "beta": params["beta"]}
+    grads = vmap(grad(loss))(per, obs, nxt, a, r, term)
+    upd.update(obs, a, r, nxt, term)
+    for k, v in net.named_parameters():
+        torch.testing.assert_close(v, params[k] - 0.3 * grads[k], rtol=0, atol=1e-14)
+
+
+def OSELMNetOf(batched):
+    from torchrl_rnql.modules import OSELMQNet
+
+    h = batched.hidden
+    return OSELMQNet(h.in_features, batched.num_actions, h.num_hidden, activation=h.activation,
+                     trainable_hidden=True, seed=0)
+
+
+# -- the pipeline: learner i of N equals the N = 1 run with seed_i ---------------------------------
+def _run(algo, seeds, covariance=None, steps=STEPS, active_fn=None, record=False, gamma=0.9):
+    """The single-run loop with N learners: policy, N env steps (autoreset), update, anneal."""
+    n = len(seeds)
+    envs = [gymnasium.make("RNQL/Avoidance-v0", world="simple", start="random") for _ in seeds]
+    obs = torch.stack([torch.as_tensor(e.reset(seed=s)[0]) for e, s in zip(envs, seeds)])
+    learner = make_batched_learner(algo, 5, 5, seeds, num_hidden=50, init_samples=100, alpha=1.0,
+                                   covariance=covariance or "shared", gamma=gamma, lr=0.1)
+    explore = BatchedBoltzmann(seeds, temperature=1.0, temperature_min=0.02, decay=0.998)
+    transitions = []
+    for t in range(steps):
+        td = explore(learner.actor(TensorDict(observation=obs, batch_size=[n])))
+        steps_ = [e.step(int(a)) for e, a in zip(envs, td["action"])]
+        nxt = torch.stack([torch.as_tensor(s[0]) for s in steps_])
+        reward = torch.tensor([float(s[1]) for s in steps_]).unsqueeze(-1)
+        term = torch.tensor([bool(s[2]) for s in steps_]).unsqueeze(-1)
+        done = term | torch.tensor([bool(s[3]) for s in steps_]).unsqueeze(-1)
+        td["next"] = TensorDict(observation=nxt, reward=reward, terminated=term, done=done, batch_size=[n])
+        if record:
+            transitions.append(td[0].clone())
+        active = None if active_fn is None else active_fn(t, learner)
+        learner.updater.step(td, active)
+        explore.step(1, active)
+        obs = nxt.clone()
+        for i in done.flatten().nonzero().flatten().tolist():
+            obs[i] = torch.as_tensor(envs[i].reset()[0])
+    return learner, explore, transitions
+
+
+def _state(learner, i):
+    state = {k: v[i] for k, v in learner.net.state_dict().items()}
+    if learner.algo == "rnql":
+        u = learner.updater
+        state.update(P=u.rls.P[i], lam=u.rls.lam[i], count=u.init_count[i], updates=u.rls.num_updates[i])
+    return state
+
+
+@pytest.mark.parametrize("algo, covariance", CASES)
+def test_learner_i_of_a_batch_equals_the_single_run(algo, covariance):
+    batch, _, _ = _run(algo, SEEDS, covariance)
+    if algo == "rnql":
+        assert bool(batch.updater.initialized.all()) and bool((batch.updater.rls.num_updates == STEPS - 100).all())
+    for i, seed in enumerate(SEEDS):
+        single, _, _ = _run(algo, [seed], covariance)
+        got, want = _state(batch, i), _state(single, 0)
+        for k in want:
+            torch.testing.assert_close(got[k], want[k], rtol=0, atol=1e-10, msg=k)
+        assert torch.equal(got["beta"], want["beta"])  # in fact bit for bit
+    assert not torch.equal(batch.net.beta[0], batch.net.beta[1])
+
+
+@pytest.mark.parametrize("algo, covariance", CASES)
+def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance):
+    """The N = 1 reference learns what make_learner's OSELMUpdater / make_bpql learn from its transitions."""
+    seed = SEEDS[0]
+    # TorchRL's TD(0) estimator holds gamma in float32 (0.899999976...): run the batch with that gamma
+    batch, _, transitions = _run(algo, [seed], covariance, record=True, gamma=float(torch.tensor(0.9)))
+    single = make_learner(algo, 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
+                          alpha=1.0, covariance=covariance or "shared", chunk_size=1, lr=0.1)
+    for td in transitions:
+        td = td.unsqueeze(0)
+        for key in ("observation", ("next", "observation")):
+            td[key] = td[key].to(F64)  # the single learner's Q-values take the observation's dtype
+        td.pop("action_value")
+        single.updater.step(td)
+    torch.testing.assert_close(batch.net.beta[0], single.net.beta.detach(), rtol=0, atol=1e-11)
+    if algo == "bpql":
+        torch.testing.assert_close(batch.net.hidden.weight[0], single.net.hidden.weight.detach(), rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("algo, covariance", CASES)
+def test_a_frozen_learner_stays_bit_identical(algo, covariance):
+    snap = {}
+
+    def active(t, learner):
+        if t == 700:  # learner 1 converged: freeze it, its env goes on stepping
+            snap.update({k: v.clone() for k, v in _state(learner, 1).items()})
+        return torch.tensor([True, t < 700, True])
+
+    learner, explore, _ = _run(algo, SEEDS[:3], covariance, steps=1200, active_fn=active)
+    for k, v in _state(learner, 1).items():
+        assert torch.equal(v, snap[k]), k
+    assert explore.frames.tolist() == [1200, 700, 1200]
+    single, _, _ = _run(algo, [SEEDS[2]], covariance, steps=1200)  # the others did not notice
+    assert torch.equal(learner.net.beta[2], single.net.beta[0])
+
+
+def test_init_phase_is_the_lsqi_start_per_learner():
+    g = torch.Generator().manual_seed(5)
+    learner = make_batched_learner("rnql", 3, 2, [0, 1], num_hidden=6, init_samples=4, alpha=0.5)
+    upd, net = learner.updater, learner.net
+    rows = []
+    for t in range(5):
+        obs, nxt = _rand(2, 3, g=g), _rand(2, 3, g=g)
+        a, r = torch.tensor([t % 2, 1]), _rand(2, g=g)
+        active = torch.tensor([True, t != 2])  # learner 1 sees one transition fewer
+        rows.append((obs, a, r, active))
+        out = upd.update(obs, a, r, nxt, torch.zeros(2, dtype=torch.bool), active)
+        assert out["initialized"].tolist() == [t >= 3, t >= 4]
+    for i in range(2):
+        seen = [(o[i], a[i], r[i]) for o, a, r, act in rows if act[i]][:4]
+        H0 = torch.stack([net.hidden(o.expand(2, 3))[i] for o, _, _ in seen])
+        T0 = torch.zeros(4, 2, dtype=F64)
+        for j, (_, a, r) in enumerate(seen):
+            T0[j, a] = r
+        rls = PerActionRLS(2, 6)
+        beta0, lam = rls.initialize(H0, T0, alpha=0.5)
+        if i == 1:
+            torch.testing.assert_close(net.beta[1].detach(), beta0, rtol=0, atol=1e-14)
+            assert upd.rls.lam[1].item() == lam
+
+
+def test_updater_validates_before_writing():
+    learner = make_batched_learner("rnql", 3, 2, [0, 1], num_hidden=6, init_samples=4)
+    upd = learner.updater
+    ok = dict(observation=torch.zeros(2, 3), action=torch.tensor([0, 1]), reward=torch.ones(2),
+              next_observation=torch.zeros(2, 3), terminated=torch.zeros(2, dtype=torch.bool))
+    for change, match in [(dict(observation=torch.full((2, 3), float("nan"))), "NaN or inf"),
+                          (dict(action=torch.tensor([0, 2])), r"\[0, 2\)"),
+                          (dict(reward=torch.ones(3)), "reward must have shape"),
+                          (dict(observation=torch.zeros(2, 4)), "observation must be")]:
+        with pytest.raises(ValueError, match=match):
+            upd.update(**{**ok, **change})
+    assert upd.init_count.tolist() == [0, 0]
+    upd.update(**{**ok, "observation": torch.tensor([[0.0] * 3, [float("nan")] * 3])},
+               active=torch.tensor([True, False]))  # an inactive learner's row is not read
+    assert upd.init_count.tolist() == [1, 0]
+    with pytest.raises(ValueError, match="trainable_hidden=True"):
+        BatchedBPQLUpdater(learner.net)
+    with pytest.raises(ValueError, match="trainable_hidden=False"):
+        BatchedRNQLUpdater(BatchedOSELMQNet(3, 2, 6, [0], trainable_hidden=True))
+    with pytest.raises(ValueError, match="batched DQN"):
+        make_batched_learner("dqn", 3, 2, [0])
+
+
+def test_learner_export_is_an_oselm_qnet():
+    learner = make_batched_learner("bpql", 5, 5, [0, 1], num_hidden=8)
+    with torch.no_grad():
+        learner.net.beta.normal_()
+        learner.net.hidden.weight.add_(0.1)
+    x = torch.rand(2, 5, dtype=F64)
+    single = learner.net.learner(1)
+    torch.testing.assert_close(single(x[1]), learner.net(x)[1], rtol=0, atol=1e-14)

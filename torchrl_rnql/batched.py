@@ -1,0 +1,449 @@
+"""N independent learners in one pipeline: a learner dimension for RNQL and BPQL (docs/batched.md).
+
+Every tensor has a leading learner dimension ``N``: observations ``(N, obs)``, Q-values ``(N, A)``,
+actions ``(N,)``. Learner ``i`` has its own seed (hidden layer, exploration generator; the caller
+seeds its environment) and computes exactly, bit for bit, what the same code computes with ``N = 1``
+and that seed alone (the reference semantics). :class:`BatchedOSELMQNet` (eq. 10-12),
+:class:`BatchedBoltzmann` (eq. 19-20), :class:`BatchedRNQLUpdater` (eq. 13-16) and
+:class:`BatchedBPQLUpdater` (the paper's SGD baseline); :func:`make_batched_learner` builds them.
+Every ``step`` takes an optional ``active`` mask ``(N,)``: an inactive (frozen, converged)
+learner's state stays unchanged bit for bit.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
+                                        batched_q_values, per_learner, slfn_gradient_step)
+
+__all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedLearner", "BatchedOSELMQNet",
+           "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
+
+_M64 = (1 << 64) - 1
+
+
+def exploration_seed(seed: int) -> int:
+    """SplitMix64 of ``seed`` (63 bits), the exploration generator's seed: not ``seed`` itself, whose
+    generator would replay the numbers that drew the hidden weights."""
+    z = (int(seed) + 0x9E3779B97F4A7C15) & _M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return (z ^ (z >> 31)) >> 1
+
+
+class BatchedOSELMQNet(nn.Module):
+    """``N`` single-hidden-layer Q-networks ``Q_i(s) = h_i(s) beta_i`` (eq. 10-12), one per seed.
+
+    Learner ``i``'s hidden layer is that of ``OSELMQNet(..., seed=seeds[i])`` bit for bit
+    (:class:`~torchrl_rnql.oselm.batched.BatchedRandomHiddenLayer`); ``beta (N, L, A)`` is a
+    parameter starting at zero. :meth:`forward` maps ``(N, obs)`` or ``(N, B, obs)`` observations to
+    Q-values ``(N, A)`` or ``(N, B, A)`` in the input's floating dtype, as :class:`OSELMQNet` does.
+
+    Args:
+        in_features, num_actions, num_hidden: as for :class:`OSELMQNet`.
+        seeds: one hidden-layer seed per learner.
+
+    Keyword Args:
+        activation, trainable_hidden, hidden_scale, dtype, device: as for :class:`OSELMQNet`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_rnql.batched import BatchedOSELMQNet
+        >>> net = BatchedOSELMQNet(5, 3, 16, seeds=[0, 1])
+        >>> net(torch.zeros(2, 5)).shape
+        torch.Size([2, 3])
+        >>> bool((net.learner(1).hidden.weight == net.hidden.weight[1]).all())
+        True
+    """
+
+    def __init__(self, in_features: int, num_actions: int, num_hidden: int, seeds: Sequence[int], *,
+                 activation: str = "sigmoid", trainable_hidden: bool = False, hidden_scale: float = 1.0,
+                 dtype: torch.dtype = torch.float64, device=None) -> None:
+        super().__init__()
+        if int(num_actions) < 1:
+            raise ValueError(f"num_actions must be >= 1, got {num_actions}.")
+        self.hidden = BatchedRandomHiddenLayer(in_features, num_hidden, seeds, activation=activation,
+                                               scale=hidden_scale, trainable=trainable_hidden,
+                                               dtype=dtype, device=device)
+        self.in_features, self.num_actions, self.num_hidden = int(in_features), int(num_actions), int(num_hidden)
+        self.num_learners, self.seeds = self.hidden.num_learners, self.hidden.seeds
+        self.trainable_hidden = bool(trainable_hidden)
+        self.beta = nn.Parameter(torch.zeros(self.num_learners, num_hidden, num_actions, dtype=dtype, device=device))
+
+    def features(self, observation: Tensor) -> Tensor:
+        """``H = h(s)`` per learner, ``(N, [B,] L)``, in the network's dtype (eq. 10-11)."""
+        return self.hidden(observation)
+
+    def forward(self, observation: Tensor) -> Tensor:
+        q = batched_q_values(self.hidden(observation), self.beta)
+        return q.to(observation.dtype if observation.is_floating_point() else torch.get_default_dtype())
+
+    @torch.no_grad()
+    def learner(self, i: int) -> OSELMQNet:
+        """Learner ``i`` as a stand-alone :class:`OSELMQNet` (a copy: for greedy checks and checkpoints)."""
+        h = self.hidden
+        net = OSELMQNet(self.in_features, self.num_actions, self.num_hidden, activation=h.activation,
+                        seed=self.seeds[i], trainable_hidden=self.trainable_hidden, hidden_scale=h.scale,
+                        dtype=self.beta.dtype, device=self.beta.device)
+        for mine, theirs in ((h.weight, net.hidden.weight), (h.bias, net.hidden.bias), (self.beta, net.beta)):
+            theirs.copy_(mine[i])
+        return net
+
+
+def _per_learner(value, n: int, name: str) -> Tensor:
+    t = torch.as_tensor(value, dtype=torch.float64).flatten()
+    if t.numel() not in (1, n):
+        raise ValueError(f"{name} must be a number or {n} numbers, got {t.numel()}")
+    return t.expand(n).clone()
+
+
+class BatchedBoltzmann(KeepBufferDtypes, TensorDictModuleBase):
+    """Boltzmann exploration (eq. 19-20) for ``N`` learners, each with its own schedule and generator.
+
+    Learner ``i`` samples from ``softmax(Q_i / T_i)`` with ``T_i = max(T_min_i, T0_i decay_i^t_i)``,
+    ``t_i`` its own frame count (:meth:`step`). Its action is the inverse CDF of one uniform from
+    its own CPU ``torch.Generator``, seeded with :func:`exploration_seed` of ``seeds[i]``, so its
+    samples do not depend on ``N`` or on the other learners. The uniforms are drawn ``block_size`` at
+    a time per generator (``torch.rand(block_size, dtype=float64)``) and used in order, one per
+    learner and call (``B`` for Q-values ``(N, B, A)``); the generators' states and the unused
+    uniforms are in the state_dict. In a mode other than ``RANDOM`` (or unset) it writes the greedy
+    action (the first maximum) and draws nothing. Actions are int64 indices ``(N,)``.
+
+    Args:
+        seeds: one seed per learner (``N = len(seeds)``).
+
+    Keyword Args:
+        temperature, temperature_min, decay: ``T0``, ``T_min`` and the per-frame decay, each one
+            number or ``N`` numbers (defaults 1.0, 0.02, 0.999, as :class:`BoltzmannModule`).
+        block_size: uniforms drawn per generator at a time.
+        action_value_key, action_key: where the Q-values are read and the action written.
+        device: device of the buffers.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_rnql.batched import BatchedBoltzmann
+        >>> explore = BatchedBoltzmann([0, 1, 2], temperature=[1.0, 0.5, 0.1], decay=0.99)
+        >>> explore(TensorDict(action_value=torch.zeros(3, 4), batch_size=[3]))["action"].shape
+        torch.Size([3])
+        >>> explore.step(10, active=torch.tensor([True, False, True]))
+        >>> explore.frames.tolist()
+        [10, 0, 10]
+    """
+
+    _keep_dtype_buffers = ("temperature_init", "temperature_min", "decay", "_temperature", "_uniforms")
+
+    def __init__(self, seeds: Sequence[int], *, temperature=1.0, temperature_min=0.02, decay=0.999,
+                 block_size: int = 256, action_value_key: NestedKey = "action_value",
+                 action_key: NestedKey = "action", device=None) -> None:
+        super().__init__()
+        seeds, n = [int(s) for s in seeds], len(seeds)
+        t0, tmin, dec = (_per_learner(v, n, k) for v, k in ((temperature, "temperature"),
+                                                            (temperature_min, "temperature_min"), (decay, "decay")))
+        if n < 1 or int(block_size) < 1:
+            raise ValueError(f"need at least one seed and block_size >= 1, got {n} seeds, block_size={block_size}")
+        if not bool(((tmin > 0) & (tmin <= t0) & (dec > 0) & (dec <= 1)).all()):
+            raise ValueError("temperatures must be > 0 with temperature_min <= temperature, and decay in (0, 1]")
+        self.num_learners, self.seeds, self.block_size = n, seeds, int(block_size)
+        self.in_keys, self.out_keys = [action_value_key], [action_key]
+        self.action_value_key, self.action_key = action_value_key, action_key
+        self.generators = [torch.Generator().manual_seed(exploration_seed(s)) for s in seeds]
+        for name, value in (("temperature_init", t0), ("temperature_min", tmin), ("decay", dec), ("_temperature", t0)):
+            self.register_buffer(name, value.clone().to(device))
+        self.register_buffer("frames", torch.zeros(n, dtype=torch.int64, device=device))
+        self.register_buffer("_uniforms", torch.zeros(n, self.block_size, dtype=torch.float64, device=device))
+        self._used = self.block_size  # uniforms of the current block already used (host side): draw first
+
+    @property
+    def temperature(self) -> Tensor:
+        """The current temperatures ``T_i``, ``(N,)`` float64."""
+        return self._temperature
+
+    def get_extra_state(self) -> dict:
+        return {"generators": [g.get_state() for g in self.generators], "used": self._used}
+
+    def set_extra_state(self, state: dict) -> None:
+        if len(state["generators"]) != self.num_learners:
+            raise ValueError(f"checkpoint has {len(state['generators'])} generators, this module {self.num_learners}")
+        for g, s in zip(self.generators, state["generators"]):
+            g.set_state(s)
+        self._used = int(state["used"])
+
+    def step(self, frames: int = 1, active: Optional[Tensor] = None) -> None:
+        """Advance the schedule of every learner (or of those with ``active[i]``) by ``frames`` frames."""
+        if active is None:
+            self.frames.add_(int(frames))
+        else:
+            self.frames.add_(active.to(self.frames.device), alpha=int(frames))
+        decayed = per_learner(torch.pow, self.decay, self.frames.to(torch.float64))
+        self._temperature.copy_(torch.maximum(self.temperature_min, self.temperature_init * decayed))
+
+    def uniforms(self, k: int) -> Tensor:
+        """The next ``k`` uniforms of every learner's stream, ``(N, k)`` float64."""
+        out, k = [], int(k)
+        while k > 0:
+            if self._used == self.block_size:  # the next block of every generator
+                self._uniforms.copy_(torch.stack([torch.rand(self.block_size, generator=g, dtype=torch.float64)
+                                                  for g in self.generators]))
+                self._used = 0
+            take = min(k, self.block_size - self._used)
+            out.append(self._uniforms[:, self._used:self._used + take].clone())  # the next block overwrites it
+            self._used, k = self._used + take, k - take
+        return out[0] if len(out) == 1 else torch.cat(out, 1)
+
+    def probabilities(self, action_value: Tensor) -> Tensor:
+        """``softmax(Q_i / T_i)`` per learner (eq. 19), float64, the shape of ``action_value``."""
+        T = self._temperature.view(-1, *([1] * (action_value.ndim - 1)))
+        return torch.softmax(action_value.to(torch.float64) / T, dim=-1)
+
+    def sample(self, action_value: Tensor) -> Tensor:
+        """An action per learner (and row) from ``softmax(Q / T)``: the inverse CDF of its next uniform."""
+        if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
+            raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
+        cdf = self.probabilities(action_value).cumsum(-1)
+        u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
+        index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
+        return index.clamp_max(cdf.shape[-1] - 1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        q = tensordict.get(self.action_value_key)
+        explore = exploration_type() in (ExplorationType.RANDOM, None)
+        return tensordict.set(self.action_key, self.sample(q) if explore else q.argmax(-1))
+
+
+class _BatchedUpdater(nn.Module):
+    """What both updaters share: reading and validating a batch of ``N`` transitions."""
+
+    def __init__(self, net: BatchedOSELMQNet, gamma: float, observation_key: NestedKey) -> None:
+        super().__init__()
+        if not isinstance(net, BatchedOSELMQNet):
+            raise TypeError(f"expected a BatchedOSELMQNet, got {type(net).__name__}")
+        if not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}.")
+        object.__setattr__(self, "net", net)  # referenced, not registered: the net checkpoints itself
+        self.gamma, self.observation_key = float(gamma), observation_key
+
+    def step(self, batch: TensorDictBase, active: Optional[Tensor] = None) -> TensorDict:
+        """Absorb one transition per learner from ``batch`` (batch size ``(N,)``); return the metrics.
+
+        Reads ``observation``, ``action`` (indices ``(N,)``/``(N, 1)``, or one-hot ``(N, A)``),
+        ``("next", "reward")``, ``("next", "terminated")`` and ``("next", "observation")``; a
+        terminated transition does not bootstrap, a truncated one does.
+        """
+        key = self.observation_key
+        action = batch.get("action")
+        if action.ndim == 2 and action.shape[-1] == self.net.num_actions > 1:
+            action = action.argmax(-1)
+        return self.update(batch.get(key), action, batch.get(("next", "reward")),
+                           batch.get(("next", key)), batch.get(("next", "terminated")), active)
+
+    def update(self, observation: Tensor, action: Tensor, reward: Tensor, next_observation: Tensor,
+               terminated: Tensor, active: Optional[Tensor] = None) -> TensorDict:
+        """:meth:`step` on tensors: one transition per learner, ``(N, obs)``, ``(N,)`` (or ``(N, 1)``)."""
+        with torch.no_grad():
+            return self._update(*self._check(observation, action, reward, next_observation, terminated, active))
+
+    def _check(self, observation, action, reward, next_observation, terminated, active):
+        """The batch as ``(obs, next_obs, action (N,) int64, reward (N,) f64, terminated (N,) bool, active)``."""
+        net = self.net
+        N, d, A, dev = net.num_learners, net.in_features, net.num_actions, net.beta.device
+        for name, x in (("observation", observation), ("next observation", next_observation)):
+            if not isinstance(x, Tensor) or tuple(x.shape) != (N, d) or not x.is_floating_point():
+                raise ValueError(f"{name} must be a floating tensor of shape ({N}, {d}), got {getattr(x, 'shape', x)}")
+        for name, x in (("action", action), ("reward", reward), ("terminated", terminated), ("active", active)):
+            if x is not None and (not isinstance(x, Tensor) or x.numel() != N or x.shape[0] != N):
+                raise ValueError(f"{name} must have shape ({N},) or ({N}, 1), got {getattr(x, 'shape', x)}")
+        if action.is_floating_point() or not reward.is_floating_point() or (active is not None and active.dtype != torch.bool):
+            raise ValueError("action must hold integer indices, reward floats and active booleans")
+        for name, x in (("observation", observation), ("next observation", next_observation), ("action", action),
+                        ("reward", reward), ("terminated", terminated), ("active", active)):
+            if x is not None and x.device != dev:
+                raise ValueError(f"{name} is on {x.device}, but the network is on {dev}: move the batch.")
+        active = None if active is None else active.reshape(N)
+        action, reward = action.reshape(N).to(torch.int64), reward.reshape(N).to(torch.float64)
+        terminated = terminated.reshape(N).to(torch.bool)
+        ok = torch.isfinite(observation.sum(-1) + next_observation.sum(-1) + reward) & (action >= 0) & (action < A)
+        if active is not None:
+            ok |= ~active
+        if not bool(ok.all()):  # one host synchronisation when all is well
+            raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
+                             f"or inf, or an action is outside [0, {A}).")
+        return observation, next_observation, action, reward, terminated, active
+
+    def _forward_both(self, observation: Tensor, next_observation: Tensor):
+        """``(H, Q, Q')``: features and Q-values of ``s`` and Q-values of ``s'``, in one pass."""
+        net = self.net
+        H2 = batched_hidden_features(torch.stack([observation, next_observation], 1),
+                                     net.hidden.weight.detach(), net.hidden.bias.detach(), net.hidden.activation)
+        Q2 = batched_q_values(H2, net.beta.detach())
+        return H2[:, 0], Q2[:, 0].to(torch.float64), Q2[:, 1].to(torch.float64)
+
+    def _td(self, Q: Tensor, Q_next: Tensor, action: Tensor, reward: Tensor, terminated: Tensor):
+        """``(q, delta)``: ``Q(s, a)`` and the TD error of eq. 14, ``r + gamma (1 - term) max Q(s') - q``."""
+        q = Q.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        target = reward + self.gamma * (~terminated).to(torch.float64) * Q_next.max(-1).values
+        return q, target - q
+
+
+class BatchedRNQLUpdater(_BatchedUpdater):
+    """The closed-form RNQL update of ``N`` learners (:class:`OSELMUpdater`'s, one row per learner).
+
+    Per learner: while fewer than ``init_samples`` transitions are stored it stores ``H0`` rows
+    ``h(s_j)`` and ``T0`` rows with ``T0[j, a_j] = r_j`` (0 elsewhere); the transition that
+    completes ``N0`` starts it (LSQI with ``alpha``, eq. 13, or ``init="original"``). Afterwards the
+    eq. 14 target ``y = r + gamma (1 - terminated) max_a' Q(s', a')`` is taken from the online
+    network, ``delta = y - Q(s, a)``, and the taken action's row target ``Q(s, a) + eta delta`` goes
+    to :meth:`BatchedRLS.update_taken`. ``covariance`` is ``"shared"`` or ``"per_action"``; only
+    ``forgetting=1.0``. Everything is computed in float64.
+
+    Args:
+        net (BatchedOSELMQNet): the learners' network (fixed hidden layers).
+
+    Keyword Args:
+        gamma, eta, init, init_samples, alpha, covariance, forgetting: as for :class:`OSELMUpdater`
+            (``gamma`` is the TD(0) discount its loss's value estimator holds).
+        observation_key: the observation entry of a batch.
+
+    :meth:`step` returns ``td_error`` (``r - Q(s, a)`` while storing), ``q_value``, ``initialized``.
+    """
+
+    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = 0.9, eta: float = 1.0, init: str = "lsqi",
+                 init_samples: int = 100, alpha: float = 1.0, covariance: str = "per_action",
+                 forgetting: float = 1.0, observation_key: NestedKey = "observation") -> None:
+        super().__init__(net, gamma, observation_key)
+        if net.trainable_hidden:
+            raise ValueError("RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
+        if init not in ("lsqi", "original") or (init == "lsqi" and not alpha > 0) or not 0 < eta <= 1:
+            raise ValueError(f"need init 'lsqi' (alpha > 0) or 'original' and eta in (0, 1], got {init!r}, {alpha}, {eta}")
+        if int(init_samples) < 1 or (init == "original" and init_samples < net.num_hidden):
+            raise ValueError(f"init_samples must be >= 1 (>= num_hidden for init='original'), got {init_samples}.")
+        N, L, A, dev = net.num_learners, net.num_hidden, net.num_actions, net.beta.device
+        self.rls, self.covariance = BatchedRLS(N, L, A, covariance=covariance, forgetting=forgetting, device=dev), covariance
+        self.init, self.init_samples, self.alpha, self.eta = init, int(init_samples), float(alpha), float(eta)
+        f64 = dict(dtype=torch.float64, device=dev)
+        self.register_buffer("init_features", torch.zeros(N, self.init_samples, L, **f64))
+        self.register_buffer("init_targets", torch.zeros(N, self.init_samples, A, **f64))
+        self.register_buffer("init_count", torch.zeros(N, dtype=torch.int64, device=dev))
+
+    @property
+    def initialized(self) -> Tensor:
+        """Whether each learner's initialisation phase is over, ``(N,)`` bool."""
+        return self.rls.initialized
+
+    def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
+        H, Q, Qn = self._forward_both(obs, nxt)
+        q, delta = self._td(Q, Qn, a, r, term)
+        ready = self.rls.initialized
+        if bool(ready.all()):
+            self.rls.update_taken(self.net.beta, H, a, q + self.eta * delta, active)
+        else:
+            ready = ready.clone()
+            learning, storing = (ready, ~ready) if active is None else (active & ready, active & ~ready)
+            if bool(learning.any()):
+                self.rls.update_taken(self.net.beta, H, a, q + self.eta * delta, learning)
+            if bool(storing.any()):
+                self._store(storing.nonzero().flatten(), H, a, r)
+            delta = torch.where(ready, delta, r - q)
+        return TensorDict(td_error=delta, q_value=q, initialized=self.rls.initialized.clone(),
+                          batch_size=[self.net.num_learners])
+
+    def _store(self, idx: Tensor, H: Tensor, a: Tensor, r: Tensor) -> None:
+        """Phase 1 for learners ``idx``: store a row each; start those whose N0-th row it is."""
+        A = self.net.num_actions
+        count = self.init_count[idx]
+        T = torch.zeros(idx.numel(), A, dtype=torch.float64, device=H.device)
+        T.scatter_(-1, a[idx].unsqueeze(-1), r[idx].unsqueeze(-1))
+        h = H[idx].to(torch.float64)
+        full = count + 1 == self.init_samples
+        if bool(full.any()):
+            who = idx[full]
+            H0, T0 = self.init_features[who].clone(), self.init_targets[who].clone()
+            H0[:, -1], T0[:, -1] = h[full], T[full]
+            # initialize() raises before it writes anything; the rows are committed only after it
+            beta0, _ = self.rls.initialize(H0, T0, self.alpha if self.init == "lsqi" else None, learners=who)
+            self.net.beta.data[who] = beta0.to(self.net.beta.dtype)
+        self.init_features[idx, count] = h
+        self.init_targets[idx, count] = T
+        self.init_count[idx] += 1
+
+
+class BatchedBPQLUpdater(_BatchedUpdater):
+    """BPQL for ``N`` learners: one SGD step per transition on ``0.5 (y - Q(s, a))^2`` (the paper's baseline).
+
+    The network must have trainable hidden weights (``trainable_hidden=True``). With the eq. 14 target
+    ``y`` from the online network (no gradient through it), ``delta = y - Q(s, a)`` and the
+    pre-step weights, every learner steps ``theta <- theta + lr delta dQ(s, a)/dtheta`` on ``beta``'s
+    taken column and on the hidden weights and biases, with the exact derivatives of this
+    single-hidden-layer network (sigmoid, tanh or RBF nodes). That is :func:`make_bpql`'s step
+    (DQNLoss ``"l2"`` and SGD at ``lr / 2``) for each learner.
+
+    Args:
+        net (BatchedOSELMQNet): built with ``trainable_hidden=True``.
+
+    Keyword Args:
+        gamma, lr, observation_key: the TD(0) discount, the learning rate, the observation entry.
+    """
+
+    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = 0.9, lr: float = 0.1,
+                 observation_key: NestedKey = "observation") -> None:
+        super().__init__(net, gamma, observation_key)
+        if not net.trainable_hidden or not lr > 0:
+            raise ValueError(f"BPQL trains the hidden layer too (build the net with trainable_hidden=True) with lr > 0, got {lr}")
+        self.lr = float(lr)
+
+    def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
+        net, hidden = self.net, self.net.hidden
+        H, Q, Qn = self._forward_both(obs, nxt)
+        q, delta = self._td(Q, Qn, a, r, term)
+        weights = (hidden.weight.data, hidden.bias.data, net.beta.data)
+        new = slfn_gradient_step(obs, H, *weights, a, self.lr * delta, hidden.activation)
+        for old, value in zip(weights, new):
+            old.copy_(value if active is None else torch.where(active.view(-1, *[1] * (old.ndim - 1)), value, old))
+        return TensorDict(td_error=delta, q_value=q, batch_size=[net.num_learners])
+
+
+@dataclasses.dataclass
+class BatchedLearner:
+    """A batched network, its Q-value module (``observation`` -> ``action_value``) and its updater."""
+
+    algo: str
+    net: BatchedOSELMQNet
+    actor: TensorDictModule
+    updater: _BatchedUpdater
+
+
+def make_batched_learner(algo: str, observation_size: int, num_actions: int, seeds: Sequence[int], *,
+                         num_hidden: int = 50, activation: str = "sigmoid", hidden_scale: float = 1.0,
+                         gamma: float = 0.9, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
+                         eta: float = 1.0, covariance: str = "per_action", lr: float = 0.1,
+                         in_key: str = "observation", device=None) -> BatchedLearner:
+    """``N = len(seeds)`` learners of ``algo`` (``"rnql"`` or ``"bpql"``), with :func:`make_learner`'s defaults.
+
+    Examples:
+        >>> from torchrl_rnql.batched import make_batched_learner
+        >>> learner = make_batched_learner("rnql", 5, 5, seeds=[0, 1, 2], num_hidden=20, init_samples=30)
+        >>> type(learner.updater).__name__, learner.updater.initialized.tolist()
+        ('BatchedRNQLUpdater', [False, False, False])
+    """
+    if algo not in ("rnql", "bpql"):
+        raise ValueError(f"algo must be 'rnql' or 'bpql' (batched DQN is not there yet), got {algo!r}")
+    net = BatchedOSELMQNet(observation_size, num_actions, num_hidden, seeds, activation=activation,
+                           trainable_hidden=algo == "bpql", hidden_scale=hidden_scale, device=device)
+    if algo == "rnql":
+        updater = BatchedRNQLUpdater(net, gamma=gamma, eta=eta, init=init, init_samples=init_samples,
+                                     alpha=alpha, covariance=covariance, observation_key=in_key)
+    else:
+        updater = BatchedBPQLUpdater(net, gamma=gamma, lr=lr, observation_key=in_key)
+    actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])
+    return BatchedLearner(algo=algo, net=net, actor=actor, updater=updater)
