@@ -1,0 +1,98 @@
+"""Trial-steps per second of N learners in one pipeline against N sequential single runs, and the floor.
+
+    python benchmarks/batched_learners.py [--steps 500] [--ns 1 8 20 64] [--json PATH]
+
+For RNQL (per-action P, L = 50) and BPQL on RNQL/Avoidance-v0, at each N:
+
+* batched: ``train_batch`` on N seeds, ``--steps`` learning steps each (no greedy checks);
+* sequential: N single ``train`` runs of the same configuration, one after another;
+* ratio = batched / sequential trial-steps per second.
+
+The floor, measured in the same run, is what one learner-step needs at least: one raw environment
+step (the unwrapped gymnasium env) plus one rank-1 recursive least-squares update
+(``RecursiveLeastSquares.update_unchecked``, L = 50). The last column is the batched per-learner
+cost (1 / batched trial-steps per second) over that floor.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import rnql_envs  # noqa: F401
+from torchrl_rnql.experiments.batched_training import train_batch
+from torchrl_rnql.experiments.config import make_config
+from torchrl_rnql.experiments.training import train
+from torchrl_rnql.oselm import RecursiveLeastSquares
+
+
+def floor_us(repeats: int = 20_000) -> tuple[float, float]:
+    env = gym.make("RNQL/Avoidance-v0", world="simple", start="random").unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 5, repeats)
+    t = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(int(a))
+        if term or trunc:
+            env.reset()
+    env_us = (time.perf_counter() - t) / repeats * 1e6
+    L = 50
+    rls = RecursiveLeastSquares(L)
+    H0 = torch.rand(200, L, dtype=torch.float64)
+    beta, _ = rls.initialize(H0, torch.rand(200, 1, dtype=torch.float64), alpha=1.0)
+    rows = torch.rand(repeats, 1, L, dtype=torch.float64)
+    ys = torch.rand(repeats, 1, 1, dtype=torch.float64)
+    t = time.perf_counter()
+    for h, y in zip(rows, ys):
+        rls.update_unchecked(beta, h, y)
+    rls_us = (time.perf_counter() - t) / repeats * 1e6
+    return env_us, rls_us
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--ns", type=int, nargs="+", default=[1, 8, 20, 64])
+    parser.add_argument("--algos", nargs="+", default=["rnql", "bpql"], choices=["rnql", "bpql"])
+    parser.add_argument("--json", default=None, help="write the records to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env_us, rls_us = floor_us()
+    floor = env_us + rls_us
+    records = []
+    print(f"floor: one env step {env_us:.1f} us + one rank-1 update {rls_us:.1f} us = {floor:.1f} us per learner-step\n")
+    print("| algo | N | batched trial-steps/s | sequential trial-steps/s | batched / sequential "
+          "| per-learner us (batched) | / floor |")
+    print("|---|---|---|---|---|---|---|")
+    for algo in args.algos:
+        for n in args.ns:
+            base = dict(algo=algo, num_hidden=50, init_samples=100, max_train_steps=args.steps, check_every=10**9,
+                        progress=False, tensorboard=False, checkpoint_every=0)
+            cfgs = [make_config(**base, seed=1000 + i) for i in range(n)]
+            with tempfile.TemporaryDirectory() as tmp:
+                t = time.perf_counter()
+                train_batch(cfgs, tmp)
+                batched = n * args.steps / (time.perf_counter() - t)
+                t = time.perf_counter()
+                for cfg in cfgs:
+                    train(cfg, tmp)
+                sequential = n * args.steps / (time.perf_counter() - t)
+            per_learner = 1e6 / batched
+            records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),
+                                ratio=round(batched / sequential, 2), per_learner_us=round(per_learner, 1),
+                                floor_us=round(floor, 1), per_learner_over_floor=round(per_learner / floor, 2)))
+            print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
+                  f"{per_learner:.0f} | {per_learner / floor:.1f}x |", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(records, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
