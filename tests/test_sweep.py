@@ -22,6 +22,20 @@ def test_cells_are_the_grid_times_the_seeds_and_are_validated():
         make_cells(SweepSpec(grid={"alpha": []}, seeds=[0]))
 
 
+def test_units_are_the_seeds_of_a_grid_point_trained_as_one_batch(tmp_path):
+    from torchrl_rnql.experiments.sweep import make_units, run_cells
+
+    cells = make_cells(SweepSpec(grid={"alpha": [0.3, 3.0]}, seeds=[1000, 1001, 1002], base=BASE))
+    units = make_units(cells)
+    assert [len(u) for u in units] == [3, 3]
+    assert all(len({c["config"]["alpha"] for c in u}) == 1 for u in units)
+    assert [len(u) for u in make_units(cells, 2)] == [2, 1, 2, 1]
+    batch = run_cells(units[0], str(tmp_path))
+    alone = run_cells([units[0][1]], str(tmp_path / "alone"))
+    assert [r["key"] for r in batch] == [c["key"] for c in units[0]]
+    assert (batch[1]["train_steps"], batch[1]["tests"]) == (alone[0]["train_steps"], alone[0]["tests"])
+
+
 def test_local_sweep_streams_results_and_resumes_without_rerunning(tmp_path, monkeypatch):
     spec = SweepSpec(grid={"alpha": [0.3, 3.0]}, seeds=[1000], base=BASE)
     records = run_sweep(spec, tmp_path, backend="local", workers=2, progress=False, log=lambda *_: None)
@@ -39,7 +53,7 @@ def test_local_sweep_streams_results_and_resumes_without_rerunning(tmp_path, mon
     monkeypatch.setattr(sweep, "_execute", lambda units, root, *a: (ran.extend(units) or [real(u, root) for u in units]))
     bigger = SweepSpec(grid={"alpha": [0.3, 3.0]}, seeds=[1000, 1001], base=BASE)
     again = run_sweep(bigger, tmp_path, backend="local", progress=False, log=lambda *_: None)
-    assert len(again) == 4 and len(ran) == 2 and all(u[0]["config"]["seed"] == 1001 for u in ran)
+    assert len(again) == 4 and sum(map(len, ran)) == 2 and all(c["config"]["seed"] == 1001 for u in ran for c in u)
     assert len(read_results(path)) == 4
     table = success_table(again, "alpha")
     assert "| 0.3 | 2 |" in table and "| 3.0 | 2 |" in table
@@ -48,7 +62,7 @@ def test_local_sweep_streams_results_and_resumes_without_rerunning(tmp_path, mon
 
 def test_sweep_on_a_local_ray_with_2_cpus(tmp_path, capsys):
     pytest.importorskip("ray")
-    code = sweep_main(["--grid", "{alpha: [0.3, 3.0]}", "--seeds", "[1000]", "--workers", "2", "--cells_per_unit", "1",
+    code = sweep_main(["--grid", "{alpha: [0.3, 3.0]}", "--seeds", "[1000]", "--workers", "2", "--learners_per_unit", "1",
                        "--base", json.dumps(BASE), "--out", str(tmp_path)])
     assert code == 0
     out = capsys.readouterr().out

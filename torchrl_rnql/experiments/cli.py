@@ -336,8 +336,8 @@ class SweepOptions:
     """address of a running Ray cluster (e.g. 10.0.0.1:6379 or auto); null starts a local instance"""
     workers: Optional[int] = None
     """CPUs of a local Ray instance, or local processes (null: the number of CPUs)"""
-    cells_per_unit: int = 1
-    """cells trained by one Ray task or process"""
+    learners_per_unit: Optional[int] = None
+    """seeds of one grid point trained as one batch by one Ray task or process (null: all of them)"""
     plot: list[str] = dataclasses.field(default_factory=list)
     """options to plot the success rate against, one figure each (default: every option of the grid)"""
 
@@ -355,8 +355,8 @@ def _sweep(ns) -> None:
     opts = SweepOptions(**{f.name: ns[f.name] for f in dataclasses.fields(SweepOptions)})
     if opts.backend not in ("ray", "local"):
         raise UsageError(f"--backend: expected ray or local, got {opts.backend!r}")
-    if opts.cells_per_unit < 1 or (opts.workers is not None and opts.workers < 1):
-        raise UsageError("--cells_per_unit and --workers must be >= 1")
+    if (opts.learners_per_unit is not None and opts.learners_per_unit < 1) or (opts.workers is not None and opts.workers < 1):
+        raise UsageError("--learners_per_unit and --workers must be >= 1")
     if not opts.grid:
         raise UsageError("--grid: name at least one option and its values, e.g. --grid '{alpha: [0.3, 1.0]}'")
     unknown = [p for p in opts.plot if p not in opts.grid]
@@ -374,7 +374,7 @@ def _sweep(ns) -> None:
         except ImportError:
             raise UsageError("--backend ray needs Ray: pip install 'torchrl-rnql[ray]', or pass --backend local") from None
     records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
-                        cells_per_unit=opts.cells_per_unit)
+                        learners_per_unit=opts.learners_per_unit)
     for param in opts.plot or sorted(opts.grid):
         print(success_table(records, param))
         figure = plot_success(records, param, pathlib.Path(ns.out) / f"success_{param}.png")

@@ -2,9 +2,9 @@
 
 A sweep is a grid: every combination of the ``grid`` values, each trained with every seed, on top
 of a base :class:`~torchrl_rnql.experiments.config.TrainConfig`. A *cell* is one (configuration,
-seed). Cells are grouped into work units of ``cells_per_unit``; a unit runs on one worker - a Ray
-task (``backend="ray"``, a local Ray instance or a cluster at ``address``) or a spawned process
-(``backend="local"``). Each finished cell is one JSON line in ``<out>/results.jsonl``; a sweep started
+seed). The cells of one grid point are a work unit (at most ``learners_per_unit`` of them), trained
+as one batch of learners; a unit runs on one worker - a Ray task (``backend="ray"``, a local Ray
+instance or a cluster at ``address``) or a spawned process (``backend="local"``). Each finished cell is one JSON line in ``<out>/results.jsonl``; a sweep started
 again skips the cells already there, so an interrupted sweep resumes without rerunning them.
 
 A cell's record says how its training ended and how its frozen greedy policy does from every start
@@ -22,7 +22,7 @@ import math
 import pathlib
 from typing import Any, Callable, Iterable, Optional
 
-__all__ = ["Cell", "SweepSpec", "cell_key", "make_cells", "plot_success", "read_results", "run_cells", "run_sweep",
+__all__ = ["Cell", "SweepSpec", "cell_key", "make_cells", "make_units", "plot_success", "read_results", "run_cells", "run_sweep",
            "success_table"]
 
 _TEST_STARTS = {"avoidance": ["nav_1", "nav_2", "nav_3", "nav_4"],
@@ -103,31 +103,61 @@ def _test(task_name: str, net, cfg, test_steps: int) -> dict:
     return outcomes
 
 
+def make_units(cells: list[Cell], learners_per_unit: Optional[int] = None) -> list[list[Cell]]:
+    """Group the cells of each grid point (they differ in their seeds only) into work units of at most
+    ``learners_per_unit`` cells (default: every seed of the grid point in one unit)."""
+    groups: dict[str, list[Cell]] = {}
+    for cell in cells:
+        point = {k: v for k, v in cell["config"].items() if k != "seed"}
+        groups.setdefault(cell_key(point), []).append(cell)
+    size = learners_per_unit or max((len(g) for g in groups.values()), default=1)
+    return [g[i:i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+
+def _record(cell: Cell, result, cfg, wall_s: float) -> dict:
+    tests = _test(cfg.task, result.net, cfg, cell.get("test_steps") or cfg.success_steps)
+    return {"key": cell["key"], "config": cell["config"], "converged": result.converged,
+            "train_steps": result.train_steps, "train_time_s": result.train_time_s,
+            "collisions": result.collisions, "wall_s": wall_s, "tests": tests}
+
+
 def run_cells(cells: list[Cell], root: str) -> list[dict]:
-    """Train and test the cells of one work unit, one after another; returns one record per cell."""
+    """Train and test the cells of one work unit; returns one record per cell.
+
+    Cells that differ in their seeds only train as one batch of learners
+    (:func:`~torchrl_rnql.experiments.batched_training.train_batch`); others (or a batch whose start
+    fails, or forgetting < 1) train one after another with :func:`~torchrl_rnql.experiments.training.train`.
+    """
     import time
 
     import torch
 
-    from torchrl_rnql.experiments.config import make_config
+    from torchrl_rnql.experiments.batched_training import check_batchable, train_batch
+    from torchrl_rnql.experiments.config import ConfigError, make_config
     from torchrl_rnql.experiments.training import train
 
     torch.set_num_threads(1)
-    records = []
-    for cell in cells:
-        cfg = make_config(**cell["config"])
-        t0 = time.perf_counter()
-        out = pathlib.Path(root) / "modules" / hashlib.sha1(cell["key"].encode()).hexdigest()[:12]
+    cfgs = [make_config(**cell["config"]) for cell in cells]
+    modules = pathlib.Path(root) / "modules" / hashlib.sha1(cells[0]["key"].encode()).hexdigest()[:12]
+    if cells:
         try:
-            result = train(cfg, out)
+            check_batchable(cfgs)
+            t0 = time.perf_counter()
+            results = train_batch(cfgs, modules)
+            wall = (time.perf_counter() - t0) / len(cells)
+            return [_record(cell, result, cfg, wall) for cell, result, cfg in zip(cells, results, cfgs)]
+        except (ConfigError, ValueError):
+            pass  # not batchable, or one learner's start failed: train them one by one below
+    records = []
+    for cell, cfg in zip(cells, cfgs):
+        t0 = time.perf_counter()
+        try:
+            result = train(cfg, modules)
         except ValueError as err:  # a start that cannot be made (e.g. the original OS-ELM start) is a result
             records.append({"key": cell["key"], "config": cell["config"], "converged": False, "error": str(err),
                             "train_steps": 0, "wall_s": time.perf_counter() - t0, "tests": {}})
             continue
-        tests = _test(cfg.task, result.net, cfg, cell.get("test_steps") or cfg.success_steps)
-        records.append({"key": cell["key"], "config": cell["config"], "converged": result.converged,
-                        "train_steps": result.train_steps, "train_time_s": result.train_time_s,
-                        "collisions": result.collisions, "wall_s": time.perf_counter() - t0, "tests": tests})
+        records.append(_record(cell, result, cfg, time.perf_counter() - t0))
     return records
 
 
@@ -150,7 +180,7 @@ def read_results(path) -> dict[str, dict]:
 
 
 def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", address: Optional[str] = None,
-              workers: Optional[int] = None, cells_per_unit: int = 1, progress: bool = True,
+              workers: Optional[int] = None, learners_per_unit: Optional[int] = None, progress: bool = True,
               log: Callable[[str], Any] = print) -> list[dict]:
     """Run every cell of ``spec`` not already in ``<out>/results.jsonl``; return all the records."""
     import os
@@ -159,8 +189,8 @@ def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", add
 
     if backend not in ("ray", "local"):
         raise ValueError(f"backend must be 'ray' or 'local', got {backend!r}")
-    if cells_per_unit < 1:
-        raise ValueError(f"cells_per_unit must be >= 1, got {cells_per_unit}")
+    if learners_per_unit is not None and learners_per_unit < 1:
+        raise ValueError(f"learners_per_unit must be >= 1, got {learners_per_unit}")
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
@@ -169,7 +199,7 @@ def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", add
     # rewrite without a torn last line, so that appends start on a fresh line
     results_path.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
     todo = [c for c in cells if c["key"] not in done]
-    units = [todo[i:i + cells_per_unit] for i in range(0, len(todo), cells_per_unit)]
+    units = make_units(todo, learners_per_unit)
     log(f"{len(cells)} cells, {len(cells) - len(todo)} already done, {len(units)} work units on {backend}")
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", disable=not progress)
