@@ -1,6 +1,6 @@
 """N behaviour modules trained in one pipeline: the seeds of one configuration, side by side.
 
-:func:`train_batch` is :func:`~torchrl_rnql.experiments.training.train` for ``N`` seeds at once:
+:func:`train_batch` is :func:`~torchrl_rnql.experiments.training.train` for ``N`` seeds at once::
 
     SeededVectorEnv (N seeded env copies, one TorchRL env of batch [N])
         -> BatchedOSELMQNet + BatchedBoltzmann (N learners, each with its own RNG stream)
