@@ -245,23 +245,33 @@ def test_forgetting_factor_tracks_a_drifting_target():
         RecursiveLeastSquares(5, forgetting=0.0)
     with pytest.raises(ValueError, match="max_trace"):
         RecursiveLeastSquares(5, forgetting=0.9, max_trace=-1.0)
+    assert forget.rls.prior_period == 20 and forget.rls.prior_precision > 0
     with pytest.raises(ValueError, match="forgetting"):
         RecursiveLeastSquares(5, forgetting=1.5)
 
 
-def test_bounded_forgetting_stops_wind_up_in_unexcited_directions():
+def test_regularised_forgetting_bounds_P_in_unexcited_directions():
     """Rows that excite only 2 of 10 directions: plain forgetting divides P by lambda_f forever in the
-    other 8 and loses positive definiteness; the trace cap keeps P bounded and positive definite."""
+    other 8 (0.9^-3000 > 1e100) and loses positive definiteness. Regularised forgetting decays P^-1
+    toward delta I: every eigenvalue of P stays below 1 / (c delta), with forgetting on at every call."""
     g = _gen(3)
     basis = torch.randn(2, 10, generator=g, dtype=f64)
-    rls = RecursiveLeastSquares(10, forgetting=0.9)
+    lf = 0.9
+    rls = RecursiveLeastSquares(10, forgetting=lf)
     beta, _ = rls.initialize(torch.randn(30, 10, generator=g, dtype=f64), torch.randn(30, 1, generator=g, dtype=f64), alpha=0.5)
-    cap = rls.get_extra_state()["trace_cap"]
-    for _ in range(3000):
+    trace0 = float(rls.trace)
+    delta, K = rls.prior_precision, rls.prior_period
+    assert K == 10 and delta == pytest.approx(10 / (1e4 * trace0))  # max_trace = 1e4 trace(P0)
+    c = K * (1 - lf) * lf ** (K - 1) / (1 - lf**K)  # the floor of P^-1 is c delta I (docs/oselm.md)
+    top = 0.0
+    for i in range(3000):
         h = torch.randn(1, 2, generator=g, dtype=f64) @ basis
         rls.update(beta, h, torch.randn(1, 1, generator=g, dtype=f64))
-    trace = float(rls.P.diagonal().sum())
-    assert trace <= cap / 0.9 * (1 + 1e-9)
+        if i % 97 == 0:
+            top = max(top, float(torch.linalg.eigvalsh(rls.P)[-1]))
+    assert top <= 1 / (c * delta) * (1 + 1e-9)
+    assert top >= 0.9 * (1 - lf**K) / (K * (1 - lf) * delta)  # the unexcited directions do reach the prior's level
+    assert float(rls.trace) <= 1e4 * trace0 / c
     torch.linalg.cholesky(rls.P)
     assert float(0.9 ** -3000) > 1e100  # what unbounded forgetting would have multiplied P by
 

@@ -116,7 +116,10 @@ class RNQLLoss(DQNLoss):
 
     :meth:`forward` changes no parameter or state: it returns a detached ``loss`` and, exactly like
     ``DQNLoss``, writes the per-sample squared TD error under the ``priority`` key (``"td_error"``)
-    of the input tensordict, for :class:`~torchrl.data.PrioritizedSampler`.
+    of the input tensordict, for :class:`~torchrl.data.PrioritizedSampler`. Before it writes
+    anything it checks the batch: a key it reads that is missing, a NaN or inf in the reward or the
+    (next) observations, or a TD error that comes out NaN or inf raises :class:`ValueError` naming
+    the key, and the tensordict is left as it was (a NaN priority would poison the replay buffer).
 
     It accepts every argument of ``DQNLoss`` with ``DQNLoss``'s defaults, so swapping the class name
     is enough. The Q-value network may be any network ``DQNLoss`` accepts (an MLP too): only
@@ -245,10 +248,31 @@ class RNQLLoss(DQNLoss):
         )
         return target.reshape(tensordict.shape)
 
+    def _check_batch(self, tensordict: TensorDictBase) -> None:
+        """Raise ValueError naming the key if an entry :meth:`forward` reads is missing or not finite."""
+        keys = self.tensor_keys
+        observed = [unravel_key(k) for k in self.value_network.in_keys]
+        nexts = [unravel_key(("next", k)) for k in observed]
+        reward = unravel_key(("next", keys.reward))
+        flags = [unravel_key(("next", keys.done)), unravel_key(("next", keys.terminated))]
+        for key in [*observed, keys.action, reward, *nexts, *flags]:
+            value = tensordict.get(key, None)
+            if value is None:
+                raise ValueError(f"{key!r}: missing from the batch (RNQLLoss reads it).")
+            if key in (reward, *observed, *nexts) and isinstance(value, torch.Tensor) and (
+                value.is_floating_point() and not bool(torch.isfinite(value).all())
+            ):
+                raise ValueError(f"{key!r}: contains NaN or inf; nothing was written into the batch.")
+
     @dispatch
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """The detached squared TD error of the taken actions; writes ``td_error`` into ``tensordict``."""
+        """The detached squared TD error of the taken actions; writes ``td_error`` into ``tensordict``.
+
+        Raises ``ValueError`` naming the key, before anything is written, for a missing key, a
+        non-finite reward or observation, or a non-finite TD error.
+        """
+        self._check_batch(tensordict)
         td_copy = tensordict.clone(False)
         with self.value_network_params.to_module(
             self.value_network, preserve_module_state=False
@@ -261,6 +285,11 @@ class RNQLLoss(DQNLoss):
         target = self.value_target(tensordict).to(pred.dtype)
 
         priority = (pred - target).pow(2).unsqueeze(-1)
+        if not bool(torch.isfinite(priority).all()):
+            raise ValueError(
+                f"{self.tensor_keys.priority!r}: the TD error is NaN or inf (the Q-values or the targets of "
+                "the batch are not finite); nothing was written into the batch."
+            )
         if tensordict.device is not None:
             priority = priority.to(tensordict.device)
         tensordict.set(self.tensor_keys.priority, priority, inplace=True)

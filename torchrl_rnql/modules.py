@@ -11,11 +11,13 @@ import torch
 from torch import nn
 
 from torchrl_rnql.oselm import RandomHiddenLayer
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
+from torchrl_rnql.oselm._checks import check_state_tensor
 
 __all__ = ["OSELMQNet"]
 
 
-class OSELMQNet(nn.Module):
+class OSELMQNet(AtomicLoadStateDict, nn.Module):
     """Single-hidden-layer Q-network Q(s) = h(s) beta (eq. 10-12).
 
     The hidden layer h (eq. 10-11, :class:`~torchrl_rnql.oselm.RandomHiddenLayer`) is drawn once from a
@@ -119,6 +121,12 @@ class OSELMQNet(nn.Module):
             else torch.get_default_dtype()
         )
         return q.to(out_dtype)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # beta must be what the network computes with: floating, finite, (L, A); a load that fails
+        # anywhere restores the whole module (AtomicLoadStateDict)
+        check_state_tensor(state_dict, prefix + "beta", self.beta.shape)
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def extra_repr(self) -> str:
         return (

@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import warnings
 from typing import Any
 
@@ -25,6 +26,8 @@ from torchrl.trainers import OptimizationStepper
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
+from torchrl_rnql.oselm._checks import check_state_tensor
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 
@@ -48,7 +51,7 @@ def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
     )
 
 
-class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
+class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
     """Closed-form update of the output weights beta of an :class:`OSELMQNet` (RNQL).
 
     Two phases (eq. 13 and 15-16; docs/torchrl.md):
@@ -65,8 +68,10 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
        recursive least-squares update of eq. 15-16 (a chunk of k rows at once by Woodbury).
 
     A batch is validated whole before any state changes: a missing key, a wrong shape, dtype or
-    device, a non-finite observation, next observation or reward, or an invalid action raises
-    :class:`ValueError` naming the key, and beta, P and the counters stay as they were.
+    device, a non-finite observation, next observation or reward, an invalid action or an empty
+    batch raises :class:`ValueError` naming the key, and beta, P and the counters stay as they were.
+    A step of several recursive updates (chunks, or the end of phase 1 and the first updates) is
+    applied whole or not at all, and a :meth:`load_state_dict` that fails changes nothing.
 
     ``step`` accepts any batch shape: a ``[1]`` batch from a ``Collector(frames_per_batch=1)`` (the
     paper's online regime) or a replay-buffer sample (a chunk). It is also a
@@ -90,10 +95,11 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
             active, or LSQI equals the original start. Defaults to 1.0.
         eta (float): the learning rate of eq. 14, in (0, 1]. Defaults to 1.0.
         forgetting (float): the RLS forgetting factor in (0, 1]; 1.0 never forgets (the paper).
-        max_trace (float, optional): forgetting pauses while trace(P) exceeds it (bounded forgetting,
-            :class:`~torchrl_rnql.oselm.RecursiveLeastSquares`); ``None``: 100 trace(P0). With features
-            of low rank (few distinct states, collinear nodes) the unexcited directions reach the cap
-            quickly and forgetting then stays off.
+        max_trace (float, optional): the level of regularised forgetting
+            (:class:`~torchrl_rnql.oselm.RecursiveLeastSquares`): forgetting decays P^-1 toward
+            ``(L / max_trace) I``, so a direction no sample excites settles near the variance
+            ``max_trace / L`` instead of winding up; forgetting never pauses. ``None``:
+            ``1e4 trace(P0)``.
         covariance (str): ``"shared"`` (default; one P for the whole beta, plain OS-ELM) or
             ``"per_action"`` (:class:`~torchrl_rnql.oselm.PerActionRLS`: one P per action, updated only by that action's samples;
             all start from the same P0). With a shared P every sample shrinks P for every action, so
@@ -134,19 +140,9 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
         ['init_progress', 'initialized', 'lsqi_lambda', 'num_updates', 'q_values', 'td_loss', 'trace_P']
     """
 
-    def __init__(
-        self,
-        loss: RNQLLoss,
-        *,
-        init: str = "lsqi",
-        init_samples: int = 100,
-        alpha: float = 1.0,
-        eta: float = 1.0,
-        forgetting: float = 1.0,
-        max_trace: float | None = None,
-        chunk_size: int | None = None,
-        covariance: str = "shared",
-    ) -> None:
+    def __init__(self, loss: RNQLLoss, *, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
+                 eta: float = 1.0, forgetting: float = 1.0, max_trace: float | None = None,
+                 chunk_size: int | None = None, covariance: str = "shared") -> None:
         nn.Module.__init__(self)
         if init not in ("lsqi", "original"):
             raise ValueError(f"init must be 'lsqi' or 'original', got {init!r}.")
@@ -171,23 +167,18 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
         self.chunk_size = chunk_size
         num_hidden, num_actions = self.net.beta.shape
         if init == "original" and init_samples < num_hidden:
-            raise ValueError(
-                f"init='original' needs init_samples >= num_hidden (N0 >= L), got "
-                f"init_samples={init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L."
-            )
+            raise ValueError(f"init='original' needs init_samples >= num_hidden (N0 >= L), got init_samples="
+                             f"{init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L.")
         device = self.net.beta.device
         if covariance not in ("shared", "per_action"):
             raise ValueError(f"covariance must be 'shared' or 'per_action', got {covariance!r}.")
         self.covariance = covariance
         # The covariance is the math core's business: one P (plain OS-ELM) or one P per action.
+        options = dict(forgetting=forgetting, max_trace=max_trace, device=device)
         if covariance == "per_action":
-            self.rls = PerActionRLS(
-                num_actions, num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
-            )
+            self.rls = PerActionRLS(num_actions, num_hidden, **options)
         else:
-            self.rls = RecursiveLeastSquares(
-                num_hidden, forgetting=forgetting, max_trace=max_trace, device=device
-            )
+            self.rls = RecursiveLeastSquares(num_hidden, **options)
         f64 = dict(dtype=torch.float64, device=device)
         self.register_buffer("init_features", torch.zeros(self.init_samples, num_hidden, **f64))
         self.register_buffer("init_targets", torch.zeros(self.init_samples, num_actions, **f64))
@@ -249,10 +240,8 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
     # -- validation -------------------------------------------------------------------------------
     def _validate(self, td: TensorDictBase, device: torch.device) -> None:
         """Raise ValueError naming the key if ``td`` is not a batch of valid transitions on ``device``."""
-        validate_transitions(
-            td, self.loss, observation_key=self.observation_key,
-            in_features=self.net.in_features, num_actions=self.net.num_actions, device=device,
-        )
+        validate_transitions(td, self.loss, observation_key=self.observation_key, in_features=self.net.in_features,
+                             num_actions=self.net.num_actions, device=device)
 
     # -- the update ------------------------------------------------------------------------------
     def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
@@ -267,27 +256,21 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
             batch = batch.unsqueeze(0)
         elif batch.batch_dims > 1:
             batch = batch.reshape(-1)
+        if batch.shape[0] == 0:
+            raise ValueError(f"step got an empty batch (batch size {list(batch.batch_size)}): there is no "
+                             "transition to learn from; pass at least one.")
         weights = self._weights()
         self._validate(batch, weights[0].device)
 
         f64 = dict(dtype=torch.float64, device=weights[0].device)
         with torch.no_grad():
             n = batch.shape[0]
-            start = 0
-            td_loss = torch.zeros((), **f64)
-            q_sum = torch.zeros_like(td_loss)
-            if not self.initialized:
-                start = min(n, self.init_samples - int(self.init_count))
-                # (slicing a TensorDict costs more than the rank-1 update: skip it when it is a no-op)
-                sq, q = self._store_initial(batch if start == n else batch[:start], weights)
-                td_loss += sq
-                q_sum += q
+            start = min(n, self.init_samples - int(self.init_count)) if not self.initialized else 0
             size = self.chunk_size or n
-            for lo in range(start, n, size):
-                chunk = batch if (lo == 0 and size >= n) else batch[lo : lo + size]
-                sq, q = self._update(chunk, weights)
-                td_loss += sq
-                q_sum += q
+            calls = (start > 0) + -(-(n - start) // size)
+            # several recursive updates in one step: all of them, or none (each alone is atomic)
+            with all_or_nothing(self, *self._beta_copies(weights)) if calls > 1 else contextlib.nullcontext():
+                td_loss, q_sum = self._absorb(batch, weights, start, size)
         return TensorDict(
             td_loss=td_loss / n,
             q_values=q_sum / n,
@@ -297,6 +280,36 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
             init_progress=torch.tensor(self.init_progress, **f64),
             num_updates=torch.tensor(float(self.num_updates), **f64),
         )
+
+    def _absorb(self, batch: TensorDictBase, weights, start: int, size: int):
+        """Phase 1 on the first ``start`` transitions, phase 2 on the rest in chunks of ``size``."""
+        n = batch.shape[0]
+        # (slicing a TensorDict costs more than the rank-1 update: skip it when it is a no-op)
+        parts = [self._store_initial(batch if start == n else batch[:start], weights)] if start else []
+        parts += [self._update(batch if (lo == 0 and size >= n) else batch[lo : lo + size], weights)
+                  for lo in range(start, n, size)]
+        return sum(sq for sq, _ in parts), sum(q for _, q in parts)  # (sum of delta^2, sum of Q(s, a))
+
+    def _beta_copies(self, weights) -> list[torch.Tensor]:
+        """beta as the loss holds it, and its target copy (phase 1 ends by writing beta0 to both)."""
+        target = [self.loss.target_value_network_params.get(self._beta_key)] if self.loss.delay_value else []
+        return [weights[0], *target]
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # The stored chunk and the counter are checked before anything is copied (the covariance module
+        # checks P); AtomicLoadStateDict restores everything if a later entry fails.
+        check_state_tensor(state_dict, prefix + "init_features", self.init_features.shape)
+        check_state_tensor(state_dict, prefix + "init_targets", self.init_targets.shape)
+        count = check_state_tensor(state_dict, prefix + "init_count", (), floating=False)
+        if count is not None:
+            extra = state_dict.get(prefix + ("rls.columns.0." if self.covariance == "per_action" else "rls.") + "_extra_state")
+            initialized = bool(extra["initialized"]) if isinstance(extra, dict) else self.initialized
+            if (int(count) != self.init_samples) if initialized else not 0 <= int(count) < self.init_samples:
+                raise ValueError(
+                    f"{prefix}init_count: {int(count)} transitions stored, but the covariance is "
+                    f"{'' if initialized else 'not '}initialised (init_samples = {self.init_samples})"
+                )
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def _observation_features(self, batch: TensorDictBase, weights) -> torch.Tensor:
         """H = h(s) (eq. 10-11) with the hidden weights the loss holds."""
@@ -308,9 +321,7 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
         k = batch.shape[0]
         beta = weights[0]
         H = self._observation_features(batch, weights)
-        index = action_index(
-            self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
-        )
+        index = action_index(self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape)
         reward = batch.get(("next", self.loss.tensor_keys.reward)).reshape(k).to(torch.float64)
         q = (H @ beta).gather(-1, index.unsqueeze(-1)).squeeze(-1)
         T = torch.zeros(k, self.net.num_actions, dtype=torch.float64, device=H.device)
@@ -339,9 +350,7 @@ class OSELMUpdater(KeepBufferDtypes, nn.Module, OptimizationStepper):
         beta = weights[0]
         H = self._observation_features(batch, weights)
         Q = H @ beta
-        index = action_index(
-            self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape
-        ).unsqueeze(-1)
+        index = action_index(self.loss.action_space, batch.get(self.loss.tensor_keys.action), batch.shape).unsqueeze(-1)
         q = Q.gather(-1, index).squeeze(-1)
         target = self.loss.value_target(batch).to(torch.float64).reshape(k)
         delta = target - q

@@ -12,16 +12,17 @@ obstacle avoidance of a mobile robot in unknown environments":
   inequality constraint ``||beta||_F <= alpha`` (LSQI), solved by SVD and the secular equation
   -> :func:`lsqi`, :func:`secular_equation` (:mod:`torchrl_rnql.oselm.lsqi`);
 * eq. 15-16: the sequential phase, recursive least squares one row at a time or a chunk
-  at a time (Woodbury) -> :class:`RecursiveLeastSquares`, :class:`PerActionRLS`
-  (:mod:`torchrl_rnql.oselm.rls`);
+  at a time (Woodbury), with regularised forgetting -> :class:`RecursiveLeastSquares`
+  (:mod:`torchrl_rnql.oselm.rls`), :class:`PerActionRLS` (:mod:`torchrl_rnql.oselm.per_action`);
 * :class:`OSELM` composes the two into a plain online regressor (:mod:`torchrl_rnql.oselm.regressor`).
 
 See docs/oselm.md.
 """
 from torchrl_rnql.oselm.hidden import ACTIVATIONS, RandomHiddenLayer
 from torchrl_rnql.oselm.lsqi import lsqi, secular_equation, solve_secular_equation
+from torchrl_rnql.oselm.per_action import PerActionRLS
 from torchrl_rnql.oselm.regressor import OSELM
-from torchrl_rnql.oselm.rls import PerActionRLS, RecursiveLeastSquares
+from torchrl_rnql.oselm.rls import RecursiveLeastSquares
 
 __all__ = [
     "ACTIVATIONS",

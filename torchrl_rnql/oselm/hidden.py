@@ -7,6 +7,9 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor, nn
 
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
+from torchrl_rnql.oselm._checks import check_state_tensor
+
 __all__ = ["ACTIVATIONS", "RandomHiddenLayer", "hidden_features"]
 
 ACTIVATIONS = ("sigmoid", "tanh", "rbf")
@@ -26,7 +29,7 @@ def hidden_features(x: Tensor, weight: Tensor, bias: Tensor, activation: str) ->
     return torch.sigmoid(z) if activation == "sigmoid" else torch.tanh(z)
 
 
-class RandomHiddenLayer(nn.Module):
+class RandomHiddenLayer(AtomicLoadStateDict, nn.Module):
     """The hidden layer ``h(s)`` of a single-hidden-layer network (paper eq. 10-11).
 
     * additive nodes: ``h_i(s) = g(a_i . s + b_i)`` with ``g`` the sigmoid or tanh and
@@ -111,6 +114,12 @@ class RandomHiddenLayer(nn.Module):
             weight = weight * scale
             bias = (torch.rand(L, generator=gen, dtype=torch.float64) * 2 - 1) * scale
         return weight, bias
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # a checkpoint's weights must be what the layer computes with: floating, finite, same shape
+        for name in ("weight", "bias"):
+            check_state_tensor(state_dict, prefix + name, getattr(self, name).shape)
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def reset_parameters(self) -> None:
         """Draw the weights again (eq. 10-11): the same ones for a set ``seed``, fresh ones for ``None``.

@@ -6,20 +6,23 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from torchrl_rnql.oselm._checks import as_float_matrix
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
+from torchrl_rnql.oselm._checks import as_float_matrix, check_state_tensor
 from torchrl_rnql.oselm.hidden import RandomHiddenLayer
 from torchrl_rnql.oselm.rls import RecursiveLeastSquares
 
 __all__ = ["OSELM"]
 
 
-class OSELM(nn.Module):
+class OSELM(AtomicLoadStateDict, nn.Module):
     """Online sequential extreme learning machine: a regressor ``y = h(x) beta`` (paper eq. 10-16).
 
     The hidden layer is random and fixed (:class:`RandomHiddenLayer`); ``beta`` is fitted in closed
     form, first on an initial chunk (:meth:`initialize`, eq. 13), then row by row or chunk by chunk
     (:meth:`partial_fit`, eq. 15-16). :meth:`state_dict` holds the hidden weights, ``beta`` and ``P``,
-    so a loaded model continues exactly.
+    so a loaded model continues exactly. :meth:`load_state_dict` validates every entry (``beta``
+    floating, finite and ``(L, m)``; ``P`` symmetric positive definite) and leaves the model as it
+    was if any entry fails.
 
     Args:
         in_features: input size.
@@ -70,6 +73,11 @@ class OSELM(nn.Module):
         )
         self.rls = RecursiveLeastSquares(num_hidden, forgetting=forgetting, device=device)
         self.register_buffer("beta", torch.zeros(num_hidden, out_features, dtype=dtype, device=device))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # beta floating (an integer beta would truncate every update), finite, (L, m); P: RecursiveLeastSquares
+        check_state_tensor(state_dict, prefix + "beta", self.beta.shape)
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     @property
     def P(self) -> Tensor:

@@ -1,8 +1,9 @@
 """Recursive least squares on the output weights: the sequential phase of OS-ELM (paper eq. 15-16).
 
-* :class:`RecursiveLeastSquares`: one covariance ``P`` for the whole output weight matrix (plain OS-ELM).
-* :class:`PerActionRLS`: one covariance per output column (per action of a Q-network), each updated
-  only by the rows whose target changes in that column.
+* :class:`RecursiveLeastSquares`: one covariance ``P`` for the whole output weight matrix (plain OS-ELM),
+  with regularised forgetting for ``lambda_f < 1``.
+* :class:`~torchrl_rnql.oselm.per_action.PerActionRLS` (in :mod:`torchrl_rnql.oselm.per_action`): one
+  covariance per output column (per action of a Q-network).
 """
 from __future__ import annotations
 
@@ -12,14 +13,18 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor, nn
 
-from torchrl_rnql.oselm._checks import as_float_matrix, check_finite
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
+from torchrl_rnql.oselm._checks import SAFETY_TOL, as_float_matrix, check_beta, check_device, check_spd, check_taken
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
-from torchrl_rnql.oselm.lsqi import rank_revealing_svd, solve_secular_equation
+from torchrl_rnql.oselm.lsqi import _ldexp, _lsqi_solve
 
-__all__ = ["RecursiveLeastSquares", "PerActionRLS"]
+__all__ = ["RecursiveLeastSquares"]
+
+#: The default ``max_trace`` is this multiple of ``trace(P0)`` (docs/oselm.md, "Regularised forgetting").
+DEFAULT_TRACE_GROWTH = 1e4
 
 
-class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
+class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
     """The sequential phase of OS-ELM: recursive least squares on the output weights (eq. 15-16).
 
     It owns the covariance ``P`` (float64, symmetric positive definite) and updates an output weight
@@ -41,25 +46,44 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
     ridge solution on all rows seen. ``lambda_f < 1`` is the exponential forgetting factor of RLS,
     applied once per :meth:`update` call; it lets the fit track drifting Q-learning targets.
 
-    Plain exponential forgetting winds ``P`` up in every direction the rows do not excite (it is
-    divided by ``lambda_f`` each step and nothing shrinks it back), until ``P`` overflows or loses
-    positive definiteness. So forgetting is bounded: the division by ``lambda_f`` is skipped while
-    ``trace(P)`` exceeds ``max_trace`` (default: ``100 trace(P0)``, a hundred times the uncertainty
-    right after the initialisation).
+    **Regularised forgetting.** Plain exponential forgetting divides ``P`` by ``lambda_f`` in every
+    direction, also those the rows do not excite, where nothing shrinks it back: ``P`` winds up until
+    it overflows or loses positive definiteness. So forgetting decays the information ``P^-1``
+    toward a prior ``N(0, I / delta)`` instead of toward zero: every ``K = prior_period`` calls
+    (``K = min(L, floor(1 / (1 - lambda_f)))``) the prior's forgotten information is put back::
 
-    A single row is applied as ``P <- P - g g^T`` with ``g = P h / sqrt(lambda_f + h^T P h)``, which
-    keeps ``P`` exactly symmetric; chunks are symmetrised explicitly.
+        P^-1 <- P^-1 + rho I,   beta <- (P^-1 + rho I)^-1 P^-1 beta,   rho = K (1 - lambda_f) delta
+
+    computed from Cholesky factors (``P_new = C (I + rho C^T C)^-1 C^T`` with ``P = C C^T``, a Gram
+    matrix: symmetric positive definite by construction), and ``P`` is symmetrised exactly. After
+    ``n`` calls the prior's part of ``P^-1`` is at least ``c delta (1 - lambda_f^(n - n mod K)) I``
+    with ``c = K (1 - lambda_f) lambda_f^(K-1) / (1 - lambda_f^K) >= 0.58``, so ``P`` stays
+    bounded with forgetting on at every call, and ``beta`` is exactly (docs/oselm.md)::
+
+        argmin_beta  sum_j lambda_f^(n-j) ||Y_j - H_j beta||^2 + lambda_f^n ||beta - beta0||^2_{P0^-1}
+                     + rho sum_{i = 1 .. n // K} lambda_f^(n - iK) ||beta||^2
+
+    ``delta = L / max_trace``: a direction no row ever excites settles near ``P = max_trace / L``,
+    so ``trace(P)`` of a wholly unexcited ``P`` settles near ``max_trace`` (default
+    ``1e4 trace(P0)``). With ``lambda_f = 1`` there is no prior term and nothing of this runs: the
+    arithmetic is that of plain OS-ELM, bit for bit.
 
     ``P`` moves with the module (``.to(device)``, ``.cuda()``) but keeps its dtype through every cast
     (``.float()``, ``.double()``, ``.to(dtype)``): the updates are computed in ``P``'s dtype whatever
     the dtype of ``beta`` and ``H``.
+
+    Every call that raises changes nothing: inputs are validated first, the update's safety check
+    (``h^T P h >= -tol (lambda_f + |h^T P h|)``, which ``P`` positive definite guarantees) runs
+    before any write, and :meth:`load_state_dict` validates ``P`` (finite, symmetric, positive
+    definite, float64, ``L x L``) and restores the module if anything in the state dict fails.
 
     Args:
         num_features: ``L``, the number of hidden nodes.
 
     Keyword Args:
         forgetting: the forgetting factor ``lambda_f`` in ``(0, 1]``.
-        max_trace: bound on ``trace(P)`` above which forgetting pauses (``None``: ``100 trace(P0)``).
+        max_trace: sets the prior precision ``delta = L / max_trace`` of regularised forgetting
+            (``None``: ``1e4 trace(P0)``; docs/oselm.md says why).
         dtype: dtype of ``P`` (float64 unless you know better).
         device: where ``P`` lives.
     """
@@ -86,31 +110,104 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
         self.num_features = int(num_features)
         self.forgetting = forgetting
         self.max_trace = None if max_trace is None else float(max_trace)
-        self._trace_cap = math.inf
         self.register_buffer("P", torch.zeros(num_features, num_features, dtype=dtype, device=device))
         # host-side scalars: kept off the device so the per-row path never synchronises on them,
         # and saved in the state_dict through get_extra_state()
         self.lam = 0.0
         self.num_updates = 0
         self._initialized = False
+        self._prior_precision = 0.0  # delta, set by initialize()
+        self._since_prior = 0  # update calls since the prior's information was last added
+        # K = min(L, floor(1 / (1 - lambda_f))): the floor of P^-1 is then c delta I with c >= 0.58
+        self._period = 0 if forgetting == 1.0 else min(self.num_features, max(1, int(1.0 / (1.0 - forgetting) + 1e-9)))
 
     @property
     def initialized(self) -> bool:
         return self._initialized
 
+    @property
+    def prior_precision(self) -> float:
+        """``delta``: forgetting decays ``P^-1`` toward ``delta I`` (0 until :meth:`initialize`)."""
+        return self._prior_precision
+
+    @property
+    def prior_period(self) -> int:
+        """``K``: the prior's information is added every ``K`` update calls (0 when ``lambda_f = 1``)."""
+        return self._period
+
     def get_extra_state(self) -> dict:
         return {"lam": self.lam, "num_updates": self.num_updates, "initialized": self._initialized,
-                "forgetting": self.forgetting, "trace_cap": self._trace_cap}
+                "forgetting": self.forgetting, "prior_precision": self._prior_precision,
+                "since_prior": self._since_prior}
 
-    def set_extra_state(self, state: dict) -> None:
+    def _check_extra_state(self, state, key: str = "_extra_state") -> dict:
+        """``state`` as :meth:`set_extra_state` applies it; ValueError naming ``key`` if it is invalid."""
+        if not isinstance(state, dict):
+            raise ValueError(f"{key}: expected a dict, got {type(state).__name__}")
+        missing = [k for k in ("lam", "num_updates", "initialized", "forgetting") if k not in state]
+        if missing:
+            raise ValueError(f"{key}: missing {missing}")
         if float(state["forgetting"]) != self.forgetting:
             raise ValueError(
-                f"checkpoint has forgetting={state['forgetting']} but this module has forgetting={self.forgetting}"
+                f"{key}: checkpoint has forgetting={state['forgetting']} but this module has forgetting={self.forgetting}"
             )
-        self.lam = float(state["lam"])
-        self.num_updates = int(state["num_updates"])
-        self._initialized = bool(state["initialized"])
-        self._trace_cap = float(state.get("trace_cap", math.inf))
+        lam = float(state["lam"])
+        if not (lam >= 0.0 and math.isfinite(lam)):
+            raise ValueError(f"{key}: lam must be a finite number >= 0, got {state['lam']!r}")
+        n = state["num_updates"]
+        if int(n) != n or n < 0:
+            raise ValueError(f"{key}: num_updates must be an integer >= 0, got {n!r}")
+        if "prior_precision" in state:
+            delta = float(state["prior_precision"])
+        else:  # a checkpoint of bounded forgetting (a trace cap): the cap becomes the prior's level
+            cap = float(state.get("trace_cap", math.inf))
+            delta = self.num_features / cap if 0.0 < cap < math.inf else 0.0
+        if not (delta >= 0.0 and math.isfinite(delta)):
+            raise ValueError(f"{key}: prior_precision must be a finite number >= 0, got {delta!r}")
+        since = state.get("since_prior", 0)
+        if int(since) != since or not (0 <= since < max(self.prior_period, 1)):
+            raise ValueError(f"{key}: since_prior must be an integer in [0, {max(self.prior_period, 1)}), got {since!r}")
+        return {"lam": lam, "num_updates": int(n), "initialized": bool(state["initialized"]),
+                "prior_precision": delta, "since_prior": int(since)}
+
+    def set_extra_state(self, state: dict) -> None:
+        state = self._check_extra_state(state)
+        self.lam = state["lam"]
+        self.num_updates = state["num_updates"]
+        self._initialized = state["initialized"]
+        self._prior_precision = state["prior_precision"]
+        self._since_prior = state["since_prior"]
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # Validate this module's entries before anything is copied; AtomicLoadStateDict restores the
+        # rest of the tree if a later entry fails.
+        extra_key = prefix + "_extra_state"
+        initialized = self._initialized
+        if extra_key in state_dict:
+            initialized = self._check_extra_state(state_dict[extra_key], extra_key)["initialized"]
+        key = prefix + "P"
+        if key in state_dict:
+            P = state_dict[key]
+            L = self.num_features
+            if not isinstance(P, Tensor):
+                raise ValueError(f"{key}: expected a tensor, got {type(P).__name__}")
+            if tuple(P.shape) != (L, L):
+                raise ValueError(f"{key}: expected shape ({L}, {L}), got {tuple(P.shape)}")
+            if P.dtype != self.P.dtype:
+                raise ValueError(f"{key}: expected dtype {self.P.dtype} (P keeps its dtype), got {P.dtype}")
+            if initialized:
+                check_spd(P.detach(), key)
+            elif not bool(torch.isfinite(P).all()):
+                raise ValueError(f"{key}: contains NaN or inf")
+        super()._load_from_state_dict(state_dict, prefix, *args)
+
+    def _snapshot(self) -> tuple:
+        return self.P.clone(), self.get_extra_state()
+
+    def _restore(self, saved: tuple) -> None:
+        with torch.no_grad():
+            self.P.copy_(saved[0])
+        self.set_extra_state(saved[1])
 
     # -- initialisation phase (eq. 13) ---------------------------------------------------------
     def initialize(self, H0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> Tuple[Tensor, float]:
@@ -123,6 +220,8 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
           constraint is inactive and ``H0`` is rank-deficient, the directions ``H0`` never excited get
           the variance ``1/s_r^2`` of the least-determined direction it did excite.
 
+        ``H0`` and ``T0`` are rescaled internally (as in :func:`lsqi`); a ``P0`` that is not finite
+        and positive definite in float64 (``H0`` of scale 1e-200, say) raises ``ValueError``.
         Nothing changes if it raises.
         """
         H0 = as_float_matrix(H0, "H0", cols=self.num_features)
@@ -133,56 +232,64 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
             alpha = float(alpha)
             if not math.isfinite(alpha) or alpha <= 0:
                 raise ValueError(f"alpha must be a positive finite number, got {alpha!r}")
-        U, s, Vh, b = rank_revealing_svd(H0, T0, None)
-        lam = 0.0
-        if alpha is not None:
-            c = (s.unsqueeze(1) * b).pow(2).sum(1)
-            if float((b / s.unsqueeze(1)).pow(2).sum()) > alpha * alpha:
-                lam = solve_secular_equation(s, c, alpha)
+        sol = _lsqi_solve(H0, T0, alpha)
+        s_hat, lam_hat, lam = sol.s_hat, sol.lam_hat, sol.lam
         L = self.num_features
-        if lam == 0.0 and s.numel() < L and alpha is None:
+        r = s_hat.numel()
+        if lam_hat == 0.0 and r < L and alpha is None:
             raise ValueError(
-                f"H0^T H0 is singular (numerical rank {s.numel()} < L = {L}); the unconstrained "
+                f"H0^T H0 is singular (numerical rank {r} < L = {L}); the unconstrained "
                 f"initialisation needs N0 >= L linearly independent rows (got N0 = {H0.shape[0]}). "
                 "Collect more initial samples, or pass an alpha small enough to make the LSQI constraint active."
             )
-        beta0 = Vh.mT @ ((s / (s * s + lam)).unsqueeze(1) * b)
-        # P0 = V diag(1 / (s_i^2 + lam)) V^T + (I - V V^T) / lam   (the null space of H0 gets 1/lam)
+        beta0 = sol.beta
+        # P0 = V diag(1 / (s_i^2 + lam)) V^T + (I - V V^T) / lam   (the null space of H0 gets 1/lam),
+        # assembled in the scaled units (s = s_hat 2^e, lam = lam_hat 4^e) and scaled back by 4^-e.
+        Vh = sol.Vh
         V = Vh.mT
-        P0 = (V * (1.0 / (s * s + lam))) @ Vh
-        if s.numel() < L:
+        P0 = (V * (1.0 / (s_hat * s_hat + lam_hat))) @ Vh
+        if r < L:
             # Directions H0 never excited: 1/lam when the constraint is active (exact). When it is
             # inactive (lam = 0) and H0 is rank-deficient, (H0^T H0)^-1 does not exist; give those
             # directions the variance of the least-determined seen one, 1/s_r^2, so that P0 is
             # positive definite and beta0 is still the exact LSQI (minimum-norm) solution.
-            null_var = 1.0 / lam if lam > 0.0 else 1.0 / float(s[-1] ** 2)
+            null_var = 1.0 / lam_hat if lam_hat > 0.0 else 1.0 / float(s_hat[-1] ** 2)
             P0 = P0 + (torch.eye(L, dtype=P0.dtype, device=P0.device) - V @ Vh) * null_var
+        P0 = _ldexp(P0, -2 * sol.e)
         P0 = 0.5 * (P0 + P0.mT)
         if not bool(torch.isfinite(P0).all()):
-            raise ValueError("P0 is not finite: H0 is too ill-conditioned; pass alpha to regularise")
+            raise ValueError("P0 is not finite: H0 is too ill-conditioned or too small in scale; pass alpha to regularise")
+        if int(torch.linalg.cholesky_ex(P0)[1]) != 0:
+            raise ValueError("P0 is not positive definite in float64: H0 is too large in scale (P0 underflows)")
+        trace0 = float(P0.diagonal().sum())
+        max_trace = self.max_trace if self.max_trace is not None else DEFAULT_TRACE_GROWTH * trace0
+        delta = L / max_trace
+        if not math.isfinite(delta):
+            raise ValueError(f"the prior precision L / max_trace = {delta} is not finite (trace(P0) = {trace0:.3e})")
         with torch.no_grad():
             self.P.copy_(P0)
         self.lam = lam
         self._initialized = True
         self.num_updates = 0
-        self._trace_cap = self.max_trace if self.max_trace is not None else 100.0 * float(P0.diagonal().sum())
+        self._prior_precision = delta
+        self._since_prior = 0
         return beta0, lam
 
     # -- sequential phase (eq. 15-16) ---------------------------------------------------------------
     def update(self, beta: Tensor, H: Tensor, Y: Tensor) -> None:
         """Update ``P`` and ``beta`` in place from rows ``H (k, L)`` and targets ``Y (k, m)`` (eq. 15-16).
 
-        ``beta`` is ``(L, m)``; it may be an ``nn.Parameter`` (the write is done under ``no_grad``).
-        Every input is validated before anything is written: NaN/inf, a wrong shape, a
-        non-floating dtype or a device other than ``P``'s raises ``ValueError`` and leaves ``P`` and
-        ``beta`` unchanged.
+        ``beta`` is ``(L, m)`` floating; it may be an ``nn.Parameter`` (the write is done under
+        ``no_grad``). Every input is validated before anything is written: NaN/inf, a wrong shape, a
+        non-floating dtype (``beta`` included: an integer ``beta`` would truncate the update), a
+        device other than ``P``'s or a numerically unsafe update raises ``ValueError`` and leaves
+        ``P`` and ``beta`` unchanged.
         """
         if not self._initialized:
             raise RuntimeError("RecursiveLeastSquares.update called before initialize()")
         L = self.num_features
-        if not isinstance(beta, Tensor) or beta.ndim != 2 or beta.shape[0] != L:
-            raise ValueError(f"beta must be a tensor of shape ({L}, m), got {getattr(beta, 'shape', type(beta))}")
-        _check_device(self, beta=beta, H=H, Y=Y)
+        check_beta(beta, L)
+        check_device(self, beta=beta, H=H, Y=Y)
         H = as_float_matrix(H, "H", cols=L)
         Y = as_float_matrix(Y, "Y", cols=beta.shape[1])
         if Y.shape[0] != H.shape[0]:
@@ -190,11 +297,33 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
         self.update_unchecked(beta, H, Y)
 
     def update_unchecked(self, beta: Tensor, H: Tensor, Y: Tensor) -> None:
-        """:meth:`update` on inputs already validated (2-D, finite, matching shapes)."""
+        """:meth:`update` on inputs already validated (2-D, finite, matching shapes, floating ``beta``)."""
+        period = self._period
+        if period == 0 or self._since_prior + 1 < period:
+            self._absorb(beta, H, Y)
+            if period:
+                self._since_prior += 1
+        else:
+            # the call that adds the prior's information: all of it, or (if the Cholesky of the
+            # top-up fails) none of it
+            P = self._buffers["P"]
+            b = beta.detach()
+            saved = P.clone(), b.clone()
+            self._absorb(beta, H, Y)
+            try:
+                self._add_prior(b)
+            except ValueError:
+                with torch.no_grad():
+                    P.copy_(saved[0])
+                    b.copy_(saved[1])
+                raise
+            self._since_prior = 0
+        self.num_updates += H.shape[0]
+
+    def _absorb(self, beta: Tensor, H: Tensor, Y: Tensor) -> None:
+        """The rows' update (eq. 15-16) with forgetting ``P <- P / lambda_f``; writes only after its checks."""
         lf = self.forgetting
         P = self._buffers["P"]
-        if lf != 1.0 and float(P.diagonal().sum()) > self._trace_cap:
-            lf = 1.0  # bounded forgetting: no wind-up past the cap (see the class docstring)
         # Work on detached views: the in-place writes reach beta's storage without autograd
         # recording them, which is what a closed-form update of an nn.Parameter needs.
         dtype = P.dtype
@@ -205,23 +334,37 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
         if H.shape[0] == 1:
             h = H[0]
             Ph = torch.mv(P, h)
-            d = lf + float(torch.dot(h, Ph))
-            if not (d > 0.0 and math.isfinite(d)):
-                raise ValueError(f"update is numerically unsafe (lambda_f + h^T P h = {d}); P unchanged")
+            q = float(torch.dot(h, Ph))
+            # P positive definite gives q >= 0; rounding may make it negative only within SAFETY_TOL
+            # of its scale. Anything below (or d near 0, where the gain P h / d blows up) is refused.
+            if not (q >= -SAFETY_TOL * (lf + abs(q)) and math.isfinite(q)):
+                raise ValueError(
+                    f"update is numerically unsafe: h^T P h = {q:.6g} < 0, so P is not positive definite "
+                    f"along this row (lambda_f + h^T P h = {lf + q:.6g}); P and beta unchanged"
+                )
+            d = lf + q
             err = Y[0] - h @ b64
             g = Ph * (1.0 / math.sqrt(d))
-            P.addr_(g, g, alpha=-1.0)  # g_i g_j == g_j g_i bit for bit: P stays exactly symmetric
+            P.addr_(g, g, alpha=-1.0)
             if lf != 1.0:
                 P.div_(lf)
             b64.addr_(Ph, err, alpha=1.0 / d)  # gain P_new h = P h / (lambda_f + h^T P h)
         else:
+            k = H.shape[0]
             err = Y - H @ b64
             PHt = P @ H.mT
             S = H @ PHt
+            scale = float(S.diagonal().abs().max())
             S.diagonal().add_(lf)
             chol, info = torch.linalg.cholesky_ex(S)
-            if int(info) != 0:
-                raise ValueError("update is numerically unsafe (lambda_f I + H P H^T is not positive definite); P unchanged")
+            # S = lambda_f I + H P H^T with P positive definite: every Cholesky pivot^2 is >= lambda_f
+            if int(info) != 0 or not math.isfinite(scale) or (
+                float(chol.diagonal().min()) ** 2 < lf - SAFETY_TOL * k * (lf + scale)
+            ):
+                raise ValueError(
+                    "update is numerically unsafe: lambda_f I + H P H^T has a pivot below lambda_f, so P is "
+                    "not positive definite on these rows; P and beta unchanged"
+                )
             K = torch.cholesky_solve(PHt.mT, chol).mT  # P H^T S^-1
             P_new = P - K @ PHt.mT
             if lf != 1.0:
@@ -230,7 +373,32 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
             b64.add_(K @ err)
         if b64 is not b:
             b.copy_(b64)
-        self.num_updates += H.shape[0]
+
+    def _add_prior(self, b: Tensor) -> None:
+        """Regularised forgetting: ``P^-1 <- P^-1 + rho I`` and ``beta <- beta - rho P_new beta``.
+
+        The prior's pseudo-rows ``sqrt(rho) I`` with target 0, absorbed in one Woodbury step:
+        ``P_new = C (I + rho C^T C)^-1 C^T`` with ``P = C C^T`` (a Gram matrix ``G G^T``,
+        ``G = C N^-T``, ``N N^T = I + rho C^T C``), then symmetrised exactly.
+        """
+        P = self._buffers["P"]
+        rho = self._period * (1.0 - self.forgetting) * self._prior_precision
+        C, info = torch.linalg.cholesky_ex(P)
+        if int(info) != 0:
+            raise ValueError(
+                "P is not positive definite (its Cholesky factorisation failed while adding the prior's "
+                "information); P and beta unchanged"
+            )
+        M = torch.mm(C.mT, C).mul_(rho)
+        M.diagonal().add_(1.0)
+        N, info = torch.linalg.cholesky_ex(M)  # M >= I: fails only on NaN
+        if int(info) != 0:
+            raise ValueError("P is not finite (adding the prior's information failed); P and beta unchanged")
+        Gt = torch.linalg.solve_triangular(N, C.mT, upper=False)
+        P_new = Gt.mT @ Gt
+        P.copy_(torch.add(P_new, P_new.mT).mul_(0.5))
+        b64 = b if b.dtype == P.dtype else b.to(P.dtype)
+        b.copy_(b64 - rho * (P @ b64))
 
     def update_taken(self, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor) -> None:
         """Absorb rows whose target differs from ``H beta`` only in the taken column (eq. 14-16).
@@ -238,7 +406,7 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
         Row ``j`` gets the target ``Y[j] = h_j beta`` with ``Y[j, actions[j]] = y[j]``: the untaken
         actions have zero error. ``actions`` is ``(k,)`` int64 in ``[0, m)``, ``y`` is ``(k,)``.
         """
-        H, actions, y = _check_taken(self, beta, H, actions, y)
+        H, actions, y = check_taken(self, beta, H, actions, y)
         Y = (H.to(self.P.dtype) @ beta.detach().to(self.P.dtype)).scatter(
             -1, actions.unsqueeze(-1), y.to(self.P.dtype).unsqueeze(-1)
         )
@@ -253,131 +421,13 @@ class RecursiveLeastSquares(KeepBufferDtypes, nn.Module):
         return f"num_features={self.num_features}, forgetting={self.forgetting}"
 
 
+def __getattr__(name: str):
+    # PerActionRLS lived in this module before it moved to torchrl_rnql.oselm.per_action
+    if name == "PerActionRLS":
+        from torchrl_rnql.oselm.per_action import PerActionRLS
+
+        return PerActionRLS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 # --------------------------------------------------------------------------------------------
-
-
-def _check_taken(rls, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor):
-    """Validate the inputs of ``update_taken``; return ``(H, actions, y)`` as 2-D, 1-D int64, 1-D."""
-    if not rls.initialized:
-        raise RuntimeError(f"{type(rls).__name__}.update_taken called before initialize()")
-    L = rls.num_features
-    if not isinstance(beta, Tensor) or beta.ndim != 2 or beta.shape[0] != L:
-        raise ValueError(f"beta must be a tensor of shape ({L}, m), got {getattr(beta, 'shape', type(beta))}")
-    _check_device(rls, beta=beta, H=H, actions=actions, y=y)
-    H = as_float_matrix(H, "H", cols=L)
-    k, m = H.shape[0], beta.shape[1]
-    if not isinstance(actions, Tensor) or actions.shape != (k,) or actions.dtype != torch.int64:
-        raise ValueError(f"actions must be an int64 tensor of shape ({k},), got {getattr(actions, 'shape', actions)}")
-    if bool(((actions < 0) | (actions >= m)).any()):
-        raise ValueError(f"actions must lie in [0, {m})")
-    if not isinstance(y, Tensor) or not y.is_floating_point() or y.shape != (k,):
-        raise ValueError(f"y must be a floating tensor of shape ({k},), got {getattr(y, 'shape', y)}")
-    check_finite(y.unsqueeze(0), "y")
-    return H, actions, y
-
-
-def _check_device(rls, **tensors: Tensor) -> None:
-    """Raise ValueError naming the first tensor that is not on the device of the covariance ``P``.
-
-    Checked first, before any value is read: a tensor on another device would otherwise fail deep in
-    the update with a message that names neither.
-    """
-    device = (rls.P if isinstance(rls, RecursiveLeastSquares) else rls.columns[0].P).device
-    for name, tensor in tensors.items():
-        if isinstance(tensor, Tensor) and tensor.device != device:
-            raise ValueError(
-                f"{name} is on {tensor.device} but P is on {device}: move the inputs, or the module "
-                f"with .to({str(tensor.device)!r})"
-            )
-
-
-class PerActionRLS(nn.Module):
-    """One recursive least squares per output column: a covariance per action (eq. 15-16).
-
-    With a single ``P`` for a Q-network's whole ``beta``, every sample shrinks ``P`` for every
-    action, so an action's column learns at the rate of the total sample count, not its own. Here
-    column ``a`` has its own ``P_a`` (L x L, float64), updated only by the rows that took action
-    ``a``. All start from the same ``P0`` (:meth:`initialize`), so right after the start this equals
-    the shared covariance. See docs/oselm.md.
-
-    Args:
-        num_actions: the number of output columns ``m``.
-        num_features: ``L``, the number of hidden nodes.
-
-    Keyword Args:
-        forgetting, max_trace, dtype, device: as for :class:`RecursiveLeastSquares`, per action.
-
-    Each ``P_a`` moves with ``.to(device)`` and keeps its dtype through casts, as in
-    :class:`RecursiveLeastSquares`.
-
-    Examples:
-        >>> import torch
-        >>> from torchrl_rnql.oselm import PerActionRLS
-        >>> rls = PerActionRLS(2, 3)
-        >>> H0, T0 = torch.rand(10, 3, dtype=torch.float64), torch.rand(10, 2, dtype=torch.float64)
-        >>> beta, lam = rls.initialize(H0, T0, alpha=0.5)
-        >>> rls.update_taken(beta, torch.rand(4, 3, dtype=torch.float64), torch.tensor([0, 0, 1, 0]),
-        ...                  torch.rand(4, dtype=torch.float64))
-        >>> [r.num_updates for r in rls.columns]
-        [3, 1]
-    """
-
-    def __init__(
-        self,
-        num_actions: int,
-        num_features: int,
-        *,
-        forgetting: float = 1.0,
-        max_trace: Optional[float] = None,
-        dtype: torch.dtype = torch.float64,
-        device=None,
-    ) -> None:
-        super().__init__()
-        if int(num_actions) != num_actions or num_actions < 1:
-            raise ValueError(f"num_actions must be a positive integer, got {num_actions!r}")
-        self.num_actions = int(num_actions)
-        self.num_features = int(num_features)
-        self.columns = nn.ModuleList(
-            RecursiveLeastSquares(num_features, forgetting=forgetting, max_trace=max_trace, dtype=dtype, device=device)
-            for _ in range(self.num_actions)
-        )
-
-    @property
-    def initialized(self) -> bool:
-        return self.columns[0].initialized
-
-    @property
-    def lam(self) -> float:
-        """The Lagrange multiplier of the LSQI start (shared by every column)."""
-        return self.columns[0].lam
-
-    @property
-    def num_updates(self) -> int:
-        """Rows absorbed, all columns together."""
-        return sum(rls.num_updates for rls in self.columns)
-
-    @property
-    def trace(self) -> Tensor:
-        """The mean of the columns' ``trace(P_a)``: it starts at ``trace(P0)`` as the shared one does."""
-        return torch.stack([rls.P.diagonal().sum() for rls in self.columns]).mean()
-
-    def initialize(self, H0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> Tuple[Tensor, float]:
-        """Every column starts from the joint ``P0`` and ``beta0`` of :meth:`RecursiveLeastSquares.initialize`."""
-        first = self.columns[0]
-        beta0, lam = first.initialize(H0, T0, alpha=alpha)
-        state = first.state_dict()
-        for rls in self.columns[1:]:
-            rls.load_state_dict(state)
-        return beta0, lam
-
-    def update_taken(self, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor) -> None:
-        """Update column ``a`` of ``beta`` (and ``P_a``) from the rows that took action ``a`` (eq. 15-16)."""
-        H, actions, y = _check_taken(self, beta, H, actions, y)
-        if beta.shape[1] != self.num_actions:
-            raise ValueError(f"beta must have {self.num_actions} columns, got shape {tuple(beta.shape)}")
-        for a in actions.unique().tolist():
-            rows = (actions == a).nonzero().squeeze(-1)
-            self.columns[a].update_unchecked(beta[:, a : a + 1], H[rows], y[rows].unsqueeze(-1))
-
-    def extra_repr(self) -> str:
-        return f"num_actions={self.num_actions}, num_features={self.num_features}"
