@@ -1,5 +1,6 @@
 """The reproduction (``rnql-reproduce``): the protocol's trials, the tables and verdicts, the results page."""
 import copy
+import dataclasses
 import json
 import math
 import pathlib
@@ -222,6 +223,7 @@ def test_a_trial_trains_tests_and_records_its_module(tmp_path):
 
 
 @pytest.mark.parametrize("message, failure", [("H0^T H0 is singular (numerical rank 9 < L = 10)", "init"),
+                                              ("P0 is not positive definite in float64: H0 is too large", "init"),
                                               ("update is numerically unsafe (lambda_f + h^T P h = -1)", "numerical")])
 def test_a_failed_original_start_is_recorded_not_raised(tmp_path, monkeypatch, message, failure):
     from torchrl_rnql.experiments import training
@@ -248,9 +250,118 @@ def test_another_value_error_is_raised(tmp_path, monkeypatch):
         P.run_trial("avoidance", "rnql", 0, TINY, str(tmp_path))
 
 
+def _structure(record):
+    """A record's keys and value types, its tests' too (a failed record has no tests)."""
+    tests = {k: {f: type(v).__name__ for f, v in t.items()} for k, t in record["tests"].items()}
+    return [(k, type(v).__name__) for k, v in record.items() if k != "tests"], tests
+
+
+def test_a_batch_of_trials_records_what_run_trial_records(tmp_path):
+    """Two seeds trained as one batch, then tested: run_trial's keys, types, tests and checkpoint layout."""
+    batch = P.run_trial_batch("avoidance", "rnql-pa", [1, 0], TINY, str(tmp_path / "batch"))
+    alone = P.run_trial("avoidance", "rnql-pa", 0, TINY, str(tmp_path / "alone"))
+    assert [r["seed"] for r in batch] == [1, 0]  # in the order of the seeds asked for
+    for res in batch:
+        assert _structure(res) == _structure(alone)
+        name = f"avoidance_rnql_lsqi_seed{res['seed']}.pt"
+        assert res["checkpoint"] == str(pathlib.Path("checkpoints", "rnql-pa", name))
+        assert all(1 <= t["steps"] <= TINY.success_steps for t in res["tests"].values())
+        net, meta = load_module(P.checkpoint_path(res, tmp_path / "batch"), task="avoidance")
+        assert meta["config"]["seed"] == res["seed"] and meta["config"]["covariance"] == "per_action"
+        assert P.evaluate_trial(dict(res, tests={}), TINY, str(tmp_path / "batch")) == res  # tests replay exactly
+        json.dumps(res)
+    goal = P.run_trial_batch("goal_seeking", "bpql", [0], TINY, str(tmp_path / "batch"))[0]
+    assert _structure(goal) == _structure(P.run_trial("goal_seeking", "bpql", 0, TINY, str(tmp_path / "alone")))
+    assert P.checkpoint_path(goal, tmp_path / "batch").is_file()
+
+
+def test_a_converged_trials_last_check_stands_for_its_test_from_the_check_start(tmp_path):
+    """The test simple/nav_1 of a converged avoidance trial is its last stop-rule check, not run again:
+    running it again gives the same record."""
+    trained = P.train_trial_batch("avoidance", "rnql", [2, 3, 4, 7], TINY, str(tmp_path))
+    converged = [r for r in trained if r["converged"]]
+    assert converged  # 4 of 4 when this test was written
+    for r in trained:
+        tested = P.evaluate_trial(r, TINY, str(tmp_path))
+        assert tested == P.evaluate_trial(r, TINY, str(tmp_path), rerun_check=True)
+        if r["converged"]:
+            assert tested["tests"]["simple/nav_1"] == dict(steps=TINY.success_steps, collision=False)
+
+
+@pytest.mark.parametrize("message, failure", [
+    ("learner {i}: H0^T H0 is singular (numerical rank 9 < L = 10)", "init"),
+    ("update is numerically unsafe (1 + h^T P h <= 0 or not finite) for learners [{i}]; nothing changed", "numerical"),
+])
+def test_a_failing_learner_is_recorded_and_the_others_train_on(tmp_path, monkeypatch, message, failure):
+    """Seeds 1 and 3 fail in every batch they are in (as a learner fails with its own data): the batch
+    is trained again without them, the other seeds' records are those of a batch without them."""
+    from torchrl_rnql.experiments import batched_training
+
+    real, batches = batched_training.train_batch, []
+
+    def train_batch(cfgs, out, **kwargs):
+        seeds = [c.seed for c in cfgs]
+        batches.append(seeds)
+        bad = [i for i, s in enumerate(seeds) if s in (1, 3)]
+        if bad:
+            raise ValueError(message.format(i=bad[0]) if len(bad) == 1 or failure == "init"
+                             else message.replace("[{i}]", str(bad)))
+        return real(cfgs, out, **kwargs)
+
+    monkeypatch.setattr(batched_training, "train_batch", train_batch)
+    res = P.run_trial_batch("avoidance", "rnql-pa-original", [0, 1, 2, 3], TINY, str(tmp_path))
+    assert [r["seed"] for r in res] == [0, 1, 2, 3]
+    assert batches[-1] == [0, 2] and len(batches) == (3 if failure == "init" else 2)
+    for r in (res[1], res[3]):
+        assert r["failure"] == failure and r["init_failed"] == (failure == "init") and not r["converged"]
+        assert r["checkpoint"] == "" and r["tests"] == {} and r["train_steps"] == 0
+        assert not r["error"].startswith("learner")  # the message as train() gives it for the seed alone
+    for r in (res[0], res[2]):
+        assert r["failure"] == "" and len(r["tests"]) == 12 and P.checkpoint_path(r, tmp_path).is_file()
+    assert _structure(res[1]) == _structure(_failed_like(tmp_path, monkeypatch))
+    table = tables.training_table(res, "avoidance", ["rnql-pa-original"])
+    assert ("(2 could not initialise)" if failure == "init" else "(2 lost P's positive definiteness)") in table
+
+
+def _failed_like(tmp_path, monkeypatch):
+    from torchrl_rnql.experiments import training
+
+    def fail(cfg, out, **kwargs):
+        raise ValueError("H0^T H0 is singular")
+
+    monkeypatch.setattr(training, "train", fail)
+    return P.run_trial("avoidance", "rnql-pa-original", 1, TINY, str(tmp_path / "alone"))
+
+
+def test_a_batch_error_that_names_no_learner_is_found_one_seed_at_a_time(tmp_path, monkeypatch):
+    from torchrl_rnql.experiments import batched_training
+
+    real = batched_training.train_batch
+
+    def train_batch(cfgs, out, **kwargs):
+        if any(c.seed == 2 for c in cfgs):
+            raise ValueError("update is numerically unsafe")
+        return real(cfgs, out, **kwargs)
+
+    monkeypatch.setattr(batched_training, "train_batch", train_batch)
+    res = P.train_trial_batch("goal_seeking", "rnql", [0, 2], TINY, str(tmp_path))
+    assert [r["failure"] for r in res] == ["", "numerical"] and res[0]["tests"] == {}  # not tested yet
+
+
+def test_another_error_of_a_batch_is_raised(tmp_path, monkeypatch):
+    from torchrl_rnql.experiments import batched_training
+
+    def train_batch(cfgs, out, **kwargs):
+        raise ValueError("learner 0: P0 has the wrong shape")
+
+    monkeypatch.setattr(batched_training, "train_batch", train_batch)
+    with pytest.raises(ValueError, match="wrong shape"):
+        P.run_trial_batch("avoidance", "rnql", [0, 1], TINY, str(tmp_path))
+
+
 # -------------------------------------------------------------------------------------- end to end
 def test_reproduce_writes_everything_under_out_then_re_renders_from_its_trials(tmp_path, monkeypatch):
-    """A tiny run end to end in a fresh directory (about 35 s on 2 cores), then --from-trials (about 15 s)."""
+    """A tiny run end to end in a fresh directory (about 15 s on 2 cores), then --from-trials (about 5 s)."""
     monkeypatch.chdir(tmp_path)
     lines = []
     page = reproduce(quick=True, trials=1, workers=1, out="run", log=lines.append, protocol=TINY)
@@ -270,7 +381,11 @@ def test_reproduce_writes_everything_under_out_then_re_renders_from_its_trials(t
     record = json.loads((run / "run.json").read_text())
     assert record["protocol"] == dict(vars(TINY), trials=1) and record["command"] == "rnql-reproduce"
     assert record["commit"] == "unknown"  # not a git repository
-    assert len(json.loads((run / "navigation.json").read_text())) == len(P.NAV_ALGOS) * 16
+    nav = json.loads((run / "navigation.json").read_text())
+    assert len(nav) == len(P.NAV_ALGOS) * 16
+    # the pool's navigation runs are navigate_all's, in its order
+    proto = dataclasses.replace(TINY, trials=1)
+    assert nav == P.navigate_all(sorted(records, key=lambda r: (r["kind"], r["algo"], r["seed"])), proto, run)
     text = page.read_text()
     assert "Produced by `rnql-reproduce`" in text and "1 trials per algorithm, seeds 0-0" in text
     assert "![navigation_rnql.png](figures/navigation_rnql.png)" in text

@@ -7,9 +7,14 @@ Yang, Shi & Rong (2016), Tables 2-5 and the combined navigation (Figs. 13-17), f
 * ``rnql-pa-original`` - the same with the original OS-ELM start (Table 3's ablation);
 * ``bpql``     - the backpropagation baseline.
 
-A trial trains one behaviour module through TorchRL (:func:`~torchrl_rnql.experiments.training.train`),
-then tests the frozen greedy policy on the lean numpy path. :func:`run_all_trials` runs the trials in
-spawned worker processes; :func:`navigate_all` switches each trial's two modules by eq. 9.
+A trial trains one behaviour module through TorchRL, then tests the frozen greedy policy on the lean
+numpy path. :func:`run_trial` trains one alone (:func:`~torchrl_rnql.experiments.training.train`);
+:func:`run_trial_batch` trains the seeds of one ``(kind, algo)`` as one batch of learners
+(:func:`~torchrl_rnql.experiments.batched_training.train_batch`, docs/batched.md) and tests each as
+:func:`run_trial` does. :func:`run_protocol` runs those units, then their trials' greedy tests and
+the combined navigation (:func:`navigate_trial`: each trial's two modules switched by eq. 9), as jobs
+of one pool of spawned worker processes; :func:`run_all_trials` is the same without the navigation,
+:func:`navigate_all` the navigation in this process.
 
 Trial records are plain data (JSON lines in ``trials.jsonl``); a record's ``checkpoint`` is relative
 to the run directory, so that a run directory can be moved and re-rendered (``--from-trials``).
@@ -22,11 +27,13 @@ import json
 import math
 import multiprocessing as mp
 import pathlib
+import re
 from typing import IO, Optional
 
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
-           "run_all_trials", "run_trial"]
+           "navigate_trial", "run_all_trials", "run_protocol", "run_trial", "run_trial_batch",
+           "evaluate_trial", "evaluate_trials", "train_trial_batch", "UNITS"]
 
 ALGORITHMS = {
     # name: (TrainConfig overrides, label)
@@ -44,6 +51,8 @@ AVOIDANCE_TEST_WORLDS = ["simple", "complex", "maze"]
 GOAL_TEST_STARTS = ["test_1", "test_2", "test_3", "test_4"]
 NAV_CASES = [("simple", None), ("complex", None), ("maze", "near"), ("maze", "far")]
 NAV_STARTS = ["nav_1", "nav_2", "nav_3", "nav_4"]
+UNITS = [("avoidance", a) for a in AVOIDANCE_ALGOS] + [("goal_seeking", a) for a in GOAL_ALGOS]
+"""The training units of :func:`run_protocol`: one ``(kind, algo)`` each, its seeds trained as one batch."""
 
 
 @dataclasses.dataclass
@@ -71,63 +80,200 @@ def checkpoint_path(record: dict, root) -> pathlib.Path:
 
 
 # ------------------------------------------------------------------------------------------ trials
-def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> dict:
-    """One trial (in a worker process): train one module, then test it greedily. Returns plain data.
-
-    The module is written to ``<root>/checkpoints/<algo>/<run_name>.pt``; the record's ``checkpoint``
-    is that path relative to ``root``.
-    """
-    import torch
-
-    from torchrl_rnql.evaluation import GreedyQPolicy
-    from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
+def _train_config(kind: str, algo: str, seed: int, proto: Protocol):
+    """The :class:`~torchrl_rnql.experiments.config.TrainConfig` of trial ``(kind, algo, seed)``."""
     from torchrl_rnql.experiments.config import make_config
-    from torchrl_rnql.experiments.training import train
 
-    torch.set_num_threads(1)
     overrides, _ = ALGORITHMS[algo]
-    task = TASKS[kind]
-    cfg = make_config(
+    return make_config(
         **overrides, task=kind, seed=seed, num_hidden=proto.num_hidden, check_every=proto.check_every,
         tensorboard=False, progress=False,
         max_train_steps=proto.avoidance_steps if kind == "avoidance" else proto.goal_steps,
         success_steps=proto.success_steps if kind == "avoidance" else proto.goal_check_steps,
     )
-    root_dir = pathlib.Path(root)
-    # rnql and rnql-pa share a run name (they differ in the covariance only): one folder per algorithm.
-    rel_dir = pathlib.Path("checkpoints") / algo
-    base = dict(kind=kind, algo=algo, seed=seed)
-    try:
-        result = train(cfg, root_dir / rel_dir)
-    except ValueError as err:
-        # Two ways the original OS-ELM start fails, both reported as such: an initial chunk of
-        # deficient rank has no (H0^T H0)^-1 (LSQI needs none), and an ill-conditioned one gives a P0
-        # so large that a later rank-1 update would leave P indefinite (the math core refuses it).
-        message = str(err)
-        if "singular" in message:
-            failure = "init"
-        elif "numerically unsafe" in message:
-            failure = "numerical"
-        else:
-            raise
-        return dict(base, converged=False, init_failed=failure == "init", failure=failure, error=message,
-                    train_steps=0, train_time_s=math.nan, check_time_s=0.0, collisions=0, lsqi_lambda=math.nan,
-                    checkpoint="", tests={})
 
-    policy = GreedyQPolicy(result.net)
+
+def _rel_dir(algo: str) -> pathlib.Path:
+    # rnql and rnql-pa share a run name (they differ in the covariance only): one folder per algorithm.
+    return pathlib.Path("checkpoints") / algo
+
+
+def _failure_kind(message: str) -> Optional[str]:
+    """``"init"`` or ``"numerical"`` for the ways the original OS-ELM start fails, else None.
+
+    An initial chunk of deficient rank has no (H0^T H0)^-1 (LSQI needs none); one so ill-conditioned
+    that its P0 is not finite or not positive definite in float64 cannot start either ("init"). A
+    less ill-conditioned one gives a P0 so large that a later rank-1 update would leave P indefinite
+    (the math core refuses it: "numerical").
+    """
+    if "singular" in message or "P0 is not" in message:
+        return "init"
+    if "numerically unsafe" in message:
+        return "numerical"
+    return None
+
+
+def _failed_record(kind: str, algo: str, seed: int, failure: str, message: str) -> dict:
+    return dict(kind=kind, algo=algo, seed=seed, converged=False, init_failed=failure == "init", failure=failure,
+                error=message, train_steps=0, train_time_s=math.nan, check_time_s=0.0, collisions=0,
+                lsqi_lambda=math.nan, checkpoint="", tests={})
+
+
+def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
+    """A trained trial's record, its ``tests`` still empty (:func:`_greedy_tests` fills them)."""
+    return dict(kind=kind, algo=algo, seed=seed, init_failed=False, failure="", converged=result.converged,
+                train_steps=result.train_steps, train_time_s=result.train_time_s, check_time_s=result.check_time_s,
+                collisions=result.collisions, lsqi_lambda=result.lsqi_lambda,
+                checkpoint=str(_rel_dir(algo) / f"{result.config.run_name}.pt"), tests={})
+
+
+def _greedy_tests(kind: str, net, cfg, proto: Protocol, *, passed_check: bool = False) -> dict:
+    """The frozen greedy policy of ``net`` from every test start (the lean numpy path).
+
+    ``passed_check``: the module's last stop-rule check passed (a converged avoidance trial). That
+    check was the test "<world>/nav_1" of the training world: the same deterministic run (a named
+    start, no noise) of the same frozen policy, with the same cap and stall rule, so it is not run
+    again; its record is what the check saw, ``success_steps`` steps without a collision.
+    """
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
+
+    task = TASKS[kind]
+    policy = GreedyQPolicy(net)
     tests = {}
     if kind == "avoidance":
+        checked = (cfg.world or task.default_world, task.check_start) if passed_check else None
         for world in AVOIDANCE_TEST_WORLDS:
             for start in NAV_STARTS:
+                if (world, start) == checked:
+                    tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False)
+                    continue
                 r = task.greedy(make_check_env(task, world, start=start), policy, proto.success_steps)
                 tests[f"{world}/{start}"] = dict(steps=r.steps, collision=bool(r.info["collision"]))
     else:
         for start in ["train", *GOAL_TEST_STARTS]:
             r = task.greedy(make_check_env(task, "open", start=start), policy, proto.goal_check_steps)
             tests[start] = dict(steps=r.steps, reached=task.succeeded(r, cfg))
-    return dict(base, init_failed=False, failure="", converged=result.converged, train_steps=result.train_steps,
-                train_time_s=result.train_time_s, check_time_s=result.check_time_s, collisions=result.collisions,
-                lsqi_lambda=result.lsqi_lambda, checkpoint=str(rel_dir / f"{cfg.run_name}.pt"), tests=tests)
+    return tests
+
+
+def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> dict:
+    """One trial alone: train one module with :func:`~torchrl_rnql.experiments.training.train`, then
+    test it greedily. Returns plain data.
+
+    The module is written to ``<root>/checkpoints/<algo>/<run_name>.pt``; the record's ``checkpoint``
+    is that path relative to ``root``. :func:`run_all_trials` trains the seeds in batches instead
+    (:func:`run_trial_batch`).
+    """
+    import torch
+
+    from torchrl_rnql.experiments.training import train
+
+    torch.set_num_threads(1)
+    cfg = _train_config(kind, algo, seed, proto)
+    try:
+        result = train(cfg, pathlib.Path(root) / _rel_dir(algo))
+    except ValueError as err:
+        failure = _failure_kind(str(err))
+        if failure is None:
+            raise
+        return _failed_record(kind, algo, seed, failure, str(err))
+    record = _trained_record(kind, algo, seed, result)
+    record["tests"] = _greedy_tests(kind, result.net, cfg, proto)  # every test run, the check's too
+    return record
+
+
+_ONE_LEARNER = re.compile(r"^learner (\d+): ")
+_SOME_LEARNERS = re.compile(r"\blearners \[([0-9, ]+)\]")
+
+
+def _failed_learners(message: str) -> list[int]:
+    """The batch positions a batched learner's error names (``"learner 3: ..."``, ``"for learners [3, 7]"``)."""
+    one = _ONE_LEARNER.match(message)
+    if one:
+        return [int(one.group(1))]
+    some = _SOME_LEARNERS.search(message)
+    return sorted({int(i) for i in some.group(1).split(",") if i.strip()}) if some else []
+
+
+def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -> list[dict]:
+    """Train trials ``(kind, algo, seed)`` for every seed in ``seeds`` as one batch of learners
+    (:func:`~torchrl_rnql.experiments.batched_training.train_batch`); their records, in the order of
+    ``seeds``, with ``tests`` still empty for the trained ones (:func:`evaluate_trial` fills them).
+
+    A learner whose start fails (the original OS-ELM start: a singular ``H0``, or a numerically unsafe
+    update) stops the batch: it is recorded as failed, as :func:`run_trial` records it, and the other
+    seeds are trained again as a batch. Each learner of a batch computes what it computes alone, so
+    the others' results do not depend on the failed one.
+    """
+    import torch
+
+    from torchrl_rnql.experiments.batched_training import train_batch
+
+    torch.set_num_threads(1)
+    out = pathlib.Path(root) / _rel_dir(algo)
+    records: dict[int, dict] = {}
+    pending = [int(s) for s in seeds]
+    while pending:
+        cfgs = [_train_config(kind, algo, s, proto) for s in pending]
+        try:
+            results = train_batch(cfgs, out)
+        except ValueError as err:
+            message = str(err)
+            failure = _failure_kind(message)
+            if failure is None:
+                raise
+            failed = [i for i in _failed_learners(message) if 0 <= i < len(pending)]
+            if not failed:
+                if len(pending) == 1:
+                    failed = [0]
+                else:
+                    # the error names no learner: find the failing ones one batch of one at a time
+                    for s in pending:
+                        records.update((r["seed"], r) for r in train_trial_batch(kind, algo, [s], proto, root))
+                    break
+            detail = _ONE_LEARNER.sub("", message)  # the message train() gives for this seed alone
+            for i in failed:
+                records[pending[i]] = _failed_record(kind, algo, pending[i], failure, detail)
+            pending = [s for i, s in enumerate(pending) if i not in failed]
+            continue
+        for s, result in zip(pending, results):
+            records[s] = _trained_record(kind, algo, s, result)
+        break
+    return [records[int(s)] for s in seeds]
+
+
+def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: bool = False) -> dict:
+    """A trained trial's record with its greedy tests (its module is read from its checkpoint);
+    a failed trial's record as it is.
+
+    A converged avoidance trial's test from the check start (``simple/nav_1``) is its last stop-rule
+    check, which passed; it is not run again unless ``rerun_check`` (see :func:`_greedy_tests`).
+    """
+    import torch
+
+    from torchrl_rnql.experiments.checkpoints import load_module
+
+    if record["failure"]:
+        return record
+    torch.set_num_threads(1)
+    kind = record["kind"]
+    net, _ = load_module(checkpoint_path(record, root), task=kind)
+    cfg = _train_config(kind, record["algo"], record["seed"], proto)
+    passed = record["converged"] and not rerun_check
+    return dict(record, tests=_greedy_tests(kind, net, cfg, proto, passed_check=passed))
+
+
+def evaluate_trials(records: list[dict], proto: Protocol, root: str) -> list[dict]:
+    """:func:`evaluate_trial` for each record (one work unit of :func:`run_all_trials`)."""
+    return [evaluate_trial(r, proto, root) for r in records]
+
+
+def run_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -> list[dict]:
+    """The trials ``(kind, algo, seed)`` for every seed in ``seeds``, trained as one batch
+    (:func:`train_trial_batch`) and then tested greedily as :func:`run_trial` tests one; the records,
+    in the order of ``seeds``, with :func:`run_trial`'s keys and checkpoint layout."""
+    return evaluate_trials(train_trial_batch(kind, algo, seeds, proto, root), proto, root)
 
 
 def _key(record: dict):
@@ -138,42 +284,97 @@ def run_all_trials(proto: Protocol, root, workers: int, records: Optional[IO[str
                    progress: bool = True) -> list[dict]:
     """Every trial of the protocol in ``workers`` spawned processes; the records, sorted.
 
-    Each record is also written to ``records`` (a text file) as one JSON line as soon as its trial ends.
+    Each record is also written to ``records`` (a text file) as one JSON line as soon as its trial
+    is tested. :func:`run_protocol` without the navigation.
+    """
+    return run_protocol(proto, root, workers, records, progress=progress, navigate=False)[0]
+
+
+def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]] = None, *,
+                 progress: bool = True, navigate: bool = True) -> tuple[list[dict], list[dict]]:
+    """Every trial of the protocol and (``navigate``) the combined navigation, in ``workers`` spawned
+    processes; ``(trial records sorted, navigation rows as navigate_all orders them)``.
+
+    The jobs share one pool. Each unit of :data:`UNITS` trains all its seeds as one batch
+    (:func:`train_trial_batch`); as soon as a unit is trained, each of its trials' greedy tests
+    (:func:`evaluate_trial`) is a job of its own, so that one unit's long tests spread over every
+    worker; as soon as both of an algorithm's units are trained, so is each seed's navigation
+    (:func:`navigate_trial`). Each trial record is written to ``records`` (a text file) as one JSON
+    line as soon as its trial is tested; the progress bar counts trials.
     """
     from tqdm.auto import tqdm
 
-    jobs = [("avoidance", a, s) for a in AVOIDANCE_ALGOS for s in range(proto.trials)]
-    jobs += [("goal_seeking", a, s) for a in GOAL_ALGOS for s in range(proto.trials)]
-    results = []
+    seeds = list(range(proto.trials))
+    root = str(root)
+    results: list[dict] = []
+    trained: dict[tuple, dict] = {}
+    units_done: set[tuple[str, str]] = set()
+    nav: dict[tuple, list[dict]] = {}
     ctx = mp.get_context("spawn")
-    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = {pool.submit(run_trial, k, a, s, proto, str(root)): (k, a, s) for k, a, s in jobs}
-        with tqdm(total=len(pending), desc="trials", disable=not progress) as bar:
-            for done in futures.as_completed(pending):
-                res = done.result()
-                results.append(res)
-                if records is not None:
-                    records.write(json.dumps(res) + "\n")
-                    records.flush()
-                bar.update(1)
-    return sorted(results, key=_key)
+    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool, \
+            tqdm(total=len(UNITS) * len(seeds), desc="trials", disable=not progress) as bar:
+        jobs = {pool.submit(train_trial_batch, kind, algo, seeds, proto, root): ("train", kind, algo)
+                for kind, algo in UNITS}
+        while jobs:
+            done, _ = futures.wait(jobs, return_when=futures.FIRST_COMPLETED)
+            for job in done:
+                what = jobs.pop(job)
+                finished = []
+                if what[0] == "train":
+                    _, kind, algo = what
+                    units_done.add((kind, algo))
+                    for r in job.result():
+                        trained[_key(r)] = r
+                        if r["failure"]:
+                            finished.append(r)
+                        else:
+                            jobs[pool.submit(evaluate_trial, r, proto, root)] = ("test",)
+                    if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
+                        for seed in seeds:
+                            pair = trained[("avoidance", algo, seed)], trained[("goal_seeking", algo, seed)]
+                            jobs[pool.submit(navigate_trial, *pair, proto, root)] = ("navigate", algo, seed)
+                elif what[0] == "test":
+                    finished = [job.result()]
+                else:
+                    nav[what[1:]] = job.result()
+                for res in finished:
+                    results.append(res)
+                    if records is not None:
+                        records.write(json.dumps(res) + "\n")
+                        records.flush()
+                    bar.update(1)
+    rows = [row for algo in NAV_ALGOS for seed in seeds for row in nav.get((algo, seed), [])]
+    return sorted(results, key=_key), rows
 
 
 # ------------------------------------------------------------------------------- combined navigation
-def navigate_all(results: list[dict], proto: Protocol, root) -> list[dict]:
-    """Trial i's avoidance and goal-seeking modules, switched by eq. 9, from every start (numpy path)."""
+def navigate_trial(avoidance: dict, goal_seeking: dict, proto: Protocol, root) -> list[dict]:
+    """One trial's avoidance and goal-seeking modules (their records), switched by eq. 9, from every
+    start of every case (numpy path); its rows of :func:`navigate_all`. No rows where either trial
+    failed to start (it has no module)."""
+    import torch
+
     from torchrl_rnql.experiments.checkpoints import load_module
     from torchrl_rnql.experiments.navigation import navigate_lean
 
-    by = {_key(r): r for r in results}
+    if not (avoidance["checkpoint"] and goal_seeking["checkpoint"]):
+        return []
+    torch.set_num_threads(1)
+    avoid, _ = load_module(checkpoint_path(avoidance, root), task="avoidance")
+    goal, _ = load_module(checkpoint_path(goal_seeking, root), task="goal_seeking")
+    algo, seed = avoidance["algo"], avoidance["seed"]
     rows = []
-    for algo in NAV_ALGOS:
-        for seed in range(proto.trials):
-            avoid, _ = load_module(checkpoint_path(by[("avoidance", algo, seed)], root), task="avoidance")
-            goal, _ = load_module(checkpoint_path(by[("goal_seeking", algo, seed)], root), task="goal_seeking")
-            for world, goal_name in NAV_CASES:
-                for start in NAV_STARTS:
-                    r, reached = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
-                    rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start,
-                                     reached=reached, collision=bool(r.info["collision"]), steps=r.steps))
+    for world, goal_name in NAV_CASES:
+        for start in NAV_STARTS:
+            r, reached = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
+            rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start,
+                             reached=reached, collision=bool(r.info["collision"]), steps=r.steps))
     return rows
+
+
+def navigate_all(results: list[dict], proto: Protocol, root) -> list[dict]:
+    """Trial i's avoidance and goal-seeking modules, switched by eq. 9, from every start (numpy path),
+    in this process (:func:`run_protocol` runs the same in its pool)."""
+    by = {_key(r): r for r in results}
+    return [row for algo in NAV_ALGOS for seed in range(proto.trials)
+            for row in navigate_trial(by[("avoidance", algo, seed)], by[("goal_seeking", algo, seed)], proto, root)]

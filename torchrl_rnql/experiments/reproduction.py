@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
-from torchrl_rnql.experiments.protocol import QUICK, Protocol, navigate_all, run_all_trials
+from torchrl_rnql.experiments.protocol import QUICK, Protocol, run_protocol
 
 __all__ = ["reproduce"]
 
@@ -96,9 +96,10 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         run_commit = git_commit()
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "trials.jsonl", "w") as records:
-            results = run_all_trials(proto, out, workers, records)
+            # one pool: each (kind, algo)'s seeds train as one batch, then the trials' greedy tests
+            # and the navigation runs spread over the workers (protocol.run_protocol)
+            results, nav_rows = run_protocol(proto, out, workers, records)
         log(f"wrote {out / 'trials.jsonl'} ({len(results)} trials) and their modules in {out / 'checkpoints'}")
-        nav_rows = navigate_all(results, proto, out)
         _write_json(out / "navigation.json", nav_rows)
         log(f"wrote {out / 'navigation.json'} ({len(nav_rows)} navigation runs)")
         figures = make_figures(results, nav_rows, proto, fig_dir, root=out)
