@@ -265,7 +265,7 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
 
 
 def evaluate_trials(records: list[dict], proto: Protocol, root: str) -> list[dict]:
-    """:func:`evaluate_trial` for each record (one work unit of :func:`run_all_trials`)."""
+    """:func:`evaluate_trial` for each record, in this process (as :func:`run_trial_batch` tests its batch)."""
     return [evaluate_trial(r, proto, root) for r in records]
 
 
