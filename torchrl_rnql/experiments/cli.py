@@ -15,7 +15,14 @@ from typing import Any, Callable, Optional
 
 from jsonargparse import ActionConfigFile, ArgumentParser, set_parsing_settings
 
-from torchrl_rnql.experiments.config import ConfigError, SwapArgs, TrainConfig, check_type, make_config
+from torchrl_rnql.experiments.config import (
+    PRESENTATION_OPTIONS,
+    ConfigError,
+    SwapArgs,
+    TrainConfig,
+    check_type,
+    make_config,
+)
 
 __all__ = ["navigate_main", "reproduce_main", "swap_main", "sweep_main", "train_main"]
 
@@ -138,7 +145,6 @@ def _train_parser() -> ArgumentParser:
     return parser
 
 
-_PRESENTATION = ("progress", "tensorboard", "checkpoint_every")
 
 
 def _train(ns) -> None:
@@ -150,11 +156,11 @@ def _train(ns) -> None:
         recorded = load_run_state(ns.resume)["config"]
         defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
         clash = sorted(k for k, v in values.items()
-                       if k not in _PRESENTATION and v != defaults[k] and v != recorded.get(k))
+                       if k not in PRESENTATION_OPTIONS and v != defaults[k] and v != recorded.get(k))
         if clash:
             raise UsageError(f"--resume: the run was recorded with other options: "
                              + ", ".join(f"--{k} {recorded.get(k)!r} (not {values[k]!r})" for k in clash))
-        values = {**recorded, **{k: values[k] for k in _PRESENTATION if values[k] != defaults[k]}}
+        values = {**recorded, **{k: values[k] for k in PRESENTATION_OPTIONS if values[k] != defaults[k]}}
         if out == "outputs/train":
             out = os.path.dirname(os.path.abspath(ns.resume))
     cfg = make_config(**values)

@@ -81,6 +81,9 @@ class TrainConfig:
         return f"{self.task}_{self.algo}{init}_seed{self.seed}"
 
 
+PRESENTATION_OPTIONS = ("progress", "tensorboard", "checkpoint_every")
+"""Options that change how a run is shown or saved, not what it computes: a resumed run may change them."""
+
 _POSITIVE_INTS = ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps",
                   "max_episode_steps")
 _POSITIVE_FLOATS = ("alpha", "lr", "temperature", "temperature_min", "hidden_scale")

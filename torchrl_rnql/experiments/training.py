@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask, make_check_env
 from torchrl_rnql.experiments.checkpoints import save_module
-from torchrl_rnql.experiments.config import ConfigError, TrainConfig
+from torchrl_rnql.experiments.config import PRESENTATION_OPTIONS, ConfigError, TrainConfig
 from torchrl_rnql.experiments.run_state import load_run_state, restore_rng, save_run_state
 from torchrl_rnql.exploration import BoltzmannModule
 from torchrl_rnql.learners import make_learner
@@ -65,8 +65,6 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.steps = steps
 
 
-# What may differ between a run and its resumption: how it is shown, not what it computes.
-_PRESENTATION = ("progress", "tensorboard", "checkpoint_every")
 
 
 def state_path_for(cfg: TrainConfig, out) -> pathlib.Path:
@@ -116,7 +114,7 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
         state = load_run_state(resume)
         recorded = state["config"]
         differ = sorted(k for k, v in dataclasses.asdict(cfg).items()
-                        if k not in _PRESENTATION and recorded.get(k) != v)
+                        if k not in PRESENTATION_OPTIONS and recorded.get(k) != v)
         if differ:
             raise ConfigError(f"--resume: {resume} was recorded with other options: "
                               + ", ".join(f"{k}={recorded.get(k)!r} (not {getattr(cfg, k)!r})" for k in differ))
