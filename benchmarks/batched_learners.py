@@ -2,10 +2,12 @@
 
     python benchmarks/batched_learners.py [--steps 500] [--ns 1 8 20 64] [--json PATH]
 
-For RNQL (per-action P, L = 50) and BPQL on RNQL/Avoidance-v0, at each N:
+For RNQL (per-action P, L = 50), BPQL and (with ``--algos dqn``) DQN (MLP 64x64, Adam at 1e-3,
+minibatch 32) on RNQL/Avoidance-v0, at each N:
 
 * batched: ``train_batch`` on N seeds, ``--steps`` learning steps each (no greedy checks);
-* sequential: N single ``train`` runs of the same configuration, one after another;
+* sequential: N single ``train`` runs of the same configuration, one after another (for DQN, which
+  ``train`` does not run, N ``train_batch`` runs of one learner, as ``rnql-train --algo dqn`` does);
 * ratio = batched / sequential trial-steps per second.
 
 The floor, measured in the same run, is what one learner-step needs at least: one raw environment
@@ -59,7 +61,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--ns", type=int, nargs="+", default=[1, 8, 20, 64])
-    parser.add_argument("--algos", nargs="+", default=["rnql", "bpql"], choices=["rnql", "bpql"])
+    parser.add_argument("--algos", nargs="+", default=["rnql", "bpql"], choices=["rnql", "bpql", "dqn"])
     parser.add_argument("--json", default=None, help="write the records to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -73,7 +75,7 @@ def main() -> None:
     for algo in args.algos:
         for n in args.ns:
             base = dict(algo=algo, num_hidden=50, init_samples=100, max_train_steps=args.steps, check_every=10**9,
-                        progress=False, tensorboard=False, checkpoint_every=0)
+                        progress=False, tensorboard=False, checkpoint_every=0, **(dict(lr=1e-3) if algo == "dqn" else {}))
             cfgs = [make_config(**base, seed=1000 + i) for i in range(n)]
             with tempfile.TemporaryDirectory() as tmp:
                 t = time.perf_counter()
@@ -81,7 +83,7 @@ def main() -> None:
                 batched = n * args.steps / (time.perf_counter() - t)
                 t = time.perf_counter()
                 for cfg in cfgs:
-                    train(cfg, tmp)
+                    train_batch([cfg], tmp) if algo == "dqn" else train(cfg, tmp)
                 sequential = n * args.steps / (time.perf_counter() - t)
             per_learner = 1e6 / batched
             records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),

@@ -101,8 +101,10 @@ def test_batched_rls_frozen_learners_and_rejected_calls_change_nothing(covarianc
     fresh.initialize(_rand(2, 12, L, g=g), _rand(2, 12, A, g=g), alpha=1.0, learners=[0, 2])
     with pytest.raises(RuntimeError, match=r"learners \[1\] are not initialized"):
         fresh.update_taken(beta, h, a, y, torch.tensor([True, True, False, False]))
-    with pytest.raises(ValueError, match="learner 3: H0"):  # the original start needs N0 >= L
-        rls.initialize(_rand(2, 5, L, g=g), _rand(2, 5, A, g=g), None, learners=[3, 1])
+    bad_h0 = _rand(2, 5, L, g=g)
+    bad_h0[0, 1, 2] = float("nan")
+    with pytest.raises(ValueError, match="learner 3: H0"):  # learner 3's chunk is refused: nothing changes
+        rls.initialize(bad_h0, _rand(2, 5, A, g=g), None, learners=[3, 1])
     for k, v in rls.state_dict().items():
         assert torch.equal(v, state[k]), k
     assert torch.equal(beta, b_before)
@@ -317,8 +319,8 @@ def test_updater_validates_before_writing():
         BatchedBPQLUpdater(learner.net)
     with pytest.raises(ValueError, match="trainable_hidden=False"):
         BatchedRNQLUpdater(BatchedOSELMQNet(3, 2, 6, [0], trainable_hidden=True))
-    with pytest.raises(ValueError, match="batched DQN"):
-        make_batched_learner("dqn", 3, 2, [0])
+    with pytest.raises(ValueError, match="algo must be"):
+        make_batched_learner("sarsa", 3, 2, [0])
 
 
 def test_learner_export_is_an_oselm_qnet():

@@ -28,7 +28,7 @@ def test_help_lists_every_option_with_type_default_and_description(main, option,
     assert code == 0 and option in out and "--out" in out
     if main is train_main:
         for text in ("L, the number of hidden nodes (type: int, default: 50)", "{avoidance,goal_seeking}",
-                     "{rnql,bpql}", "default: per_action"):
+                     "{rnql,bpql,dqn}", "default: per_action"):
             assert text in " ".join(out.split()), text
 
 

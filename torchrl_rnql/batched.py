@@ -1,11 +1,12 @@
-"""N independent learners in one pipeline: a learner dimension for RNQL and BPQL (docs/batched.md).
+"""N independent learners in one pipeline: a learner dimension for RNQL, BPQL and DQN (docs/batched.md).
 
 Every tensor has a leading learner dimension ``N``: observations ``(N, obs)``, Q-values ``(N, A)``,
 actions ``(N,)``. Learner ``i`` has its own seed (hidden layer, exploration generator; the caller
 seeds its environment) and computes exactly, bit for bit, what the same code computes with ``N = 1``
 and that seed alone (the reference semantics). :class:`BatchedOSELMQNet` (eq. 10-12),
 :class:`BatchedBoltzmann` (eq. 19-20), :class:`BatchedRNQLUpdater` (eq. 13-16) and
-:class:`BatchedBPQLUpdater` (the paper's SGD baseline); :func:`make_batched_learner` builds them.
+:class:`BatchedBPQLUpdater` (the paper's SGD baseline); :func:`make_batched_learner` builds them, and
+the DQN of :mod:`torchrl_rnql.batched_dqn` (which keeps the single run's semantics within rounding).
 Every ``step`` takes an optional ``active`` mask ``(N,)``: an inactive (frozen, converged)
 learner's state stays unchanged bit for bit.
 """
@@ -22,24 +23,15 @@ from torch import Tensor, nn
 
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from torchrl_rnql.batched_common import check_transitions, exploration_seed, read_transitions
+from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
                                         batched_q_values, per_learner, slfn_gradient_step)
 
-__all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedLearner", "BatchedOSELMQNet",
-           "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
-
-_M64 = (1 << 64) - 1
-
-
-def exploration_seed(seed: int) -> int:
-    """SplitMix64 of ``seed`` (63 bits), the exploration generator's seed: not ``seed`` itself, whose
-    generator would replay the numbers that drew the hidden weights."""
-    z = (int(seed) + 0x9E3779B97F4A7C15) & _M64
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
-    return (z ^ (z >> 31)) >> 1
+__all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
+           "BatchedOSELMQNet", "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
 
 
 class BatchedOSELMQNet(nn.Module):
@@ -241,12 +233,7 @@ class _BatchedUpdater(nn.Module):
         ``("next", "reward")``, ``("next", "terminated")`` and ``("next", "observation")``; a
         terminated transition does not bootstrap, a truncated one does.
         """
-        key = self.observation_key
-        action = batch.get("action")
-        if action.ndim == 2 and action.shape[-1] == self.net.num_actions > 1:
-            action = action.argmax(-1)
-        return self.update(batch.get(key), action, batch.get(("next", "reward")),
-                           batch.get(("next", key)), batch.get(("next", "terminated")), active)
+        return self.update(*read_transitions(batch, self.observation_key, self.net.num_actions), active)
 
     def update(self, observation: Tensor, action: Tensor, reward: Tensor, next_observation: Tensor,
                terminated: Tensor, active: Optional[Tensor] = None) -> TensorDict:
@@ -257,29 +244,8 @@ class _BatchedUpdater(nn.Module):
     def _check(self, observation, action, reward, next_observation, terminated, active):
         """The batch as ``(obs, next_obs, action (N,) int64, reward (N,) f64, terminated (N,) bool, active)``."""
         net = self.net
-        N, d, A, dev = net.num_learners, net.in_features, net.num_actions, net.beta.device
-        for name, x in (("observation", observation), ("next observation", next_observation)):
-            if not isinstance(x, Tensor) or tuple(x.shape) != (N, d) or not x.is_floating_point():
-                raise ValueError(f"{name} must be a floating tensor of shape ({N}, {d}), got {getattr(x, 'shape', x)}")
-        for name, x in (("action", action), ("reward", reward), ("terminated", terminated), ("active", active)):
-            if x is not None and (not isinstance(x, Tensor) or x.numel() != N or x.shape[0] != N):
-                raise ValueError(f"{name} must have shape ({N},) or ({N}, 1), got {getattr(x, 'shape', x)}")
-        if action.is_floating_point() or not reward.is_floating_point() or (active is not None and active.dtype != torch.bool):
-            raise ValueError("action must hold integer indices, reward floats and active booleans")
-        for name, x in (("observation", observation), ("next observation", next_observation), ("action", action),
-                        ("reward", reward), ("terminated", terminated), ("active", active)):
-            if x is not None and x.device != dev:
-                raise ValueError(f"{name} is on {x.device}, but the network is on {dev}: move the batch.")
-        active = None if active is None else active.reshape(N)
-        action, reward = action.reshape(N).to(torch.int64), reward.reshape(N).to(torch.float64)
-        terminated = terminated.reshape(N).to(torch.bool)
-        ok = torch.isfinite(observation.sum(-1) + next_observation.sum(-1) + reward) & (action >= 0) & (action < A)
-        if active is not None:
-            ok |= ~active
-        if not bool(ok.all()):  # one host synchronisation when all is well
-            raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
-                             f"or inf, or an action is outside [0, {A}).")
-        return observation, next_observation, action, reward, terminated, active
+        return check_transitions(net.num_learners, net.in_features, net.num_actions, net.beta.device,
+                                 observation, action, reward, next_observation, terminated, active)
 
     def _forward_both(self, observation: Tensor, next_observation: Tensor):
         """``(H, Q, Q')``: features and Q-values of ``s`` and Q-values of ``s'``, in one pass."""
@@ -326,8 +292,8 @@ class BatchedRNQLUpdater(_BatchedUpdater):
             raise ValueError("RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
         if init not in ("lsqi", "original") or (init == "lsqi" and not alpha > 0) or not 0 < eta <= 1:
             raise ValueError(f"need init 'lsqi' (alpha > 0) or 'original' and eta in (0, 1], got {init!r}, {alpha}, {eta}")
-        if int(init_samples) < 1 or (init == "original" and init_samples < net.num_hidden):
-            raise ValueError(f"init_samples must be >= 1 (>= num_hidden for init='original'), got {init_samples}.")
+        if int(init_samples) < 1:
+            raise ValueError(f"init_samples must be >= 1, got {init_samples}.")
         N, L, A, dev = net.num_learners, net.num_hidden, net.num_actions, net.beta.device
         self.rls, self.covariance = BatchedRLS(N, L, A, covariance=covariance, forgetting=forgetting, device=dev), covariance
         self.init, self.init_samples, self.alpha, self.eta = init, int(init_samples), float(alpha), float(eta)
@@ -418,32 +384,45 @@ class BatchedLearner:
     """A batched network, its Q-value module (``observation`` -> ``action_value``) and its updater."""
 
     algo: str
-    net: BatchedOSELMQNet
+    net: BatchedOSELMQNet | BatchedMLPQNet
     actor: TensorDictModule
-    updater: _BatchedUpdater
+    updater: _BatchedUpdater | BatchedDQNUpdater
 
 
 def make_batched_learner(algo: str, observation_size: int, num_actions: int, seeds: Sequence[int], *,
                          num_hidden: int = 50, activation: str = "sigmoid", hidden_scale: float = 1.0,
                          gamma: float = 0.9, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
                          eta: float = 1.0, covariance: str = "per_action", lr: float = 0.1,
+                         dqn_cells: Sequence[int] = (128, 128), replay_size: int = 10_000, batch_size: int = 32,
+                         target_update: int = 500, max_grad_norm: Optional[float] = 10.0,
                          in_key: str = "observation", device=None) -> BatchedLearner:
-    """``N = len(seeds)`` learners of ``algo`` (``"rnql"`` or ``"bpql"``), with :func:`make_learner`'s defaults.
+    """``N = len(seeds)`` learners of ``algo`` (``"rnql"``, ``"bpql"`` or ``"dqn"``), with :func:`make_learner`'s defaults.
+
+    ``"dqn"``: :class:`~torchrl_rnql.batched_dqn.BatchedMLPQNet` of ``dqn_cells`` and
+    :class:`~torchrl_rnql.batched_dqn.BatchedDQNUpdater` (replay, target network, Adam at ``lr``,
+    clipping at ``max_grad_norm``). Options that do not apply to ``algo`` are ignored.
 
     Examples:
         >>> from torchrl_rnql.batched import make_batched_learner
         >>> learner = make_batched_learner("rnql", 5, 5, seeds=[0, 1, 2], num_hidden=20, init_samples=30)
         >>> type(learner.updater).__name__, learner.updater.initialized.tolist()
         ('BatchedRNQLUpdater', [False, False, False])
+        >>> type(make_batched_learner("dqn", 5, 5, seeds=[0, 1], lr=1e-3).updater).__name__
+        'BatchedDQNUpdater'
     """
-    if algo not in ("rnql", "bpql"):
-        raise ValueError(f"algo must be 'rnql' or 'bpql' (batched DQN is not there yet), got {algo!r}")
-    net = BatchedOSELMQNet(observation_size, num_actions, num_hidden, seeds, activation=activation,
-                           trainable_hidden=algo == "bpql", hidden_scale=hidden_scale, device=device)
+    if algo not in ("rnql", "bpql", "dqn"):
+        raise ValueError(f"algo must be 'rnql', 'bpql' or 'dqn', got {algo!r}")
+    if algo == "dqn":
+        net = BatchedMLPQNet(observation_size, num_actions, seeds, num_cells=dqn_cells, device=device)
+        updater = BatchedDQNUpdater(net, gamma=gamma, lr=lr, replay_size=replay_size, batch_size=batch_size,
+                                    target_update=target_update, max_grad_norm=max_grad_norm, observation_key=in_key)
+    else:
+        net = BatchedOSELMQNet(observation_size, num_actions, num_hidden, seeds, activation=activation,
+                               trainable_hidden=algo == "bpql", hidden_scale=hidden_scale, device=device)
     if algo == "rnql":
         updater = BatchedRNQLUpdater(net, gamma=gamma, eta=eta, init=init, init_samples=init_samples,
                                      alpha=alpha, covariance=covariance, observation_key=in_key)
-    else:
+    elif algo == "bpql":
         updater = BatchedBPQLUpdater(net, gamma=gamma, lr=lr, observation_key=in_key)
     actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])
     return BatchedLearner(algo=algo, net=net, actor=actor, updater=updater)

@@ -15,7 +15,8 @@ __all__ = ["FORMAT_VERSION", "MODULE_KIND", "CheckpointError", "atomic_write_byt
            "package_version", "save_module", "shipped_checkpoint"]
 
 _TASKS = ("avoidance", "goal_seeking")
-_ALGOS = ("rnql", "bpql")
+_ALGOS = ("rnql", "bpql", "dqn")
+_SHIPPED_ALGOS = ("rnql", "bpql")
 _NUM_ACTIONS = 5
 _OBSERVATION_SIZES = {"avoidance": None, "goal_seeking": 2}  # avoidance: one entry per range sensor
 
@@ -38,8 +39,8 @@ def shipped_checkpoint(task: str, algo: str = "rnql") -> pathlib.Path:
     """The path of a module shipped with the package (``<task>_<algo>.pt``; see docs/experiments.md)."""
     if task not in _TASKS:
         raise CheckpointError(f"no shipped module for task {task!r}; tasks are {list(_TASKS)}")
-    if algo not in _ALGOS:
-        raise CheckpointError(f"no shipped module for algo {algo!r}; algos are {list(_ALGOS)}")
+    if algo not in _SHIPPED_ALGOS:
+        raise CheckpointError(f"no shipped module for algo {algo!r}; algos are {list(_SHIPPED_ALGOS)}")
     return pathlib.Path(str(resources.files("torchrl_rnql.experiments") / "shipped" / f"{task}_{algo}.pt"))
 
 
@@ -75,22 +76,52 @@ def state_digest(state_dict: dict) -> str:
     return h.hexdigest()
 
 
+def _net_kwargs(net, algo: str) -> dict:
+    """What rebuilds ``net``: ``OSELMQNet``'s arguments, or for ``"dqn"`` a ``torchrl.modules.MLP``'s
+    (``in_features``, ``num_actions`` = its ``out_features``, ``num_cells``; tanh layers)."""
+    if algo == "dqn":
+        cells = getattr(net, "num_cells", None)
+        if not hasattr(net, "out_features") or not isinstance(cells, (list, tuple)):
+            raise CheckpointError(f"a dqn module is a torchrl.modules.MLP, got {type(net).__name__}")
+        return dict(in_features=int(net.in_features), num_actions=int(net.out_features), num_cells=[int(c) for c in cells])
+    return dict(in_features=net.in_features, num_actions=net.num_actions, num_hidden=net.num_hidden,
+                activation=net.hidden.activation, trainable_hidden=algo == "bpql")
+
+
+def _build_mlp(kwargs: dict):
+    """A ``torchrl.modules.MLP`` from a dqn checkpoint's ``net_kwargs``; CheckpointError names what is malformed."""
+    from torchrl.modules import MLP
+
+    cells = kwargs.get("num_cells")
+    if not isinstance(cells, list) or not cells or not all(type(c) is int and c >= 1 for c in cells):
+        raise CheckpointError(f"num_cells must be a non-empty list of positive ints, got {cells!r}")
+    if set(kwargs) != {"in_features", "num_actions", "num_cells"}:
+        raise CheckpointError(f"a dqn module's net_kwargs are in_features, num_actions, num_cells; got {sorted(kwargs)}")
+    if not all(type(kwargs[k]) is int and kwargs[k] >= 1 for k in ("in_features", "num_actions")):
+        raise CheckpointError(f"in_features and num_actions must be positive ints, got {kwargs['in_features']!r}, "
+                              f"{kwargs['num_actions']!r}")
+    return MLP(in_features=kwargs["in_features"], out_features=kwargs["num_actions"], num_cells=cells)
+
+
 def save_module(path, net: OSELMQNet, *, task: str, algo: str, config: dict, **extra) -> pathlib.Path:
-    """Save a trained behaviour module: its weights, what rebuilds it and its metadata, atomically."""
+    """Save a trained behaviour module: its weights, what rebuilds it and its metadata, atomically.
+
+    ``net`` is an ``OSELMQNet`` (``"rnql"``, ``"bpql"``) or a ``torchrl.modules.MLP`` (``"dqn"``).
+    """
     if task not in _TASKS:
         raise CheckpointError(f"task must be one of {list(_TASKS)}, got {task!r}")
     if algo not in _ALGOS:
         raise CheckpointError(f"algo must be one of {list(_ALGOS)}, got {algo!r}")
+    kwargs = _net_kwargs(net, algo)
     payload = {
         "kind": MODULE_KIND,
         "format_version": FORMAT_VERSION,
         "package_version": package_version(),
         "task": task,
         "algo": algo,
-        "observation_size": net.in_features,
-        "num_actions": net.num_actions,
-        "net_kwargs": dict(in_features=net.in_features, num_actions=net.num_actions, num_hidden=net.num_hidden,
-                           activation=net.hidden.activation, trainable_hidden=algo == "bpql"),
+        "observation_size": kwargs["in_features"],
+        "num_actions": kwargs["num_actions"],
+        "net_kwargs": kwargs,
         "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
         "config": config,
         **extra,
@@ -106,7 +137,8 @@ def _refuse(path, why: str):
 
 
 def load_module(path, *, task: str | None = None) -> tuple[OSELMQNet, dict]:
-    """Rebuild a module saved by :func:`save_module`; returns ``(net, checkpoint_dict)``.
+    """Rebuild a module saved by :func:`save_module`; returns ``(net, checkpoint_dict)`` (the net is an
+    ``OSELMQNet``, or a ``torchrl.modules.MLP`` for a ``"dqn"`` module).
 
     Raises :class:`CheckpointError` naming the file if it is missing, unreadable (empty, truncated,
     corrupted), not a behaviour module, of another format version, inconsistent with its metadata,
@@ -140,7 +172,7 @@ def load_module(path, *, task: str | None = None) -> tuple[OSELMQNet, dict]:
     if version >= 1:
         if algo not in _ALGOS:
             raise CheckpointError(f"{path}: unknown algo {algo!r}; algos are {list(_ALGOS)}")
-        if kwargs.get("trainable_hidden") != (algo == "bpql"):
+        if algo != "dqn" and kwargs.get("trainable_hidden") != (algo == "bpql"):
             raise CheckpointError(f"{path}: a {algo} module must have trainable_hidden={algo == 'bpql'}")
         for key, expected in (("observation_size", kwargs.get("in_features")), ("num_actions", kwargs.get("num_actions"))):
             if ckpt.get(key) != expected:
@@ -155,9 +187,16 @@ def load_module(path, *, task: str | None = None) -> tuple[OSELMQNet, dict]:
     for name, value in ckpt["state_dict"].items():
         if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise CheckpointError(f"{path}: {name} contains NaN or inf")
+    if algo == "dqn":
+        try:
+            net = _build_mlp(kwargs)
+        except CheckpointError as err:
+            raise CheckpointError(f"{path}: {err}") from None
     try:
-        net = OSELMQNet(**kwargs)
+        if algo != "dqn":
+            net = OSELMQNet(**kwargs)
         net.load_state_dict(ckpt["state_dict"])
     except (TypeError, RuntimeError, ValueError) as err:
-        raise CheckpointError(f"{path} does not fit an OSELMQNet: {err}") from None
+        raise CheckpointError(f"{path} does not fit an {type(net).__name__ if algo == 'dqn' else 'OSELMQNet'}: "
+                              f"{err}") from None
     return net, ckpt

@@ -134,7 +134,7 @@ def _set_threads() -> None:
 
 # ------------------------------------------------------------------------------------- rnql-train
 def _train_parser() -> ArgumentParser:
-    parser = _parser("rnql-train", "Train a behaviour module (avoidance or goal seeking) online by RNQL or BPQL. "
+    parser = _parser("rnql-train", "Train a behaviour module (avoidance or goal seeking) online by RNQL, BPQL or DQN. "
                                    "Writes the module (.pt) and TensorBoard logs under --out.")
     parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
     parser.add_class_arguments(TrainConfig, None, fail_untyped=True)
@@ -150,6 +150,9 @@ def _train_parser() -> ArgumentParser:
 def _train(ns) -> None:
     values = _config_values(ns, TrainConfig)
     out = ns.out
+    if values.get("algo") == "dqn" and ns.resume is not None:
+        raise ConfigError("--resume: algo dqn trains through train_batch, which writes no resumable state "
+                          "(--checkpoint_every does not apply to it); start the run again without --resume")
     if ns.resume is not None:
         from torchrl_rnql.experiments.run_state import load_run_state
 
@@ -169,7 +172,12 @@ def _train(ns) -> None:
     _set_threads()
     from torchrl_rnql.experiments.training import report, train
 
-    report(train(cfg, out, resume=ns.resume))
+    if cfg.algo == "dqn":  # the batched DQN with one learner (docs/batched.md, "Batched DQN")
+        from torchrl_rnql.experiments.batched_training import train_batch
+
+        report(train_batch([cfg], out)[0])
+    else:
+        report(train(cfg, out, resume=ns.resume))
 
 
 def train_main(argv=None) -> int:
@@ -266,7 +274,11 @@ def _reproduce_parser() -> ArgumentParser:
                         help="where the results page goes, figures beside it in figures/ (default: <out>/results.md); "
                              "maintainers regenerate the docs with --page docs/results.md")
     parser.add_argument("--from_trials", action="store_true",
-                        help="re-render the page and figures from the records already in --out, no training")
+                        help="re-render the page (and the figures whose modules are there) from the records in --out, "
+                             "no training; --out docs/results --page docs/results.md re-renders the committed page")
+    parser.add_argument("--tuning", type=Optional[str], default=None,
+                        help="a tuning record (JSON) to copy into run.json (null: <page folder>/<page name>/tuning.json "
+                             "where it exists)")
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
                              "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
@@ -282,12 +294,16 @@ def _reproduce(ns) -> None:
         ns.out = "outputs/reproduce-quick" if ns.quick else "outputs/reproduce"
     if ns.from_trials and not os.path.isfile(os.path.join(ns.out, "run.json")):
         raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
+    if ns.from_trials and (ns.quick or ns.trials is not None):
+        raise UsageError("--from_trials re-renders a finished run with its own protocol: --quick and --trials do not apply")
+    if ns.tuning is not None and not os.path.isfile(ns.tuning):
+        raise UsageError(f"--tuning: no file {ns.tuning}")
     _set_threads()
     from torchrl_rnql.experiments.reproduction import reproduce
 
     argv = " ".join(sys.argv[1:])
     reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
-              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip())
+              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning)
 
 
 def reproduce_main(argv=None) -> int:
