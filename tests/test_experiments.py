@@ -39,7 +39,7 @@ def _tags(logdir):
     ("progress", "no", "progress: expected a bool"),
     ("alpha", True, "alpha: expected a float, got True"),
     ("alpha", math.nan, "alpha: expected a finite float"),
-    ("algo", "sarsa", r"algo: expected one of \['rnql', 'bpql'\]"),
+    ("algo", "sarsa", r"algo: expected one of \['rnql', 'bpql', 'dqn'\]"),
     ("task", "flying", "task: expected one of"),
     ("gamma", 1.5, r"gamma: must be in \(0, 1\)"),
     ("num_hidden", 0, "num_hidden: must be >= 1"),
@@ -55,8 +55,7 @@ def test_config_accepts_an_int_for_a_float_and_names_runs_by_what_applies():
     assert cfg.alpha == 2.0 and isinstance(cfg.alpha, float)
     assert cfg.run_name == "avoidance_bpql_seed4"  # a BPQL run carries no RNQL start in its name
     assert make_config(init="original", init_samples=60, num_hidden=50).run_name == "avoidance_rnql_original_seed0"
-    with pytest.raises(ConfigError, match="init_samples"):
-        make_config(init="original", init_samples=20, num_hidden=50)
+    assert make_config(init="original", init_samples=25, num_hidden=50).init_samples == 25  # N0 < L: pinv start
 
 
 def test_stall_detector_ends_spinning_but_not_moving():

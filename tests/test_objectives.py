@@ -315,9 +315,17 @@ class TestOSELMUpdater:
         torch.testing.assert_close(net.beta.detach(), beta0, rtol=1e-6, atol=1e-8)
         torch.testing.assert_close(updater.rls.P, P0, rtol=1e-5, atol=1e-6)
 
-    def test_original_init_needs_enough_samples(self):
-        with pytest.raises(ValueError, match="init_samples"):
-            _updater(init="original", init_samples=HID - 1)
+    def test_original_init_with_fewer_samples_than_nodes_is_the_pseudo_inverse(self):
+        n0 = HID // 2  # N0 = L/2: H0^T H0 is singular, the original start uses pinv (spec §2)
+        updater, loss, net = _updater(init="original", init_samples=n0)
+        data = _batch("categorical", n=n0)
+        updater.step(data)
+        assert updater.initialized
+        T0 = torch.zeros(n0, ACT, dtype=torch.float64)
+        T0[torch.arange(n0), data["action"]] = data["next", "reward"].squeeze(-1).double()
+        H0 = net.features(data["observation"]).double()
+        torch.testing.assert_close(net.beta.detach().double(), torch.linalg.pinv(H0) @ T0, rtol=1e-6, atol=1e-8)
+        torch.linalg.cholesky(updater.rls.P)
 
     @pytest.mark.parametrize("kind", KINDS)
     @pytest.mark.parametrize("eta", [1.0, 0.5])

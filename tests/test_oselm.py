@@ -205,12 +205,91 @@ def test_lsqi_start_with_inactive_constraint_and_rank_deficient_H0_is_positive_d
     assert bool(torch.isfinite(model.beta).all())
 
 
-def test_original_start_needs_full_rank():
+def _null_projector(H0):
+    """I - V V^T on the row space of H0 that its Gram matrix resolves (s_i > sqrt(L eps) s_1), and s_r."""
+    _, s, Vh = torch.linalg.svd(H0, full_matrices=False)
+    keep = s > (H0.shape[1] * torch.finfo(f64).eps) ** 0.5 * s[0]
+    V = Vh[keep].T
+    return torch.eye(H0.shape[1], dtype=f64) - V @ V.T, float(s[keep][-1])
+
+
+@pytest.mark.parametrize("n0, rank", [(25, None), (60, 20)])  # N0 = L/2; and N0 > L with repeated directions
+def test_original_start_of_a_rank_deficient_chunk_is_the_pseudo_inverse(n0, rank):
+    """Spec §2: the original start with N0 < L (or rank < L) uses pinv: beta0 = pinv(H0) T0, and P0 is
+    pinv(H0^T H0) on the excited subspace, 1/s_r^2 on the rest: symmetric positive definite."""
+    L = 50
+    H0, T0 = _problem(n0, L, seed=3, rank=rank)
+    rls = RecursiveLeastSquares(L)
+    beta0, lam = rls.initialize(H0, T0)
+    assert lam == 0.0 and rls.initialized
+    assert float((beta0 - torch.linalg.pinv(H0) @ T0).abs().max()) <= 1e-10
+    null, s_r = _null_projector(H0)
+    assert rls.P.dtype == f64 and torch.equal(rls.P, rls.P.T)
+    assert float(torch.linalg.eigvalsh(rls.P).min()) > 0
+    torch.linalg.cholesky(rls.P)
+    excited = torch.eye(L, dtype=f64) - null
+    torch.testing.assert_close(excited @ rls.P @ excited, torch.linalg.pinv(H0.T @ H0, hermitian=True),
+                               rtol=1e-7, atol=1e-9)
+    torch.testing.assert_close(null @ rls.P @ null, null / s_r**2, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(excited @ rls.P @ null, torch.zeros(L, L, dtype=f64), rtol=0, atol=1e-9)
+
+
+def test_original_start_of_an_ill_conditioned_chunk_is_the_pinv_of_its_gram_matrix():
+    """Singular values 1, 1e-3 and 1e-10: pinv(H0^T H0) resolves the first two (1e-20 is below float64's
+    resolution of the Gram matrix), so beta0 = pinv(H0^T H0) H0^T T0 and P0 is positive definite;
+    pinv(H0) T0 would put |T| / 1e-10 into directions H0 barely excited."""
+    g, L, n0 = _gen(6), 50, 25
+    U = torch.linalg.qr(torch.randn(n0, n0, generator=g, dtype=f64))[0]
+    V = torch.linalg.qr(torch.randn(L, n0, generator=g, dtype=f64))[0]
+    s = torch.tensor([1.0] * 10 + [1e-3] * 5 + [1e-10] * 10, dtype=f64)
+    H0, T0 = (U * s) @ V.T, torch.randn(n0, 3, generator=g, dtype=f64)
+    rls = RecursiveLeastSquares(L)
+    beta0, _ = rls.initialize(H0, T0)
+    gram_pinv = torch.linalg.pinv(H0.T @ H0, hermitian=True)
+    torch.testing.assert_close(beta0, gram_pinv @ H0.T @ T0, rtol=1e-6, atol=1e-8)
+    assert float(beta0.norm()) < 1e5 < float((torch.linalg.pinv(H0) @ T0).norm())
+    torch.linalg.cholesky(rls.P)
+    null, s_r = _null_projector(H0)
+    assert s_r == pytest.approx(1e-3) and float(torch.linalg.eigvalsh(rls.P).max()) == pytest.approx(1e6)
+
+
+def test_original_start_of_full_rank_is_the_inverse_gram_matrix():
+    H0, T0 = _problem(80, 20, seed=4)
+    rls = RecursiveLeastSquares(20)
+    beta0, lam = rls.initialize(H0, T0)
+    assert lam == 0.0
+    torch.testing.assert_close(rls.P, torch.linalg.inv(H0.T @ H0), rtol=1e-10, atol=1e-13)
+    torch.testing.assert_close(beta0, torch.linalg.lstsq(H0, T0).solution, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [10, 200])
+def test_original_start_with_n0_below_l_then_rows_is_least_squares_with_a_prior_on_the_unexcited_subspace(k):
+    """After a rank-deficient original start and k more rows, beta is the batch solution of
+    ||H beta - T||^2 + s_r^2 ||(I - V V^T) beta||^2 over every row seen, and P its inverse Gram matrix;
+    where the rows reach full rank and dominate (k = 200) that is close to plain least squares."""
+    L, n0 = 30, 15
+    H, T = _problem(n0 + k, L, seed=5)
+    rls = RecursiveLeastSquares(L)
+    beta, _ = rls.initialize(H[:n0], T[:n0])
+    for i in range(n0, n0 + k):
+        rls.update(beta, H[i : i + 1], T[i : i + 1])
+    null, s_r = _null_projector(H[:n0])
+    G = H.T @ H + s_r**2 * null
+    torch.testing.assert_close(beta, torch.linalg.solve(G, H.T @ T), rtol=1e-7, atol=1e-8)
+    torch.testing.assert_close(rls.P, torch.linalg.inv(G), rtol=1e-6, atol=1e-8)
+    torch.linalg.cholesky(rls.P)
+    if k == 200:
+        plain = torch.linalg.lstsq(H, T).solution
+        assert float((beta - plain).norm()) < 0.05 * float(plain.norm())
+
+
+def test_original_start_of_an_oselm_with_fewer_rows_than_nodes():
     X, T = _stream(100)
     model = OSELM(3, 2, 50, seed=2)
-    with pytest.raises(ValueError, match="singular"):
-        model.initialize(X[:10], T[:10])
-    assert not model.initialized
+    model.initialize(X[:10], T[:10])  # N0 = 10 < L = 50: the pseudo-inverse start
+    assert model.initialized
+    torch.testing.assert_close(model.beta, torch.linalg.pinv(model.hidden(X[:10])) @ T[:10], rtol=1e-7, atol=1e-8)
+    torch.linalg.cholesky(model.P)
 
 
 @pytest.mark.parametrize("chunk", [2, 7, 50])

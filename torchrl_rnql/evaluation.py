@@ -20,15 +20,38 @@ import torch
 __all__ = ["GreedyQPolicy", "Rollout", "TrialSummary", "greedy_rollout", "summarize_trials"]
 
 
+_NUMPY_ACTIVATIONS = {torch.nn.Tanh: np.tanh, torch.nn.ReLU: lambda z: np.maximum(z, 0.0),
+                      torch.nn.Sigmoid: lambda z: 1.0 / (1.0 + np.exp(-z)), torch.nn.Identity: lambda z: z}
+
+
+def _mlp_layers(net: torch.nn.Sequential) -> list:
+    """``[(weight, bias, activation), ...]`` in float64 numpy; TypeError for anything but Linear + activations."""
+    layers = []
+    for module in net:
+        if isinstance(module, torch.nn.Linear):
+            bias = module.bias.detach().cpu().numpy().astype(np.float64) if module.bias is not None else 0.0
+            layers.append([module.weight.detach().cpu().numpy().astype(np.float64), bias, _NUMPY_ACTIVATIONS[torch.nn.Identity]])
+        elif type(module) in _NUMPY_ACTIVATIONS and layers:
+            layers[-1][2] = _NUMPY_ACTIVATIONS[type(module)]
+        else:
+            raise TypeError(f"GreedyQPolicy copies Linear layers followed by Tanh, ReLU or Sigmoid, got {module!r}")
+    if not layers:
+        raise TypeError("GreedyQPolicy: the Sequential holds no Linear layer")
+    return [tuple(layer) for layer in layers]
+
+
 class GreedyQPolicy:
     """A frozen numpy copy of an :class:`~torchrl_rnql.OSELMQNet` acting greedily (eq. 18).
 
     ``policy(observation) -> int`` is ``argmax_a Q(s, a)`` (the first maximiser on ties), computed in
     float64 exactly as the network computes it. The weights are copied at construction: later
-    training does not change this policy.
+    training does not change this policy. A DQN's ``torchrl.modules.MLP`` (or any ``nn.Sequential``
+    of ``Linear`` layers and tanh, ReLU or sigmoid activations) works too: its float32 weights in
+    float64, so it takes the torch forward's actions except where two Q-values tie to float32
+    rounding (docs/batched.md, "Batched DQN").
 
     Args:
-        net: the Q-network (an ``OSELMQNet``, with fixed or trained hidden weights).
+        net: the Q-network (an ``OSELMQNet``, with fixed or trained hidden weights, or an MLP).
 
     Keyword Args:
         observation_slice: the part of the observation the network reads (the behaviour switch feeds
@@ -36,16 +59,24 @@ class GreedyQPolicy:
     """
 
     def __init__(self, net: torch.nn.Module, *, observation_slice: slice = slice(None)) -> None:
+        self.observation_slice = observation_slice
+        self.layers = None
+        if not hasattr(net, "hidden") and isinstance(net, torch.nn.Sequential):
+            self.layers = _mlp_layers(net)
+            return
         hidden = net.hidden
         self.activation = hidden.activation
         self.weight = hidden.weight.detach().cpu().numpy().astype(np.float64)
         self.bias = hidden.bias.detach().cpu().numpy().astype(np.float64)
         self.beta = net.beta.detach().cpu().numpy().astype(np.float64)
-        self.observation_slice = observation_slice
 
     def q_values(self, observation: np.ndarray) -> np.ndarray:
         """``Q(s, .)`` for one observation (1-D) or a batch (2-D)."""
         x = np.asarray(observation, dtype=np.float64)[..., self.observation_slice]
+        if self.layers is not None:
+            for weight, bias, activation in self.layers:
+                x = activation(x @ weight.T + bias)
+            return x
         if self.activation == "rbf":
             h = np.exp(-self.bias * ((x[..., None, :] - self.weight) ** 2).sum(-1))
         else:
@@ -68,6 +99,8 @@ class Rollout:
         total_reward: the undiscounted return.
         info: the last ``info`` dict.
         trajectory: the recorded ``info[record]`` values, one row per state (start included), or None.
+        stopped: the ``until`` condition of :func:`greedy_rollout` ended it (the experiments' stall
+            rule), not the environment (``terminated`` is then True as well).
     """
 
     steps: int
@@ -76,6 +109,18 @@ class Rollout:
     total_reward: float
     info: dict
     trajectory: Optional[np.ndarray] = None
+    stopped: bool = False
+
+    @property
+    def outcome(self) -> str:
+        """How the run ended: ``"stall"`` (``until`` stopped it), ``"collision"`` (a terminal state
+        whose ``info["collision"]`` is true), ``"reached"`` (any other terminal state: the goal) or
+        ``"cap"`` (``max_steps`` or the environment's own time limit)."""
+        if self.stopped:
+            return "stall"
+        if self.terminated:
+            return "collision" if self.info.get("collision") else "reached"
+        return "cap"
 
 
 def greedy_rollout(
@@ -99,12 +144,13 @@ def greedy_rollout(
         max_steps: the step cap (the paper's 50,000 s of moving time is 50,000 steps).
         seed, options: forwarded to ``env.reset``.
         record: an ``info`` key to record every step (e.g. ``"pose"`` for trajectory figures).
-        until: an extra stop condition on ``info`` (counts as terminated).
+        until: an extra stop condition on ``info``, asked after each step that did not reach a
+            terminal state (counts as terminated; the rollout's ``stopped`` says it fired).
     """
     obs, info = env.reset(seed=seed, options=options)
     trajectory = [np.array(info[record], dtype=np.float64)] if record else None
     total = 0.0
-    terminated = truncated = False
+    terminated = truncated = stopped = False
     steps = 0
     step = env.step
     while steps < max_steps:
@@ -113,8 +159,8 @@ def greedy_rollout(
         total += float(reward)
         if trajectory is not None:
             trajectory.append(np.array(info[record], dtype=np.float64))
-        if until is not None and until(info):
-            terminated = True
+        if until is not None and not terminated and until(info):
+            terminated = stopped = True
         if terminated or truncated:
             break
     else:
@@ -126,6 +172,7 @@ def greedy_rollout(
         total_reward=total,
         info=info,
         trajectory=np.stack(trajectory) if trajectory is not None else None,
+        stopped=stopped,
     )
 
 

@@ -60,8 +60,8 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
        outputs H0 (N0 x L) and targets T0 (N0 x m) with ``T0[j, a_j] = r_j`` and 0 elsewhere (a zero
        Q prior, so the one-step target is the reward). Then beta0 and P0 are set once:
        ``init="lsqi"`` solves min ||H0 beta - T0|| s.t. ||beta|| <= alpha (eq. 13),
-       P0 = (H0^T H0 + lam I)^-1; ``init="original"`` is the original OS-ELM start (pseudo-inverse,
-       needs N0 >= L). The caller explores with random actions meanwhile.
+       P0 = (H0^T H0 + lam I)^-1; ``init="original"`` is the original OS-ELM start (pseudo-inverse;
+       for N0 < L see ``RecursiveLeastSquares.initialize``). The caller explores with random actions meanwhile.
     2. **Sequential.** For each transition, the TD error delta = y - Q(s, a) with y the loss's
        :meth:`RNQLLoss.value_target`, the target row is Q(s, .) with its taken-action entry replaced
        by Q(s, a) + eta * delta (eq. 14; untaken actions get zero error), and P and beta follow the
@@ -166,9 +166,6 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
         self.eta = float(eta)
         self.chunk_size = chunk_size
         num_hidden, num_actions = self.net.beta.shape
-        if init == "original" and init_samples < num_hidden:
-            raise ValueError(f"init='original' needs init_samples >= num_hidden (N0 >= L), got init_samples="
-                             f"{init_samples} < num_hidden={num_hidden}; use init='lsqi' for N0 < L.")
         device = self.net.beta.device
         if covariance not in ("shared", "per_action"):
             raise ValueError(f"covariance must be 'shared' or 'per_action', got {covariance!r}.")

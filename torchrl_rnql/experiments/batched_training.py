@@ -4,7 +4,8 @@
 
     SeededVectorEnv (N seeded env copies, one TorchRL env of batch [N])
         -> BatchedOSELMQNet + BatchedBoltzmann (N learners, each with its own RNG stream)
-        -> env.step_and_maybe_reset -> batched updater (RNQL: BatchedRLS; BPQL: exact SGD)
+        -> env.step_and_maybe_reset -> batched updater (RNQL: BatchedRLS; BPQL: exact SGD;
+           DQN: BatchedMLPQNet + BatchedDQNUpdater, replay, target network, Adam; checked once it learns)
         -> every K steps, each learning learner's frozen greedy check (the stop rule) on the lean path;
            a learner that passes freezes (its weights, covariance and schedule stop changing).
 
@@ -26,7 +27,7 @@ from tqdm.auto import tqdm
 
 from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
 from torchrl_rnql.evaluation import GreedyQPolicy
-from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask, make_check_env
+from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
 from torchrl_rnql.experiments.checkpoints import save_module
 from torchrl_rnql.experiments.config import ConfigError, TrainConfig
 from torchrl_rnql.experiments.training import TrainResult
@@ -68,16 +69,18 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     seeds = [c.seed for c in cfgs]
     n = len(seeds)
     world = cfg.world or task.default_world
-    env_kwargs = {**task.env_kwargs, **(env_kwargs or {})}
+    env_kwargs = task.env_options(cfg, env_kwargs)
+    check_env = task.check_env(world, cfg, env_kwargs)
     env = SeededVectorEnv(task.env_id, seeds, max_episode_steps=cfg.max_episode_steps, world=world,
                           start=task.train_start, **env_kwargs)
-    check_env = make_check_env(task, world, **env_kwargs)
     n_obs = env.observation_spec["observation"].shape[-1]
     n_actions = int(env.action_spec.space.n)
     learner = make_batched_learner(cfg.algo, n_obs, n_actions, seeds, num_hidden=cfg.num_hidden,
                                    activation=cfg.activation, hidden_scale=cfg.hidden_scale, gamma=cfg.gamma,
                                    init=cfg.init, init_samples=cfg.init_samples, alpha=cfg.alpha, eta=cfg.eta,
-                                   covariance=cfg.covariance, lr=cfg.lr)
+                                   covariance=cfg.covariance, lr=cfg.lr, dqn_cells=(cfg.dqn_cells,) * 2,
+                                   replay_size=cfg.replay_size, batch_size=cfg.batch_size,
+                                   target_update=cfg.target_update)
     exploration = BatchedBoltzmann(seeds, temperature=cfg.temperature, temperature_min=cfg.temperature_min,
                                    decay=cfg.temperature_decay)
     policy = TensorDictSequential(learner.actor, exploration)
@@ -95,6 +98,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     episode_return = torch.zeros(n, dtype=torch.float64)
     converged = [False] * n
     checks = [0] * n
+    curves: list[list[tuple[int, int]]] = [[] for _ in range(n)]
     train_time = [0.0] * n
     check_time = 0.0
     td = env.reset()
@@ -131,11 +135,12 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             ready = active if cfg.algo == "bpql" else active & updater.initialized.reshape(n).cpu()
             t_check = time.perf_counter()
             for i in ready.nonzero().flatten().tolist():
-                rollout = task.greedy(check_env, GreedyQPolicy(learner.net.learner(i)), cfg.success_steps)
+                check = task.check(check_env, GreedyQPolicy(learner.net.learner(i)), cfg)
                 checks[i] += 1
+                curves[i].append((int(steps[i]), check.curve_steps))
                 if writers:
-                    writers[i].add_scalar("charts/greedy_check_steps", rollout.steps, int(steps[i]))
-                if task.succeeded(rollout, cfg):
+                    writers[i].add_scalar("charts/greedy_check_steps", check.curve_steps, int(steps[i]))
+                if check.passed:
                     converged[i] = True
                     active[i] = False
                     train_time[i] = time.perf_counter() - t_start - check_time
@@ -160,5 +165,5 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,
             check_time_s=check_time, checks=checks[i], collisions=int(collisions[i]), episodes=int(episodes[i]),
             lsqi_lambda=lam, checkpoint=str(path), tensorboard=str(out / "tensorboard") if writers else "",
-            net=net, config=c))
+            net=net, config=c, learning_curve=curves[i]))
     return results

@@ -1,23 +1,25 @@
 """The two behaviour modules of the paper: what each learns, from where, and when it has learned.
 
 A :class:`BehaviourTask` names the environment, the starts of training and of the greedy checks,
-and the stop rule. The reasoning behind the stop rules (why a stall ends a run) is in
-docs/experiments.md.
+and the stop rule; :meth:`BehaviourTask.check` is the check that both training loops run. The
+reasoning behind the stop rules (why a stall ends a run, why every start) is in docs/experiments.md
+("The stop rules").
 """
 from __future__ import annotations
 
 import collections
 import dataclasses
 import math
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import gymnasium as gym
 
-import rnql_envs  # noqa: F401  (registers the RNQL/* ids)
+import rnql_envs  # registers the RNQL/* ids
 from torchrl_rnql.evaluation import Rollout, greedy_rollout
+from torchrl_rnql.experiments.config import ConfigError
 
-__all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "StallDetector", "make_check_env",
-           "reached_goal", "survived"]
+__all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "CheckResult", "StallDetector", "make_check_env",
+           "moved_steps", "reached_goal", "steps_to_goal", "survived"]
 
 
 class StallDetector:
@@ -52,6 +54,40 @@ def reached_goal(rollout: Rollout, cfg) -> bool:
     return rollout.terminated and not rollout.info["collision"]
 
 
+def moved_steps(rollout: Rollout, cfg) -> int:
+    """Avoidance learning curve: the steps a greedy run moved before a collision, a stall or the cap."""
+    return rollout.steps
+
+
+def steps_to_goal(rollout: Rollout, cfg) -> int:
+    """Goal-seeking learning curve: the steps to the goal, or the cap ``cfg.success_steps`` if not reached."""
+    return rollout.steps if reached_goal(rollout, cfg) else cfg.success_steps
+
+
+@dataclasses.dataclass
+class CheckResult:
+    """One stop-rule check (:meth:`BehaviourTask.check`).
+
+    Attributes:
+        passed: the stop rule held from every start checked.
+        rollouts: the greedy runs that ended, by start, in the order of the check's starts. The
+            starts run in lockstep and the check stops at the first step where a run fails, so a
+            failed check holds the runs that had ended by then (the failing one among them); a
+            passed check holds every start's run.
+        curve_steps: the learning-curve value: the least of ``BehaviourTask.curve`` over the ended
+            runs (avoidance: the collision-free steps from the worst start, the cap if all survive).
+    """
+
+    passed: bool
+    rollouts: dict
+    curve_steps: int
+
+    @property
+    def first(self) -> Rollout:
+        """The first run that ended (the failing one of a failed check)."""
+        return next(iter(self.rollouts.values()))
+
+
 @dataclasses.dataclass
 class BehaviourTask:
     """What one behaviour module learns: its environment, starts and stop rule."""
@@ -62,18 +98,108 @@ class BehaviourTask:
     train_start: Any
     """start of training episodes: 'random' or a named start of the world"""
     check_start: Any
-    """start of the greedy checks"""
+    """start of the greedy checks (with ``check_starts="first"`` the only one; with "all" the first)"""
     succeeded: Callable[[Rollout, Any], bool]
-    """the stop rule applied to a greedy check"""
+    """the stop rule applied to each greedy run of a check"""
     make_until: Optional[Callable[[], Callable[[dict], bool]]] = None
     """a fresh extra end condition for each greedy run (see greedy_rollout's ``until``)"""
     env_kwargs: dict = dataclasses.field(default_factory=dict)
     """environment options of training, checks and tests"""
+    all_check_starts: Sequence = ()
+    """the starts of a ``check_starts="all"`` check, after ``check_start`` (empty: ``check_start`` only)"""
+    config_env_options: Sequence[str] = ()
+    """TrainConfig fields passed to the environment as options of the same name (:meth:`env_options`)"""
+    curve: Callable[[Rollout, Any], int] = moved_steps
+    """the learning-curve value of a check's first run"""
 
     def greedy(self, env, policy, max_steps: int, **kwargs) -> Rollout:
         """A greedy run of ``policy`` on ``env`` with this task's end conditions."""
         until = self.make_until() if self.make_until is not None else None
         return greedy_rollout(env, policy, max_steps=max_steps, until=until, **kwargs)
+
+    def check_starts(self, mode: str = "all") -> tuple:
+        """The starts of a check, ``check_start`` first: ``mode="first"`` that one only, ``"all"``
+        also every other start of ``all_check_starts``."""
+        if mode not in ("all", "first"):
+            raise ConfigError(f"check_starts: expected 'all' or 'first', got {mode!r}")
+        rest = [s for s in self.all_check_starts if s != self.check_start] if mode == "all" else []
+        return (self.check_start, *rest)
+
+    def check(self, envs, policy, cfg) -> CheckResult:
+        """The stop-rule check of the frozen greedy ``policy``: one run of up to ``cfg.success_steps``
+        steps from each start of ``check_starts(cfg.check_starts)``, passed only if ``succeeded``
+        holds for every run (docs/experiments.md, "The stop rules").
+
+        ``envs`` holds one environment per start (:meth:`check_env`); the runs advance in lockstep,
+        one step each in turn, and the check stops at the first step where a run fails, so a policy
+        that fails from some start costs a few steps rather than a full run from each start before
+        it. Each run is the one :meth:`greedy` gives from that start, step for step: a named start
+        has no randomness and the environments no noise.
+        """
+        starts = self.check_starts(cfg.check_starts)
+        if not isinstance(envs, (list, tuple)) or len(envs) != len(starts):
+            raise ValueError(f"check: expected a list of {len(starts)} environments (one per start {list(starts)}, "
+                             f"see check_env), got {type(envs).__name__}")
+        cap = cfg.success_steps
+        runs = []
+        for env, start in zip(envs, starts):
+            obs, info = env.reset(options={"start": start})
+            runs.append(dict(env=env, obs=obs, total=0.0, until=self.make_until() if self.make_until else None))
+        ended: dict = {}
+        passed, running, steps = True, list(range(len(starts))), 0
+        while running and passed and steps < cap:
+            steps += 1
+            still = []
+            for k in running:
+                run = runs[k]
+                run["obs"], reward, terminated, truncated, info = run["env"].step(policy(run["obs"]))
+                run["total"] += float(reward)
+                stopped = False
+                if run["until"] is not None and not terminated and run["until"](info):
+                    terminated = stopped = True
+                if terminated or truncated:
+                    rollout = Rollout(steps=steps, terminated=bool(terminated), truncated=bool(truncated and not terminated),
+                                      total_reward=run["total"], info=info, stopped=stopped)
+                    ended[starts[k]] = rollout
+                    passed = passed and self.succeeded(rollout, cfg)
+                else:
+                    run["info"] = info
+                    still.append(k)
+            running = still
+        if passed:
+            for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
+                rollout = Rollout(steps=steps, terminated=False, truncated=True, total_reward=runs[k]["total"],
+                                  info=runs[k]["info"])
+                ended[starts[k]] = rollout
+                passed = passed and self.succeeded(rollout, cfg)
+        rollouts = {s: ended[s] for s in starts if s in ended}
+        return CheckResult(passed=passed, rollouts=rollouts,
+                           curve_steps=min(int(self.curve(r, cfg)) for r in rollouts.values()))
+
+    def check_env(self, world: str, cfg, env_kwargs: Optional[dict] = None) -> list:
+        """The environments of :meth:`check` in ``world``, one per start of the check (lean,
+        unwrapped), with :meth:`env_options`; :class:`ConfigError` if the world lacks a named start
+        of the check."""
+        kwargs = self.env_options(cfg, env_kwargs)
+        named = rnql_envs.World.load(world).starts
+        missing = [s for s in self.check_starts(cfg.check_starts) if isinstance(s, str) and s not in named]
+        if missing:
+            raise ConfigError(f"check_starts={cfg.check_starts!r}: world {world!r} has no start(s) {missing} "
+                              f"(its named starts: {', '.join(named) or 'none'})")
+        return [make_check_env(self, world, **kwargs) for _ in self.check_starts(cfg.check_starts)]
+
+    def env_options(self, cfg, env_kwargs: Optional[dict] = None) -> dict:
+        """The environment options of training, checks and tests: ``env_kwargs`` over the task's,
+        with the :attr:`config_env_options` fields of ``cfg``. A different value of one of those in
+        ``env_kwargs`` or the task's options raises :class:`ConfigError` (set it in ``cfg``)."""
+        kwargs = {**self.env_kwargs, **(env_kwargs or {})}
+        for name in self.config_env_options:
+            value = getattr(cfg, name)
+            if name in kwargs and kwargs[name] != value:
+                raise ConfigError(f"{name}: the environment options give {kwargs[name]!r} but the config gives "
+                                  f"{value!r}; set it in the config only")
+            kwargs[name] = value
+        return kwargs
 
 
 AVOIDANCE = BehaviourTask(
@@ -84,8 +210,11 @@ AVOIDANCE = BehaviourTask(
     check_start="nav_1",
     succeeded=survived,
     make_until=StallDetector,
+    all_check_starts=("nav_1", "nav_2", "nav_3", "nav_4"),
+    config_env_options=("forward_reward",),
 )
-"""Avoidance: random collision-free starts in ``simple``; greedy checks from ``nav_1``."""
+"""Avoidance: random collision-free starts in ``simple``; greedy checks from ``nav_1`` (and, with
+``check_starts="all"``, the training world's other three named starts)."""
 
 GOAL_SEEKING = BehaviourTask(
     name="goal_seeking",
@@ -94,6 +223,7 @@ GOAL_SEEKING = BehaviourTask(
     train_start="train",
     check_start="train",
     succeeded=reached_goal,
+    curve=steps_to_goal,
 )
 """Goal seeking: training and checks from (49, 52, 0) in ``open`` (the paper's Fig. 8)."""
 

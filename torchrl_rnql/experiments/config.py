@@ -25,8 +25,8 @@ class TrainConfig:
 
     task: Literal["avoidance", "goal_seeking"] = "avoidance"
     """the behaviour to learn: avoidance (no goal, terminal on collision) or goal_seeking (no obstacles)"""
-    algo: Literal["rnql", "bpql"] = "rnql"
-    """rnql (OS-ELM output weights in closed form) or bpql (every weight by backpropagation)"""
+    algo: Literal["rnql", "bpql", "dqn"] = "rnql"
+    """rnql (OS-ELM output weights in closed form), bpql (every weight by backpropagation) or dqn (TorchRL's DQN: MLP, replay, target network, Adam; trained by train_batch)"""
     init: Literal["lsqi", "original"] = "lsqi"
     """RNQL start: lsqi (least squares with ||beta|| <= alpha, eq. 13) or original (OS-ELM's pseudo-inverse)"""
     seed: int = 0
@@ -52,7 +52,15 @@ class TrainConfig:
     covariance: Literal["per_action", "shared"] = "per_action"
     """RNQL: one P per action (per_action) or one P for every action (shared, plain OS-ELM, the paper)"""
     lr: float = 0.1
-    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2"""
+    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2; DQN: Adam learning rate (0.1 suits BPQL; DQN wants about 1e-3)"""
+    dqn_cells: int = 64
+    """DQN: width of the MLP's two tanh hidden layers"""
+    replay_size: int = 10_000
+    """DQN: transitions each learner's replay buffer holds (a ring buffer), >= batch_size"""
+    batch_size: int = 32
+    """DQN: minibatch of each gradient step; learning starts once the buffer holds this many transitions"""
+    target_update: int = 500
+    """DQN: gradient steps between hard copies of the online network into the target network"""
     temperature: float = 1.0
     """Boltzmann exploration: initial temperature T0 (eq. 19-20)"""
     temperature_min: float = 0.02
@@ -63,6 +71,10 @@ class TrainConfig:
     """K: learning steps between greedy checks of the stop rule"""
     success_steps: int = 50_000
     """avoidance: collision-free greedy steps that end training; goal_seeking: the step cap of a check"""
+    check_starts: Literal["all", "first"] = "all"
+    """avoidance stop rule: all (greedy runs from all four named starts of the training world must survive) or first (nav_1 only, the paper's rule)"""
+    forward_reward: float = 0.1
+    """avoidance reward of a straight step, scaled by 1 - (turn angle) / (max turn angle); 0 leaves the repulsive term alone; >= 0"""
     max_train_steps: int = 20_000
     """give up after this many learning steps (the run is then reported as not converged)"""
     max_episode_steps: int = 1000
@@ -85,7 +97,7 @@ PRESENTATION_OPTIONS = ("progress", "tensorboard", "checkpoint_every")
 """Options that change how a run is shown or saved, not what it computes: a resumed run may change them."""
 
 _POSITIVE_INTS = ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps",
-                  "max_episode_steps")
+                  "max_episode_steps", "dqn_cells", "replay_size", "batch_size", "target_update")
 _POSITIVE_FLOATS = ("alpha", "lr", "temperature", "temperature_min", "hidden_scale")
 
 
@@ -153,13 +165,12 @@ def make_config(**values: Any) -> TrainConfig:
     for name in ("eta", "forgetting", "temperature_decay"):
         if not 0 < getattr(cfg, name) <= 1:
             raise ConfigError(f"{name}: must be in (0, 1], got {getattr(cfg, name)}")
+    if cfg.forward_reward < 0:
+        raise ConfigError(f"forward_reward: must be >= 0, got {cfg.forward_reward}")
+    if cfg.replay_size < cfg.batch_size:
+        raise ConfigError(f"replay_size: must be >= batch_size ({cfg.batch_size}), got {cfg.replay_size}")
     if cfg.temperature_min > cfg.temperature:
         raise ConfigError(f"temperature_min: must be <= temperature ({cfg.temperature}), got {cfg.temperature_min}")
-    if cfg.algo == "rnql" and cfg.init == "original" and cfg.init_samples < cfg.num_hidden:
-        raise ConfigError(
-            f"init_samples: the original OS-ELM start needs init_samples >= num_hidden ({cfg.num_hidden}), "
-            f"got {cfg.init_samples}"
-        )
     return cfg
 
 

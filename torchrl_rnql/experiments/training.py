@@ -27,7 +27,7 @@ from torchrl.envs import GymEnv
 from tqdm.auto import tqdm
 
 from torchrl_rnql.evaluation import GreedyQPolicy
-from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask, make_check_env
+from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
 from torchrl_rnql.experiments.checkpoints import save_module
 from torchrl_rnql.experiments.config import PRESENTATION_OPTIONS, ConfigError, TrainConfig
 from torchrl_rnql.experiments.run_state import load_run_state, restore_rng, save_run_state
@@ -54,6 +54,10 @@ class TrainResult:
     tensorboard: str
     net: OSELMQNet
     config: TrainConfig
+    learning_curve: list = dataclasses.field(default_factory=list)
+    """``(learning step, value)`` at each check: the steps the greedy run from the first check start
+    moved before a collision, a stall or the cap (avoidance), or its steps to the goal, else the cap
+    (goal seeking); ``BehaviourTask.curve``"""
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -105,8 +109,12 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     its whole state to ``<out>/<run_name>.state.pt``; ``resume=`` that file continues the run
     exactly as if it had not stopped (the same final weights), and the file is removed when the run
     ends. On SIGINT it saves, then raises :class:`TrainingInterrupted`. ``task`` overrides
-    ``cfg.task`` (for custom tasks).
+    ``cfg.task`` (for custom tasks). ``algo="dqn"`` trains through
+    :func:`~torchrl_rnql.experiments.batched_training.train_batch` (one learner), not here.
     """
+    if cfg.algo == "dqn":
+        raise ConfigError("algo dqn: train() runs rnql and bpql; DQN trains through train_batch([cfg], out) "
+                          "(rnql-train --algo dqn does that; docs/batched.md)")
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
     state = None
@@ -121,11 +129,11 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     world = cfg.world or task.default_world
-    env_kwargs = {**task.env_kwargs, **(env_kwargs or {})}
+    env_kwargs = task.env_options(cfg, env_kwargs)
+    check_env = task.check_env(world, cfg, env_kwargs)
     env = GymEnv(task.env_id, world=world, start=task.train_start, max_episode_steps=cfg.max_episode_steps,
                  categorical_action_encoding=True, **env_kwargs)
     env.set_seed(cfg.seed)
-    check_env = make_check_env(task, world, **env_kwargs)
     n_obs = env.observation_spec["observation"].shape[-1]
 
     # The paper's setting: bootstrap from the online network (no target copy), one row at a time.
@@ -158,7 +166,7 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
             logger.log_hparams({k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, bool)})
 
     counters = dict(steps=0, collisions=0, episodes=0, checks=0, episode_return=0.0, check_time=0.0,
-                    train_time=0.0)
+                    train_time=0.0, learning_curve=[])
 
     def restore() -> None:
         learner.loss.load_state_dict(state["loss"])
@@ -228,14 +236,15 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
                 logger.log_scalar("charts/collisions", counters["collisions"], step=steps)
             if learner.ready and steps % cfg.check_every == 0:
                 t_check = time.perf_counter()
-                rollout = task.greedy(check_env, GreedyQPolicy(net), cfg.success_steps)
+                check = task.check(check_env, GreedyQPolicy(net), cfg)
                 check_time += time.perf_counter() - t_check
                 counters["checks"] += 1
+                counters["learning_curve"].append([steps, check.curve_steps])
                 if logger is not None:
-                    logger.log_scalar("charts/greedy_check_steps", rollout.steps, step=steps)
-                bar.set_postfix(T=f"{exploration.temperature:.3f}", check=rollout.steps,
+                    logger.log_scalar("charts/greedy_check_steps", check.curve_steps, step=steps)
+                bar.set_postfix(T=f"{exploration.temperature:.3f}", check=check.curve_steps,
                                 collisions=counters["collisions"], refresh=False)
-                if task.succeeded(rollout, cfg):
+                if check.passed:
                     converged = True
                     break
             bar.update(1)
@@ -265,7 +274,8 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     return TrainResult(converged=converged, train_steps=steps, train_time_s=train_time,
                        check_time_s=counters["check_time"] + check_time, checks=counters["checks"],
                        collisions=counters["collisions"], episodes=counters["episodes"], lsqi_lambda=lam,
-                       checkpoint=str(path), tensorboard=tb_dir, net=net, config=cfg)
+                       checkpoint=str(path), tensorboard=tb_dir, net=net, config=cfg,
+                       learning_curve=[(int(a), int(b)) for a, b in counters["learning_curve"]])
 
 
 def report(result: TrainResult, out=None) -> None:

@@ -96,7 +96,7 @@ class OSELM(AtomicLoadStateDict, nn.Module):
     def initialize(self, X0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> float:
         """Fit the initial chunk and return the LSQI multiplier ``lam`` (paper eq. 13).
 
-        ``alpha=None`` is the original OS-ELM start (``P0 = (H0^T H0)^-1``, needs ``N0 >= L``);
+        ``alpha=None`` is the original OS-ELM start (``P0 = (H0^T H0)^-1``; pinv where ``H0`` has rank < L);
         with ``alpha`` the start is LSQI with ``P0 = (H0^T H0 + lam I)^-1``.
         """
         H0 = self.hidden(X0)

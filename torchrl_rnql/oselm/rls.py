@@ -213,12 +213,19 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
     def initialize(self, H0: Tensor, T0: Tensor, *, alpha: Optional[float] = None) -> Tuple[Tensor, float]:
         """Set ``P0`` from an initial chunk and return ``(beta0, lam)`` (paper eq. 13).
 
-        * ``alpha=None``: original OS-ELM, ``beta0 = pinv(H0) T0`` and ``P0 = (H0^T H0)^-1``;
-          this needs ``H0`` of full column rank ``L`` (so ``N0 >= L``), else ``ValueError``.
+        * ``alpha=None``: original OS-ELM, ``P0 = pinv(H0^T H0)`` and ``beta0 = P0 H0^T T0`` (the
+          minimum-norm least-squares solution ``pinv(H0) T0``, with the Gram matrix's rank cut-off
+          ``s_i > sqrt(L eps) s_1``): ``(H0^T H0)^-1`` where ``H0`` has full rank ``L``. Where it has
+          not (``N0 < L``, repeated rows), the never-excited directions get the variance ``1/s_r^2``
+          of the least-determined excited one (docs/oselm.md says why).
         * ``alpha`` given: LSQI (:func:`lsqi`), ``P0 = (H0^T H0 + lam I)^-1``; ``lam > 0`` when the
           constraint is active, which makes ``P0`` positive definite even when ``N0 < L``. If the
-          constraint is inactive and ``H0`` is rank-deficient, the directions ``H0`` never excited get
-          the variance ``1/s_r^2`` of the least-determined direction it did excite.
+          constraint is inactive and ``H0`` is rank-deficient, the never-excited directions get
+          ``1/s_r^2`` as above.
+
+        With ``lam = 0`` and rank ``r < L`` the sequential phase is then exact recursive least squares
+        with a prior of precision ``s_r^2`` on the never-excited subspace only:
+        ``beta = (G + s_r^2 (I - V V^T))^-1 sum h^T y`` with ``G`` the Gram matrix of every row seen.
 
         ``H0`` and ``T0`` are rescaled internally (as in :func:`lsqi`); a ``P0`` that is not finite
         and positive definite in float64 (``H0`` of scale 1e-200, say) raises ``ValueError``.
@@ -232,16 +239,15 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
             alpha = float(alpha)
             if not math.isfinite(alpha) or alpha <= 0:
                 raise ValueError(f"alpha must be a positive finite number, got {alpha!r}")
-        sol = _lsqi_solve(H0, T0, alpha)
-        s_hat, lam_hat, lam = sol.s_hat, sol.lam_hat, sol.lam
         L = self.num_features
+        # The original start is P0 = pinv(H0^T H0), beta0 = P0 H0^T T0 (spec: "use pinv"). The pinv of
+        # the L x L Gram matrix keeps the eigenvalues s_i^2 > L eps s_1^2, that is s_i > sqrt(L eps) s_1:
+        # smaller ones are below float64's resolution of H0^T H0 and count as never excited
+        # (docs/oselm.md, "The original start when N0 < L").
+        rcond = math.sqrt(L * torch.finfo(torch.float64).eps) if alpha is None else None
+        sol = _lsqi_solve(H0, T0, alpha, rcond)
+        s_hat, lam_hat, lam = sol.s_hat, sol.lam_hat, sol.lam
         r = s_hat.numel()
-        if lam_hat == 0.0 and r < L and alpha is None:
-            raise ValueError(
-                f"H0^T H0 is singular (numerical rank {r} < L = {L}); the unconstrained "
-                f"initialisation needs N0 >= L linearly independent rows (got N0 = {H0.shape[0]}). "
-                "Collect more initial samples, or pass an alpha small enough to make the LSQI constraint active."
-            )
         beta0 = sol.beta
         # P0 = V diag(1 / (s_i^2 + lam)) V^T + (I - V V^T) / lam   (the null space of H0 gets 1/lam),
         # assembled in the scaled units (s = s_hat 2^e, lam = lam_hat 4^e) and scaled back by 4^-e.
@@ -250,9 +256,10 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         P0 = (V * (1.0 / (s_hat * s_hat + lam_hat))) @ Vh
         if r < L:
             # Directions H0 never excited: 1/lam when the constraint is active (exact). When it is
-            # inactive (lam = 0) and H0 is rank-deficient, (H0^T H0)^-1 does not exist; give those
-            # directions the variance of the least-determined seen one, 1/s_r^2, so that P0 is
-            # positive definite and beta0 is still the exact LSQI (minimum-norm) solution.
+            # inactive or absent (lam = 0: the original start, or LSQI with ||pinv(H0) T0|| <= alpha)
+            # and H0 is rank-deficient, (H0^T H0)^-1 does not exist; give those directions the
+            # variance of the least-determined seen one, 1/s_r^2, so that P0 is positive definite
+            # and beta0 is still the exact minimum-norm solution pinv(H0) T0.
             null_var = 1.0 / lam_hat if lam_hat > 0.0 else 1.0 / float(s_hat[-1] ** 2)
             P0 = P0 + (torch.eye(L, dtype=P0.dtype, device=P0.device) - V @ Vh) * null_var
         P0 = _ldexp(P0, -2 * sol.e)
