@@ -1,30 +1,63 @@
 """The paper's whole evaluation in one call (``rnql-reproduce``): trials, navigation, figures, results page.
 
-Everything a run writes goes under its run directory ``out``::
+A run writes, under its run directory ``out``::
 
     out/trials.jsonl        one JSON record per trial (written as the trials finish)
     out/checkpoints/        every trial's module, <algo>/<run_name>.pt
     out/navigation.json     the combined-navigation runs
-    out/run.json            the protocol, the wall time, the command and the git commit of the run
-    out/results.md          the results page (``page`` puts it elsewhere) ...
-    out/figures/            ... and its figures, beside it
+    out/run.json            the run's provenance and every unit's configuration (report.records.run_record)
 
-A maintainer regenerates the documentation's page with ``rnql-reproduce --page docs/results.md``, or
-re-renders it from a finished run's records with ``--from-trials``.
+and, beside its results page ``page`` (default ``out/results.md``)::
+
+    <page>.md               the results page, rendered from the records folder alone ...
+    <page>/                 ... the records folder: run.json, trials.jsonl (compact), navigation.json
+    figures/                the figures (report.figures)
+
+A maintainer regenerates the documentation with ``rnql-reproduce --page docs/results.md`` (records
+in docs/results/, to be committed) and re-renders the page, byte for byte, from the committed records
+with ``rnql-reproduce --from_trials --out docs/results --page docs/results.md`` (figures that need the
+trials' modules are re-drawn only where the modules are, e.g. ``--out outputs/reproduce``).
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
-import pathlib
+import shutil
 import time
 from pathlib import Path
 from typing import Callable, Optional
 
 from torchrl_rnql.experiments.protocol import QUICK, Protocol, run_protocol
 
-__all__ = ["reproduce"]
+__all__ = ["records_folder", "render_from_records", "reproduce"]
+
+
+def records_folder(page) -> Path:
+    """The records folder of a results page: ``docs/results/`` for ``docs/results.md``."""
+    return Path(page).with_suffix("")
+
+
+def render_from_records(page, *, tuning=None) -> str:
+    """The text of the results page ``page`` rendered from its records folder alone (nothing written):
+    what ``--from_trials`` writes, and what a committed page must equal."""
+    from torchrl_rnql.experiments.report.figures import plan_figures
+    from torchrl_rnql.experiments.report.page import render_page
+    from torchrl_rnql.experiments.report.records import read_records
+
+    page = Path(page)
+    rec = read_records(records_folder(page), tuning_file=tuning)
+    plan = [(f["name"], f["caption"]) for f in plan_figures(rec.trials, rec.navigation)]
+    return render_page(rec, figures=plan, fig_rel="figures", records_rel=records_folder(page).name)
+
+
+def _load_tuning(path, folder: Path) -> Optional[dict]:
+    path = Path(path) if path is not None else folder / "tuning.json"
+    if not path.is_file():
+        if path != folder / "tuning.json":
+            raise FileNotFoundError(f"--tuning: no file {path}")
+        return None
+    return json.loads(path.read_text())
 
 
 def _write_json(path: Path, data) -> None:
@@ -33,58 +66,55 @@ def _write_json(path: Path, data) -> None:
     atomic_write_bytes(path, lambda f: f.write(json.dumps(data).encode("utf-8")))
 
 
-def _read_run(out: Path):
-    """The records of a finished run in ``out``: ``(run.json, trial records, navigation rows)``."""
-    missing = [name for name in ("run.json", "trials.jsonl", "navigation.json") if not (out / name).is_file()]
-    if missing:
-        raise FileNotFoundError(f"--from-trials: no finished run in {out} (missing {', '.join(missing)}); "
-                                "run without --from-trials first, or pass that run's --out")
-    record = json.loads((out / "run.json").read_text())
-    results = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines() if line.strip()]
-    results.sort(key=lambda r: (r["kind"], r["algo"], r["seed"]))
-    nav_rows = json.loads((out / "navigation.json").read_text())
-    return record, results, nav_rows
-
-
 def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | None = None,
               out: str | Path = "outputs/reproduce", page: str | Path | None = None, from_trials: bool = False,
               command: str = "rnql-reproduce", log: Callable[[str], object] = print,
-              protocol: Optional[Protocol] = None) -> Path:
+              protocol: Optional[Protocol] = None, tuning: str | Path | None = None) -> Path:
     """Run the paper's evaluation (Tables 2-5, combined navigation, Figs. 5-17) and write its results page.
 
     Args:
-        quick: few trials and small caps (:data:`~torchrl_rnql.experiments.protocol.QUICK`), a smoke test.
+        quick: few trials and small caps (:data:`~torchrl_rnql.experiments.protocol.QUICK`), a smoke
+            test; the page says so and judges no claim.
         trials: trials per algorithm (default: the protocol's, 20; quick: 2).
         workers: worker processes (default: one per core).
-        out: the run directory; every file of the run goes under it (see the module docs).
-        page: where the results page goes (default ``<out>/results.md``); its figures go to
-            ``<page's folder>/figures/``.
-        from_trials: train nothing: re-render the page and figures from the run already in ``out``.
-        command: the command recorded on the page and in ``run.json``.
+        out: the run directory (see the module docs); with ``from_trials``, the folder of the records
+            to re-render (a run directory or a records folder such as docs/results).
+        page: where the results page goes (default ``<out>/results.md``); its records folder is
+            :func:`records_folder`, its figures go to ``<page's folder>/figures/``.
+        from_trials: train nothing: re-render the page (and the figures whose modules are in ``out``)
+            from the records in ``out``.
+        command: the command recorded in ``run.json`` and on the page.
         log: receives one line per thing written.
         protocol: the budgets (default: :class:`~torchrl_rnql.experiments.protocol.Protocol`, or
             ``QUICK`` with ``quick``); ``trials`` overrides its ``trials``.
+        tuning: a tuning record (JSON) copied into ``run.json`` (default: the records folder's
+            ``tuning.json`` where it exists); with ``from_trials``, used where run.json has none.
 
     Returns:
         The path of the results page.
     """
     from torchrl_rnql.experiments.report.figures import make_figures
-    from torchrl_rnql.experiments.report.page import environment_record, git_commit, write_results
+    from torchrl_rnql.experiments.report.page import environment_record
+    from torchrl_rnql.experiments.report.records import _dump, git_state, read_records, run_record, write_records
 
     out = Path(out)
     page = Path(page) if page is not None else out / "results.md"
-    fig_dir = page.parent / "figures"
-    t0 = time.perf_counter()
+    folder, fig_dir = records_folder(page), page.parent / "figures"
     if from_trials:
         if quick or trials is not None or protocol is not None:
             raise ValueError("from_trials re-renders a finished run with its own protocol: "
                              "quick, trials and protocol do not apply")
-        record, results, nav_rows = _read_run(out)
-        proto = Protocol(**record["protocol"])
-        figures = make_figures(results, nav_rows, proto, fig_dir, root=out)
-        wall, command = record["wall_s"], record["command"]
-        run_commit = record.get("commit", "unknown")
+        rec = read_records(out, tuning_file=tuning)
+        figures = make_figures(rec.trials, rec.navigation, rec.run["protocol"], fig_dir, root=out, log=log)
+        if folder.resolve() != out.resolve():
+            write_records(folder, rec.run, rec.trials, rec.navigation)
+            log(f"wrote the records in {folder}")
+        if tuning is not None and rec.run.get("tuning") is None and \
+                Path(tuning).resolve() != (folder / "tuning.json").resolve():
+            shutil.copyfile(tuning, folder / "tuning.json")
+        wall = rec.run["wall_s"]
     else:
+        t0 = time.perf_counter()
         proto = dataclasses.replace(protocol if protocol is not None else (QUICK if quick else Protocol()))
         if trials is not None:
             if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
@@ -93,7 +123,9 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         workers = (os.cpu_count() or 1) if workers is None else workers
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-        run_commit = git_commit()
+        tuning_record = _load_tuning(tuning, folder)
+        commit, dirty = git_state()  # before this run writes anything
+        environment = environment_record()
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "trials.jsonl", "w") as records:
             # one pool: each (kind, algo)'s seeds train as one batch, then the trials' greedy tests
@@ -102,14 +134,20 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         log(f"wrote {out / 'trials.jsonl'} ({len(results)} trials) and their modules in {out / 'checkpoints'}")
         _write_json(out / "navigation.json", nav_rows)
         log(f"wrote {out / 'navigation.json'} ({len(nav_rows)} navigation runs)")
-        figures = make_figures(results, nav_rows, proto, fig_dir, root=out)
+        figures = make_figures(results, nav_rows, dataclasses.asdict(proto), fig_dir, root=out, log=log)
         wall = time.perf_counter() - t0
-        _write_json(out / "run.json", dict(protocol=dataclasses.asdict(proto), wall_s=wall, command=command.strip(),
-                                           commit=run_commit))
+        run = run_record(proto, quick=quick, command=command.strip(), wall_s=wall, commit=commit, dirty=dirty,
+                         environment=environment, tuning=tuning_record)
+        from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+        atomic_write_bytes(out / "run.json", lambda f: f.write(_dump(run)))
         log(f"wrote {out / 'run.json'}")
+        write_records(folder, run, results, nav_rows)
+        log(f"wrote the records in {folder}")
     log(f"wrote {len(figures)} figures in {fig_dir}")
-    fig_rel = pathlib.PurePath(os.path.relpath(fig_dir, page.parent)).as_posix()
-    write_results(page, results, nav_rows, proto, command=command.strip(), wall_s=wall,
-                  env=dict(environment_record(), run_commit=run_commit), figures=figures, fig_rel=fig_rel)
+    text = render_from_records(page, tuning=tuning if from_trials else None)
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    atomic_write_bytes(page, lambda f: f.write(text.encode("utf-8")))
     log(f"wrote {page} ({wall / 60:.1f} min of wall time{' when the trials ran' if from_trials else ''})")
     return page

@@ -1,113 +1,222 @@
-"""The figures of the results page, in the manner of the paper's Figs. 5-17 (closest-to-mean trials).
+"""The figures of the results page: one counterpart of each of the paper's Figs. 5-17, and the learning curves.
 
-Each figure is written atomically (a temporary file renamed over the old one).
+:func:`plan_figures` says which figures a run's records call for (from the records alone, so that
+the page does not depend on whether they were drawn); :func:`make_figures` draws them. The
+trajectory figures load the trials' modules (the trial closest to the mean of each algorithm, as the
+paper shows) and are drawn only where every module they need exists; the learning curves need the
+records only. A figure is a deterministic function of the records and the modules, written
+atomically, without metadata that changes between runs.
 """
 from __future__ import annotations
 
 import math
 import pathlib
+import textwrap
 
-from torchrl_rnql.experiments.protocol import ALGORITHMS, AVOIDANCE_TEST_WORLDS, GOAL_TEST_STARTS, NAV_ALGOS, \
-    NAV_CASES, NAV_STARTS, Protocol, checkpoint_path
-from torchrl_rnql.experiments.report.tables import summary
+from torchrl_rnql.experiments.protocol import ALGORITHMS, GOAL_TEST_STARTS, NAV_CASES, NAV_STARTS, checkpoint_path
+from torchrl_rnql.experiments.report.curves import draw_learning_curves
+from torchrl_rnql.experiments.report.tables import algos_in, label, summary
 
-__all__ = ["make_figures"]
+__all__ = ["plan_figures", "make_figures"]
+
+_MARKS = {"collision": dict(marker="X", color="red", ms=11, mec="black", mew=0.6),
+          "stall": dict(marker="o", color="orange", ms=11, mfc="none", mew=2.0)}
+
+
+def _families(nav_rows: list[dict]) -> tuple[list[str], list[str]]:
+    """The algorithms with both modules (navigation rows): the RNQL ones and the others (the baselines)."""
+    algos = algos_in(nav_rows)
+    rnql = [a for a in algos if a in ALGORITHMS and ALGORITHMS[a][0].get("algo") == "rnql"]
+    return rnql, [a for a in algos if a not in rnql]
+
+
+def _short(algos: list[str]) -> str:
+    return ", ".join(label(a) for a in algos)
+
+
+def plan_figures(results: list[dict], nav_rows: list[dict]) -> list[dict]:
+    """The figures the records call for, in page order: ``{"name", "caption", "panels", "modules"}``.
+
+    ``panels`` are ``(row title, kind, algo, world, goal, start)``; ``modules`` the ``(kind, algo)``
+    whose modules they need.
+    """
+    rnql, base = _families(nav_rows)
+    goal_algos = algos_in(results, "goal_seeking")
+    plan = []
+    if any(r.get("learning_curve") for r in results):
+        plan.append(dict(name="learning_curves.png", panels=[], modules=[],
+                         caption="Learning curves (not in the paper): the greedy check's steps against the "
+                                 "training steps, median and interquartile band over the trials"))
+
+    def avoid(fig, name, what, algos, worlds):
+        if algos:
+            plan.append(dict(name=name, caption=f"Fig. {fig} (paper) — avoidance, {what}: {_short(algos)}",
+                             panels=[(a, "avoidance", a, w, None, "nav_1") for a in algos for w in worlds],
+                             modules=[("avoidance", a) for a in algos], cols=len(worlds)))
+
+    avoid(5, "fig05_avoidance_rnql.png", "(a) the training world simple, (b) the testing world complex", rnql,
+          ["simple", "complex"])
+    avoid(6, "fig06_avoidance_baseline.png", "(a) the training world simple, (b) the testing world complex", base,
+          ["simple", "complex"])
+    if rnql or base:
+        avoid(7, "fig07_avoidance_maze.png", "the maze, (a) RNQL and (b) the baseline", rnql + base, ["maze"])
+    for fig, start in zip(range(8, 13), ["train", *GOAL_TEST_STARTS]):
+        if goal_algos:
+            plan.append(dict(name=f"fig{fig:02d}_goal_{start}.png", cols=len(goal_algos),
+                             caption=f"Fig. {fig} (paper) — goal seeking from the start {start}: {_short(goal_algos)}",
+                             panels=[(a, "goal_seeking", a, "open", None, start) for a in goal_algos],
+                             modules=[("goal_seeking", a) for a in goal_algos]))
+    for fig, (w, g) in zip(range(13, 17), NAV_CASES):
+        if rnql:
+            plan.append(dict(name=f"fig{fig}_navigation_{w}_{g or 'goal'}.png", cols=len(NAV_STARTS),
+                             caption=f"Fig. {fig} (paper) — combined navigation in {w} ({g or 'goal'}) from each "
+                                     f"start: {_short(rnql)}",
+                             panels=[(a, "navigation", a, w, g, s) for a in rnql for s in NAV_STARTS],
+                             modules=[(k, a) for a in rnql for k in ("avoidance", "goal_seeking")]))
+    if base:
+        first: dict = {}
+        for w, g in NAV_CASES:  # each world's first case: the paper's Fig. 17 shows one goal per world
+            first.setdefault(w, (w, g))
+        cases = list(first.values())
+        plan.append(dict(name="fig17_navigation_baseline.png", cols=2,  # a row per world
+                         caption=f"Fig. 17 (paper) — combined navigation of the baseline in each world, "
+                                 f"from two starts each: {_short(base)}",
+                         panels=[(a, "navigation", a, w, g, s) for a in base for w, g in cases for s in NAV_STARTS[:2]],
+                         modules=[(k, a) for a in base for k in ("avoidance", "goal_seeking")]))
+    return plan
+
+
+def _closest(results: list[dict], kind: str, algo: str):
+    """The trial closest to the mean training steps of the converged ones (any trial with a module if none)."""
+    rows = [r for r in results if r["kind"] == kind and r["algo"] == algo and r["checkpoint"]]
+    if not rows:
+        return None
+    s = summary([r["train_steps"] if r["converged"] else math.nan for r in rows])
+    return rows[s.closest_index] if s.n else rows[0]
 
 
 def _save(fig, path: pathlib.Path, dpi: int) -> None:
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
-    atomic_write_bytes(path, lambda f: fig.savefig(f, dpi=dpi, format="png"))
+    atomic_write_bytes(path, lambda f: fig.savefig(f, dpi=dpi, format="png", metadata={"Software": None}))
 
 
-def make_figures(results: list[dict], nav_rows: list[dict], proto: Protocol, fig_dir, root) -> list[str]:
-    """Draw the figures into ``fig_dir``; returns their file names.
+def _outcome(r, kind: str, reached: bool | None = None) -> str:
+    if hasattr(r, "outcome"):
+        return r.outcome
+    if r.info.get("collision"):
+        return "collision"
+    if reached:
+        return "reached"
+    return ("stall" if kind == "avoidance" else "reached") if r.terminated else "cap"
 
-    ``root`` is the run directory the records' checkpoints are relative to.
+
+def _legend(fig) -> None:
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], marker=(3, 0, 0), color="tab:green", ms=9, ls="none", label="start"),
+               Line2D([], [], marker="o", color="red", ms=7, ls="none", label="goal"),
+               Line2D([], [], marker=".", color="tab:blue", ms=6, ls="none", label="path"),
+               Line2D([], [], ls="none", label="collision", **_MARKS["collision"]),
+               Line2D([], [], ls="none", label="stall", **_MARKS["stall"])]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False, fontsize=9)
+
+
+def make_figures(results: list[dict], nav_rows: list[dict], proto: dict, fig_dir, root, log=None) -> list[str]:
+    """Draw the figures of :func:`plan_figures` into ``fig_dir``; returns the names drawn.
+
+    ``proto`` is run.json's protocol; ``root`` the folder the records' checkpoints are relative to.
+    A figure whose modules are not all there is not drawn (``log`` says which).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    import rnql_envs
-    from torchrl_rnql.evaluation import GreedyQPolicy
-    from torchrl_rnql.experiments.behaviours import AVOIDANCE, GOAL_SEEKING, make_check_env
-    from torchrl_rnql.experiments.checkpoints import load_module
-    from torchrl_rnql.experiments.navigation import navigate_lean
-
-    plt.rcParams["axes.titlesize"] = 8
-
+    plt.rcParams.update({"axes.titlesize": 8})
     fig_dir = pathlib.Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-
-    def closest(kind, algo):
-        rows = [r for r in results if r["kind"] == kind and r["algo"] == algo and r["checkpoint"]]
-        vals = [r["train_steps"] if r["converged"] else math.nan for r in rows]
-        s = summary(vals)
-        return rows[s.closest_index] if s.n else rows[0]
+    written, cache, nets = [], {}, {}
 
     def module(kind, algo):
-        net, _ = load_module(checkpoint_path(closest(kind, algo), root), task=kind)
-        return net
+        from torchrl_rnql.experiments.checkpoints import load_module
 
-    shown = min(proto.success_steps, 3000)
-    # Figs. 5-7: avoidance trajectories in the three worlds
-    algos = ["rnql-pa", "rnql", "bpql"]
-    fig, axes = plt.subplots(len(algos), 3, figsize=(10, 4.2 * len(algos)), squeeze=False)
-    for i, algo in enumerate(algos):
-        policy = GreedyQPolicy(module("avoidance", algo))
-        for j, world in enumerate(AVOIDANCE_TEST_WORLDS):
-            env = make_check_env(AVOIDANCE, world, start="nav_1")
-            r = AVOIDANCE.greedy(env, policy, proto.success_steps, record="pose")
-            end = "collision" if r.info["collision"] else ("stalled" if r.terminated else "no collision")
-            rnql_envs.plot_trajectory(world, r.trajectory[:shown], ax=axes[i, j],
-                                      title=f"{ALGORITHMS[algo][1].split(' (')[0]}{' PA' if 'pa' in algo else ''}, "
-                                            f"{world}: {r.steps:,} steps, {end}")
-    fig.suptitle(f"Avoidance, greedy, trials closest to the mean (first {shown:,} steps drawn)")
-    fig.tight_layout()
-    path = fig_dir / "avoidance_trajectories.png"
-    _save(fig, path, dpi=90)
-    plt.close(fig)
-    written.append(path.name)
+        if (kind, algo) not in nets:
+            nets[kind, algo] = load_module(checkpoint_path(_closest(results, kind, algo), root), task=kind)[0]
+        return nets[kind, algo]
 
-    # Figs. 8-12: goal-seeking from the training start and the four verification starts
-    algos = ["rnql-pa", "rnql", "bpql"]
-    starts = ["train", *GOAL_TEST_STARTS]
-    fig, axes = plt.subplots(len(algos), len(starts), figsize=(3.0 * len(starts), 3.9 * len(algos)), squeeze=False)
-    world = rnql_envs.World.load("open")
-    for i, algo in enumerate(algos):
-        policy = GreedyQPolicy(module("goal_seeking", algo))
-        for j, start in enumerate(starts):
-            env = make_check_env(GOAL_SEEKING, "open", start=start)
-            r = GOAL_SEEKING.greedy(env, policy, proto.goal_check_steps, record="pose")
-            ok = GOAL_SEEKING.succeeded(r, None)
-            rnql_envs.plot_trajectory(world, r.trajectory, goal=world.goal(), ax=axes[i, j],
-                                      title=f"{algo} {start}: {r.steps} steps{'' if ok else ', failed'}")
-    fig.suptitle("Goal seeking (open world), trials closest to the mean")
-    fig.tight_layout()
-    path = fig_dir / "goal_seeking_trajectories.png"
-    _save(fig, path, dpi=90)
-    plt.close(fig)
-    written.append(path.name)
+    def has_module(kind, algo):
+        rec = _closest(results, kind, algo)
+        return rec is not None and checkpoint_path(rec, root).is_file()
 
-    # Figs. 13-17: combined navigation, one figure per algorithm, rows = world/goal cases
-    for algo in NAV_ALGOS:
-        avoid, goal = module("avoidance", algo), module("goal_seeking", algo)
-        fig, axes = plt.subplots(len(NAV_CASES), len(NAV_STARTS), figsize=(3.0 * len(NAV_STARTS), 3.9 * len(NAV_CASES)),
-                                 squeeze=False)
-        for i, (w, g) in enumerate(NAV_CASES):
-            wobj = rnql_envs.World.load(w)
-            for j, start in enumerate(NAV_STARTS):
-                r, ok = navigate_lean(avoid, goal, w, g, start, max_steps=proto.nav_steps, record="pose")
-                verdict = "reached" if ok else ("collision" if r.info["collision"] else "not reached")
-                rnql_envs.plot_trajectory(wobj, r.trajectory, goal=wobj.goal(g), ax=axes[i, j],
-                                          title=f"{w} ({g or 'goal'}) {start}: {verdict}")
-        fig.suptitle(f"Combined navigation, {ALGORITHMS[algo][1]} (closest-to-mean modules)")
-        fig.tight_layout()
-        path = fig_dir / f"navigation_{algo}.png"
-        _save(fig, path, dpi=80)
-        plt.close(fig)
-        written.append(path.name)
+    def rollout(kind, algo, world, goal, start):
+        key = (kind, algo, world, goal, start)
+        if key not in cache:
+            from torchrl_rnql.evaluation import GreedyQPolicy
+            from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
+            from torchrl_rnql.experiments.navigation import navigate_lean
+
+            if kind == "navigation":
+                r, ok = navigate_lean(module("avoidance", algo), module("goal_seeking", algo), world, goal, start,
+                                      max_steps=proto["nav_steps"], record="pose")
+                cache[key] = (r, _outcome(r, kind, ok))
+            else:
+                task = TASKS[kind]
+                cap = proto["success_steps"] if kind == "avoidance" else proto["goal_check_steps"]
+                r = task.greedy(make_check_env(task, world, start=start), GreedyQPolicy(module(kind, algo)), cap,
+                                record="pose")
+                cache[key] = (r, _outcome(r, kind, task.succeeded(r, None) if kind == "goal_seeking" else None))
+        return cache[key]
+
+    for spec in plan_figures(results, nav_rows):
+        path = fig_dir / spec["name"]
+        if not spec["panels"]:
+            draw_learning_curves(results, path, _save)
+            written.append(spec["name"])
+            continue
+        missing = [f"{k}/{a}" for k, a in spec["modules"] if not has_module(k, a)]
+        if missing:
+            if log is not None:
+                log(f"not drawn: {spec['name']} (no module for {', '.join(missing)} under {root})")
+            continue
+        _draw_panels(plt, spec, rollout, proto, path)
+        written.append(spec["name"])
     return written
+
+
+def _draw_panels(plt, spec: dict, rollout, proto: dict, path: pathlib.Path) -> None:
+    import rnql_envs
+
+    shown = min(proto["success_steps"], 3000)  # the first steps of a long avoidance run are drawn
+    cols = spec["cols"]
+    rows = math.ceil(len(spec["panels"]) / cols)
+    width = 3.6 * cols
+    top = 0.25 + 0.2 * len(textwrap.wrap(spec["caption"], width=int(11 * width))) + 0.35  # caption, panel titles
+    height = 3.5 * rows + 0.45 + top
+    fig, axes = plt.subplots(rows, cols, figsize=(width, height), squeeze=False, layout=None)
+    for ax in axes.flat[len(spec["panels"]):]:
+        ax.set_visible(False)
+    for ax, (title, kind, algo, world, goal, start) in zip(axes.flat, spec["panels"]):
+        r, end = rollout(kind, algo, world, goal, start)
+        wobj = rnql_envs.World.load(world)
+        goal_xy = None if kind == "avoidance" else wobj.goal(goal) if kind == "navigation" else wobj.goal()
+        traj = r.trajectory[: shown + 1]
+        drawn = "" if len(r.trajectory) <= shown + 1 else f", first {shown:,} drawn"
+        rnql_envs.plot_trajectory(wobj, traj, goal=goal_xy, ax=ax,
+                                  title=f"{label(algo)}\n{world}{f' ({goal})' if goal else ''}, {start}: "
+                                        f"{r.steps:,} steps, {end}{drawn}")
+        if end in _MARKS and not drawn:
+            ax.plot([traj[-1][0]], [traj[-1][1]], ls="none", **_MARKS[end])
+        ax.set_xticks([])  # the maps are to scale; no ticks: a panel stays readable at page width
+        ax.set_yticks([])
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+    caption = textwrap.wrap(spec["caption"], width=int(11 * width))
+    fig.suptitle("\n".join(caption), fontsize=10, y=1 - 0.1 / height, va="top")
+    _legend(fig)
+    # fixed margins (inches): no tight_layout, which draws the figure once more
+    fig.subplots_adjust(left=0.02, right=0.98, top=1 - top / height, bottom=0.45 / height, wspace=0.08,
+                        hspace=0.9 / 3.5)
+    _save(fig, path, dpi=80)
+    plt.close(fig)
+

@@ -8,11 +8,53 @@ import math
 
 import numpy as np
 
-from torchrl_rnql.experiments.protocol import ALGORITHMS, AVOIDANCE_TEST_WORLDS, GOAL_TEST_STARTS, NAV_ALGOS, \
-    NAV_CASES, NAV_STARTS
+from torchrl_rnql.experiments.protocol import ALGORITHMS, AVOIDANCE_TEST_WORLDS, GOAL_TEST_STARTS, NAV_CASES, \
+    NAV_STARTS
 
-__all__ = ["censored_mean", "fmt", "goal_steps_table", "mean_converged", "moving_time_table",
-           "navigation_start_table", "navigation_table", "rate", "summary", "training_table"]
+__all__ = ["algos_in", "censored_mean", "ending", "started", "fmt", "goal_steps_table", "label", "mean_converged",
+           "moving_time_table", "navigation_start_table", "navigation_table", "rate", "summary", "training_table"]
+
+ENDINGS = {"avoidance": ("cap", "collision", "stall"), "goal_seeking": ("reached", "collision", "stall", "cap")}
+"""How a greedy run can end, in the order the tables count them (``"cap"``: the step cap ran out)."""
+
+
+def label(algo: str) -> str:
+    """An algorithm's label (:data:`~torchrl_rnql.experiments.protocol.ALGORITHMS`), else its name."""
+    return ALGORITHMS[algo][1] if algo in ALGORITHMS else algo
+
+
+def algos_in(rows: list[dict], kind=None) -> list[str]:
+    """The algorithms of ``rows`` (of task ``kind``, if given), in :data:`ALGORITHMS`'s order, others after."""
+    found = {r["algo"] for r in rows if kind is None or r.get("kind") == kind}
+    order = list(ALGORITHMS)
+    return sorted(found, key=lambda a: (order.index(a) if a in order else len(order), a))
+
+
+def ending(run: dict, cap: int, goal: bool) -> str:
+    """How one greedy run ended: ``"reached"`` (goal-seeking and navigation), ``"collision"``,
+    ``"stall"``, ``"cap"`` (ran ``cap`` steps), else ``"other"``. A missing key counts as False
+    (records written before the key existed)."""
+    if goal and run.get("reached", False):
+        return "reached"
+    if run.get("collision", False):
+        return "collision"
+    if run.get("stalled", False):
+        return "stall"
+    return "cap" if run["steps"] >= cap else "other"
+
+
+def _counts(runs: list[dict], cap: int, goal: bool) -> str:
+    """``"a / b / c of n"`` in the order of the ending columns, ``", d other"`` where some ended otherwise."""
+    names = ENDINGS["goal_seeking" if goal else "avoidance"]
+    ends = [ending(t, cap, goal) for t in runs]
+    other = sum(e == "other" for e in ends)
+    return " / ".join(str(sum(e == n for e in ends)) for n in names) + f" of {len(runs)}" + (
+        f", {other} other" if other else "")
+
+
+def _ending_head(goal: bool) -> str:
+    return " / ".join(ENDINGS["goal_seeking" if goal else "avoidance"])
+
 
 
 def fmt(x, digits=0) -> str:
@@ -29,10 +71,14 @@ def summary(values):
     return summarize_trials(values)
 
 
-def censored_mean(results: list[dict], kind: str, algo: str) -> float:
-    """Mean learning steps over every trial that started, a non-converged one at the steps it ran."""
-    vals = [r["train_steps"] for r in results if r["kind"] == kind and r["algo"] == algo and r.get("failure", "") != "init"
-            and r.get("failure", "") != "numerical"]
+def started(results: list[dict], kind: str, algo: str) -> list[dict]:
+    """The trials of ``(kind, algo)`` that started (their start did not fail, see protocol._failure_kind)."""
+    return [r for r in results if r["kind"] == kind and r["algo"] == algo and r.get("failure", "") not in ("init", "numerical")]
+
+
+def censored_mean(results: list[dict], kind: str, algo: str, field: str = "train_steps") -> float:
+    """Mean of ``field`` over every trial that started, a non-converged one at what it ran (to the cap)."""
+    vals = [r[field] for r in started(results, kind, algo)]
     return float(np.mean(vals)) if vals else math.nan
 
 
@@ -51,13 +97,14 @@ def rate(results: list[dict], kind: str, algo: str) -> float:
 def training_table(results: list[dict], kind: str, algos: list[str]) -> str:
     """Training steps and time: mean, STD, and the trial closest to the mean (paper Tables 2-4).
 
-    The means are over the converged trials, as the paper's are; the last column counts every trial,
-    a non-converged one at the steps it ran (the cap), so that an algorithm which converges rarely
-    cannot look fast by its few quick successes.
+    The means are over the converged trials, as the paper's are; the last two columns count every
+    trial that started, a non-converged one at the steps and time it ran (to the cap), so that an
+    algorithm which converges rarely cannot look fast by its few quick successes.
     """
     lines = ["| algorithm | converged | training steps: mean ± STD | closest trial (seed: steps) "
-             "| training time (s): mean ± STD | closest trial (seed: s) | steps, every trial (non-converged at the cap) |",
-             "|---|---|---|---|---|---|---|"]
+             "| training time (s): mean ± STD | closest trial (seed: s) | every trial, non-converged at the cap: "
+             "steps | every trial, non-converged at the cap: time (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for algo in algos:
         rows = [r for r in results if r["kind"] == kind and r["algo"] == algo]
         if not rows:
@@ -71,16 +118,18 @@ def training_table(results: list[dict], kind: str, algos: list[str]) -> str:
         conv_text = f"{conv}/{len(rows)}" + (f" ({'; '.join(notes)})" if notes else "")
         closest_s = f"{rows[steps.closest_index]['seed']}: {fmt(steps.closest_value)}" if steps.n else "–"
         closest_t = f"{rows[times.closest_index]['seed']}: {fmt(times.closest_value, 2)}" if times.n else "–"
-        lines.append(f"| {ALGORITHMS[algo][1]} | {conv_text} | {fmt(steps.mean)} ± {fmt(steps.std)} | "
+        lines.append(f"| {label(algo)} | {conv_text} | {fmt(steps.mean)} ± {fmt(steps.std)} | "
                      f"{closest_s} | {fmt(times.mean, 2)} ± {fmt(times.std, 2)} | {closest_t} | "
-                     f"{fmt(censored_mean(results, kind, algo))} |")
+                     f"{fmt(censored_mean(results, kind, algo))} | "
+                     f"{fmt(censored_mean(results, kind, algo, 'train_time_s'), 2)} |")
     return "\n".join(lines)
 
 
 def moving_time_table(results: list[dict], algos: list[str], cap: int) -> str:
-    """Collision-free moving time of the trained avoidance policies, per world (cap = the paper's 50,000)."""
+    """Collision-free moving time of the trained avoidance policies, per world (cap = the paper's 50,000),
+    and how the runs ended."""
     head = "| algorithm | " + " | ".join(
-        f"{w}: mean moving time / runs at cap / runs ending in collision" for w in AVOIDANCE_TEST_WORLDS) + " |"
+        f"{w}: mean steps; {_ending_head(False)} of runs" for w in AVOIDANCE_TEST_WORLDS) + " |"
     lines = [head, "|---|" + "---|" * len(AVOIDANCE_TEST_WORLDS)]
     for algo in algos:
         rows = [r for r in results if r["kind"] == "avoidance" and r["algo"] == algo]
@@ -88,61 +137,54 @@ def moving_time_table(results: list[dict], algos: list[str], cap: int) -> str:
             continue
         cells = []
         for world in AVOIDANCE_TEST_WORLDS:
-            runs = [t for r in rows for k, t in r["tests"].items() if k.startswith(world + "/")]
+            runs = [t for r in rows for k, t in sorted(r["tests"].items()) if k.startswith(world + "/")]
             if not runs:
                 cells.append("–")
                 continue
-            mean = float(np.mean([t["steps"] for t in runs]))
-            at_cap = sum(t["steps"] >= cap for t in runs)
-            coll = sum(t["collision"] for t in runs)
-            cells.append(f"{fmt(mean)} / {at_cap} of {len(runs)} / {coll}")
-        lines.append(f"| {ALGORITHMS[algo][1]} | " + " | ".join(cells) + " |")
+            cells.append(f"{fmt(float(np.mean([t['steps'] for t in runs])))}; {_counts(runs, cap, False)}")
+        lines.append(f"| {label(algo)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def goal_steps_table(results: list[dict], algos: list[str]) -> str:
-    """Moving steps to the goal from the verification starts (paper Table 5): mean over reaching trials."""
+def goal_steps_table(results: list[dict], algos: list[str], cap: int) -> str:
+    """Moving steps to the goal from the verification starts (paper Table 5): the mean over the
+    trials that reached it, and how every trial's run ended (``cap``: the greedy run's cap)."""
     starts = ["train", *GOAL_TEST_STARTS]
-    lines = ["| algorithm | " + " | ".join(f"{s}: steps (reached)" for s in starts) + " |",
+    lines = ["| algorithm | " + " | ".join(f"{s}: mean steps (reached); {_ending_head(True)} of trials"
+                                         for s in starts) + " |",
              "|---|" + "---|" * len(starts)]
     for algo in algos:
-        rows = [r for r in results if r["kind"] == "goal_seeking" and r["algo"] == algo]
+        rows = [r for r in results if r["kind"] == "goal_seeking" and r["algo"] == algo and r["tests"]]
         if not rows:
             continue
         cells = []
         for s in starts:
-            reached = [r["tests"][s]["steps"] for r in rows if r["tests"][s]["reached"]]
-            cells.append(f"{fmt(float(np.mean(reached))) if reached else '–'} ({len(reached)}/{len(rows)})")
-        lines.append(f"| {ALGORITHMS[algo][1]} | " + " | ".join(cells) + " |")
+            runs = [r["tests"][s] for r in rows]
+            reached = [t["steps"] for t in runs if t.get("reached", False)]
+            cells.append(f"{fmt(float(np.mean(reached))) if reached else '–'}; {_counts(runs, cap, True)}")
+        lines.append(f"| {label(algo)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def navigation_table(rows: list[dict]) -> str:
-    """Combined navigation (eq. 9): per algorithm and world/goal case, goals reached and collisions."""
+def navigation_table(rows: list[dict], cap: int) -> str:
+    """Combined navigation (eq. 9): per algorithm and world/goal case, how the runs ended."""
     cases = [(w, g) for w, g in NAV_CASES]
-    lines = ["| algorithm | " + " | ".join(f"{w} ({g or 'goal'})" for w, g in cases) + " |",
+    lines = ["| algorithm | " + " | ".join(f"{w} ({g or 'goal'}): {_ending_head(True)} of runs" for w, g in cases) + " |",
              "|---|" + "---|" * len(cases)]
-    for algo in NAV_ALGOS:
+    for algo in algos_in(rows):
         sub = [r for r in rows if r["algo"] == algo]
-        if not sub:
-            continue
-        cells = []
-        for w, g in cases:
-            case = [r for r in sub if r["world"] == w and r["goal"] == (g or "goal")]
-            ok = sum(r["reached"] for r in case)
-            coll = sum(r["collision"] for r in case)
-            cells.append(f"{ok}/{len(case)} reached, {coll} collisions")
-        lines.append(f"| {ALGORITHMS[algo][1]} | " + " | ".join(cells) + " |")
+        cells = [_counts([r for r in sub if r["world"] == w and r["goal"] == (g or "goal")], cap, True)
+                 for w, g in cases]
+        lines.append(f"| {label(algo)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def navigation_start_table(rows: list[dict], algo: str) -> str:
-    """Combined navigation of one algorithm: goals reached per world/goal case and start."""
-    lines = ["| world (goal) | " + " | ".join(NAV_STARTS) + " |", "|---|" + "---|" * len(NAV_STARTS)]
+def navigation_start_table(rows: list[dict], algo: str, cap: int) -> str:
+    """Combined navigation of one algorithm, per world/goal case and start: how the trials' runs ended."""
+    lines = [f"| world (goal): {_ending_head(True)} of trials | " + " | ".join(NAV_STARTS) + " |",
+             "|---|" + "---|" * len(NAV_STARTS)]
     for w, g in NAV_CASES:
-        cells = []
-        for s in NAV_STARTS:
-            case = [r for r in rows if r["algo"] == algo and r["world"] == w and r["goal"] == (g or "goal") and r["start"] == s]
-            cells.append(f"{sum(r['reached'] for r in case)}/{len(case)}")
+        cells = [_counts([r for r in rows if r["algo"] == algo and r["world"] == w and r["goal"] == (g or "goal")
+                          and r["start"] == s], cap, True) for s in NAV_STARTS]
         lines.append(f"| {w} ({g or 'goal'}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
