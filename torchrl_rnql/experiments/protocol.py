@@ -5,7 +5,12 @@ Yang, Shi & Rong (2016), Tables 2-5 and the combined navigation (Figs. 13-17), f
 * ``rnql``     - RNQL as the paper states it: OS-ELM with one covariance P (LSQI start, eq. 13);
 * ``rnql-pa``  - RNQL with one P per action (our working variant; see docs/experiments.md);
 * ``rnql-pa-original`` - the same with the original OS-ELM start (Table 3's ablation);
-* ``bpql``     - the backpropagation baseline.
+* ``rnql-pa-noforward`` - the same without the avoidance reward's forward term (its ablation);
+* ``bpql``     - the backpropagation baseline;
+* ``dqn``      - TorchRL's DQN (an MLP, replay, a target network, Adam): an extra reference.
+
+Each algorithm runs with its tuned options (:mod:`~torchrl_rnql.experiments.tuning`: the same
+budget for each, on seeds disjoint from the reported ones).
 
 A trial trains one behaviour module through TorchRL, then tests the frozen greedy policy on the lean
 numpy path. :func:`run_trial` trains one alone (:func:`~torchrl_rnql.experiments.training.train`);
@@ -41,12 +46,17 @@ ALGORITHMS = {
     "rnql-pa": (dict(algo="rnql", init="lsqi", covariance="per_action"), "RNQL (per-action P)"),
     "rnql-pa-original": (dict(algo="rnql", init="original", covariance="per_action"),
                          "RNQL (per-action P, original OS-ELM start)"),
+    "rnql-pa-noforward": (dict(algo="rnql", init="lsqi", covariance="per_action", forward_reward=0.0),
+                          "RNQL (per-action P, no forward reward term)"),
     "bpql": (dict(algo="bpql"), "BPQL"),
+    "dqn": (dict(algo="dqn"), "DQN (TorchRL; an extra reference)"),
 }
 """The compared algorithms: their :class:`~torchrl_rnql.experiments.config.TrainConfig` overrides and labels."""
-AVOIDANCE_ALGOS = ["rnql", "rnql-pa", "rnql-pa-original", "bpql"]
-GOAL_ALGOS = ["rnql", "rnql-pa", "bpql"]
-NAV_ALGOS = ["rnql-pa", "bpql", "rnql"]
+DEFAULTS = {"dqn": dict(lr=1e-3)}
+"""Untuned defaults of an algorithm where the protocol's do not suit it (Adam, not SGD); tuning replaces them."""
+AVOIDANCE_ALGOS = ["rnql", "rnql-pa", "rnql-pa-original", "rnql-pa-noforward", "bpql", "dqn"]
+GOAL_ALGOS = ["rnql", "rnql-pa", "bpql", "dqn"]
+NAV_ALGOS = ["rnql-pa", "bpql", "rnql", "dqn"]
 AVOIDANCE_TEST_WORLDS = ["simple", "complex", "maze"]
 GOAL_TEST_STARTS = ["test_1", "test_2", "test_3", "test_4"]
 NAV_CASES = [("simple", None), ("complex", None), ("maze", "near"), ("maze", "far")]
@@ -67,6 +77,7 @@ class Protocol:
     nav_steps: int = 2_000
     check_every: int = 250
     num_hidden: int = 50
+    tuned: bool = True                 # each algorithm's tuned options (docs/results.md, "Tuning")
 
 
 QUICK = Protocol(trials=2, avoidance_steps=1_500, goal_steps=1_000, success_steps=2_000, goal_check_steps=500,
@@ -80,17 +91,25 @@ def checkpoint_path(record: dict, root) -> pathlib.Path:
 
 
 # ------------------------------------------------------------------------------------------ trials
-def _train_config(kind: str, algo: str, seed: int, proto: Protocol):
-    """The :class:`~torchrl_rnql.experiments.config.TrainConfig` of trial ``(kind, algo, seed)``."""
+def _train_config(kind: str, algo: str, seed: int, proto: Protocol, *, tuned: Optional[bool] = None):
+    """The :class:`~torchrl_rnql.experiments.config.TrainConfig` of trial ``(kind, algo, seed)``.
+
+    With ``tuned`` (default: ``proto.tuned``) the algorithm's tuned options
+    (:func:`~torchrl_rnql.experiments.tuning.tuned_overrides`) replace the protocol's defaults; the
+    options that define the algorithm (:data:`ALGORITHMS`) always win.
+    """
     from torchrl_rnql.experiments.config import make_config
+    from torchrl_rnql.experiments.tuning import tuned_overrides
 
     overrides, _ = ALGORITHMS[algo]
-    return make_config(
-        **overrides, task=kind, seed=seed, num_hidden=proto.num_hidden, check_every=proto.check_every,
-        tensorboard=False, progress=False,
-        max_train_steps=proto.avoidance_steps if kind == "avoidance" else proto.goal_steps,
-        success_steps=proto.success_steps if kind == "avoidance" else proto.goal_check_steps,
-    )
+    options = dict(task=kind, seed=seed, num_hidden=proto.num_hidden, check_every=proto.check_every,
+                   tensorboard=False, progress=False,
+                   max_train_steps=proto.avoidance_steps if kind == "avoidance" else proto.goal_steps,
+                   success_steps=proto.success_steps if kind == "avoidance" else proto.goal_check_steps)
+    options.update(DEFAULTS.get(algo, {}))
+    if proto.tuned if tuned is None else tuned:
+        options.update(tuned_overrides(algo))
+    return make_config(**{**options, **overrides})
 
 
 def _rel_dir(algo: str) -> pathlib.Path:
@@ -101,10 +120,11 @@ def _rel_dir(algo: str) -> pathlib.Path:
 def _failure_kind(message: str) -> Optional[str]:
     """``"init"`` or ``"numerical"`` for the ways the original OS-ELM start fails, else None.
 
-    An initial chunk of deficient rank has no (H0^T H0)^-1 (LSQI needs none); one so ill-conditioned
-    that its P0 is not finite or not positive definite in float64 cannot start either ("init"). A
-    less ill-conditioned one gives a P0 so large that a later rank-1 update would leave P indefinite
-    (the math core refuses it: "numerical").
+    A rank-deficient initial chunk starts from its pseudo-inverse (docs/oselm.md); one so
+    ill-conditioned that its P0 is not finite or not positive definite in float64 cannot start
+    ("init"; "singular" is the message of older versions, which refused any rank-deficient chunk).
+    A less ill-conditioned one gives a P0 so large that a later rank-1 update would leave P
+    indefinite (the math core refuses it: "numerical").
     """
     if "singular" in message or "P0 is not" in message:
         return "init"
@@ -116,7 +136,7 @@ def _failure_kind(message: str) -> Optional[str]:
 def _failed_record(kind: str, algo: str, seed: int, failure: str, message: str) -> dict:
     return dict(kind=kind, algo=algo, seed=seed, converged=False, init_failed=failure == "init", failure=failure,
                 error=message, train_steps=0, train_time_s=math.nan, check_time_s=0.0, collisions=0,
-                lsqi_lambda=math.nan, checkpoint="", tests={})
+                lsqi_lambda=math.nan, checkpoint="", learning_curve=[], tests={})
 
 
 def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
@@ -124,36 +144,50 @@ def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
     return dict(kind=kind, algo=algo, seed=seed, init_failed=False, failure="", converged=result.converged,
                 train_steps=result.train_steps, train_time_s=result.train_time_s, check_time_s=result.check_time_s,
                 collisions=result.collisions, lsqi_lambda=result.lsqi_lambda,
-                checkpoint=str(_rel_dir(algo) / f"{result.config.run_name}.pt"), tests={})
+                checkpoint=str(_rel_dir(algo) / f"{result.config.run_name}.pt"),
+                learning_curve=[[int(step), int(value)] for step, value in result.learning_curve], tests={})
 
 
 def _greedy_tests(kind: str, net, cfg, proto: Protocol, *, passed_check: bool = False) -> dict:
     """The frozen greedy policy of ``net`` from every test start (the lean numpy path).
 
+    Each record has ``steps``, ``collision`` and ``stalled`` (the run ended by the stall rule;
+    only for a task with one: avoidance), goal seeking's also ``reached``.
+
     ``passed_check``: the module's last stop-rule check passed (a converged avoidance trial). That
-    check was the test "<world>/nav_1" of the training world: the same deterministic run (a named
-    start, no noise) of the same frozen policy, with the same cap and stall rule, so it is not run
-    again; its record is what the check saw, ``success_steps`` steps without a collision.
+    check's runs were the tests "<world>/<start>" of the training world for each of its starts
+    (``cfg.check_starts``: all four, or nav_1): the same deterministic runs (a named start, no
+    noise) of the same frozen policy, with the same cap and stall rule, so they are not run again;
+    their records are what the check saw, ``success_steps`` steps without a collision or a stall.
     """
     from torchrl_rnql.evaluation import GreedyQPolicy
     from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
 
     task = TASKS[kind]
     policy = GreedyQPolicy(net)
+    env_kwargs = task.env_options(cfg)
+    stall_rule = task.make_until is not None
+
+    def record(r) -> dict:
+        out = dict(steps=r.steps, collision=r.outcome == "collision")
+        return dict(out, stalled=r.outcome == "stall") if stall_rule else out
+
     tests = {}
     if kind == "avoidance":
-        checked = (cfg.world or task.default_world, task.check_start) if passed_check else None
+        same_cap = cfg.success_steps == proto.success_steps
+        world0 = cfg.world or task.default_world
+        checked = {(world0, s) for s in task.check_starts(cfg.check_starts)} if passed_check and same_cap else set()
         for world in AVOIDANCE_TEST_WORLDS:
             for start in NAV_STARTS:
-                if (world, start) == checked:
-                    tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False)
+                if (world, start) in checked:
+                    tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False, stalled=False)
                     continue
-                r = task.greedy(make_check_env(task, world, start=start), policy, proto.success_steps)
-                tests[f"{world}/{start}"] = dict(steps=r.steps, collision=bool(r.info["collision"]))
+                r = task.greedy(make_check_env(task, world, start=start, **env_kwargs), policy, proto.success_steps)
+                tests[f"{world}/{start}"] = record(r)
     else:
         for start in ["train", *GOAL_TEST_STARTS]:
-            r = task.greedy(make_check_env(task, "open", start=start), policy, proto.goal_check_steps)
-            tests[start] = dict(steps=r.steps, reached=task.succeeded(r, cfg))
+            r = task.greedy(make_check_env(task, "open", start=start, **env_kwargs), policy, proto.goal_check_steps)
+            tests[start] = dict(record(r), reached=task.succeeded(r, cfg))
     return tests
 
 
@@ -183,6 +217,15 @@ def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> di
     return record
 
 
+def _with(cfg, overrides: Optional[dict]):
+    """``cfg`` with ``overrides`` applied and validated (``cfg`` itself when there are none)."""
+    if not overrides:
+        return cfg
+    from torchrl_rnql.experiments.config import make_config
+
+    return make_config(**{**dataclasses.asdict(cfg), **overrides})
+
+
 _ONE_LEARNER = re.compile(r"^learner (\d+): ")
 _SOME_LEARNERS = re.compile(r"\blearners \[([0-9, ]+)\]")
 
@@ -196,7 +239,8 @@ def _failed_learners(message: str) -> list[int]:
     return sorted({int(i) for i in some.group(1).split(",") if i.strip()}) if some else []
 
 
-def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -> list[dict]:
+def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
+                      overrides: Optional[dict] = None) -> list[dict]:
     """Train trials ``(kind, algo, seed)`` for every seed in ``seeds`` as one batch of learners
     (:func:`~torchrl_rnql.experiments.batched_training.train_batch`); their records, in the order of
     ``seeds``, with ``tests`` still empty for the trained ones (:func:`evaluate_trial` fills them).
@@ -204,7 +248,8 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -
     A learner whose start fails (the original OS-ELM start: a singular ``H0``, or a numerically unsafe
     update) stops the batch: it is recorded as failed, as :func:`run_trial` records it, and the other
     seeds are trained again as a batch. Each learner of a batch computes what it computes alone, so
-    the others' results do not depend on the failed one.
+    the others' results do not depend on the failed one. ``overrides`` replace options of every
+    trial's configuration (a sensitivity study; validated by ``make_config``).
     """
     import torch
 
@@ -215,7 +260,7 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -
     records: dict[int, dict] = {}
     pending = [int(s) for s in seeds]
     while pending:
-        cfgs = [_train_config(kind, algo, s, proto) for s in pending]
+        cfgs = [_with(_train_config(kind, algo, s, proto), overrides) for s in pending]
         try:
             results = train_batch(cfgs, out)
         except ValueError as err:
@@ -230,7 +275,8 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str) -
                 else:
                     # the error names no learner: find the failing ones one batch of one at a time
                     for s in pending:
-                        records.update((r["seed"], r) for r in train_trial_batch(kind, algo, [s], proto, root))
+                        records.update((r["seed"], r) for r in train_trial_batch(kind, algo, [s], proto, root,
+                                                                                 overrides))
                     break
             detail = _ONE_LEARNER.sub("", message)  # the message train() gives for this seed alone
             for i in failed:
@@ -247,8 +293,9 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
     """A trained trial's record with its greedy tests (its module is read from its checkpoint);
     a failed trial's record as it is.
 
-    A converged avoidance trial's test from the check start (``simple/nav_1``) is its last stop-rule
-    check, which passed; it is not run again unless ``rerun_check`` (see :func:`_greedy_tests`).
+    A converged avoidance trial's tests from the check's starts (``simple/nav_1`` to ``nav_4``, or
+    ``nav_1`` alone with ``check_starts="first"``) are its last stop-rule check, which passed; they
+    are not run again unless ``rerun_check`` (see :func:`_greedy_tests`).
     """
     import torch
 
@@ -258,8 +305,12 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
         return record
     torch.set_num_threads(1)
     kind = record["kind"]
-    net, _ = load_module(checkpoint_path(record, root), task=kind)
-    cfg = _train_config(kind, record["algo"], record["seed"], proto)
+    net, ckpt = load_module(checkpoint_path(record, root), task=kind)
+    # the options the module was trained and checked with (a checkpoint without check_starts: nav_1 only)
+    trained = ckpt.get("config") if isinstance(ckpt.get("config"), dict) else {}
+    used = {k: trained[k] for k in ("world", "success_steps", "forward_reward", "check_starts") if k in trained}
+    cfg = dataclasses.replace(_train_config(kind, record["algo"], record["seed"], proto),
+                              **{"check_starts": "first", **used})
     passed = record["converged"] and not rerun_check
     return dict(record, tests=_greedy_tests(kind, net, cfg, proto, passed_check=passed))
 

@@ -1,0 +1,34 @@
+"""LSQI vs the original OS-ELM start over L x N0, 20 seeds per cell (docs/results.md).
+
+    python scripts/sensitivity.py --workers 2 --records docs/results/sensitivity.jsonl
+
+Runs :func:`torchrl_rnql.experiments.sensitivity.run_sensitivity`; an interrupted run resumes from
+the records file. The reproduction page renders the table from that file.
+"""
+from __future__ import annotations
+
+import argparse
+
+from torchrl_rnql.experiments.sensitivity import HIDDEN, MULTIPLES, run_sensitivity
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--records", default="docs/results/sensitivity.jsonl")
+    parser.add_argument("--out", default="outputs/sensitivity", help="the trials' modules")
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--hidden", type=int, nargs="+", default=HIDDEN)
+    parser.add_argument("--multiples", type=float, nargs="+", default=MULTIPLES)
+    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="default: the reported 0-19")
+    args = parser.parse_args(argv)
+    if args.workers is not None and args.workers < 1:
+        parser.error("--workers must be >= 1")
+    if any(h < 1 for h in args.hidden) or any(m <= 0 for m in args.multiples):
+        parser.error("--hidden must be >= 1 and --multiples > 0")
+    run_sensitivity(args.records, out=args.out, seeds=args.seeds, workers=args.workers, hidden=args.hidden,
+                    multiples=args.multiples)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
