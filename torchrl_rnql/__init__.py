@@ -41,6 +41,11 @@ _EXPORTS = {
     "summarize_trials": "torchrl_rnql.evaluation",
     "Learner": "torchrl_rnql.learners",
     "make_learner": "torchrl_rnql.learners",
+    "FittedQUpdater": "torchrl_rnql.robust",
+    "ScaledOSELMQNet": "torchrl_rnql.robust",
+    "ROBUST": "torchrl_rnql.robust",
+    "RobustPreset": "torchrl_rnql.robust",
+    "robust_exploration": "torchrl_rnql.robust",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -65,6 +70,13 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
     from torchrl_rnql.learners import Learner, make_learner
     from torchrl_rnql.loss import RNQLLoss
     from torchrl_rnql.modules import OSELMQNet
+    from torchrl_rnql.robust import (
+        ROBUST,
+        FittedQUpdater,
+        RobustPreset,
+        ScaledOSELMQNet,
+        robust_exploration,
+    )
     from torchrl_rnql.oselm import (
         OSELM,
         PerActionRLS,

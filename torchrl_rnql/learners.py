@@ -7,7 +7,7 @@ swap itself, written inline so a reader sees the three lines that change, is
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal, Mapping
 
 import torch
 from torch import nn
@@ -52,11 +52,11 @@ def make_learner(
     observation_size: int,
     action_spec: TensorSpec,
     *,
-    num_hidden: int = 50,
+    num_hidden: int | None = None,
     activation: str = "sigmoid",
-    hidden_scale: float = 1.0,
+    hidden_scale: float | None = None,
     seed: int | None = 0,
-    gamma: float = 0.9,
+    gamma: float | None = None,
     delay_value: bool = False,
     init: str = "lsqi",
     init_samples: int = 100,
@@ -71,6 +71,8 @@ def make_learner(
     max_grad_norm: float | None = 10.0,
     in_key: str = "observation",
     device: torch.device | str | None = None,
+    preset: str | None = None,
+    preset_options: Mapping[str, Any] | None = None,
 ) -> Learner:
     """Build the learner of ``algo`` for an observation of ``observation_size`` and ``action_spec``.
 
@@ -79,6 +81,16 @@ def make_learner(
     * ``"bpql"``: the same network with trainable hidden weights, DQNLoss and plain SGD at ``lr``
       (:func:`make_bpql`), the paper's baseline.
     * ``"dqn"``: TorchRL's DQNLoss on an MLP of ``dqn_cells``, Adam at ``lr``, gradient clipping.
+
+    ``preset="robust"`` (``"rnql"`` only) builds the robust RNQL of docs/robust.md instead: a
+    :class:`~torchrl_rnql.robust.ScaledOSELMQNet` and the closed-form fitted-Q
+    :class:`~torchrl_rnql.robust.FittedQUpdater`, with the values of
+    :data:`~torchrl_rnql.robust.ROBUST` (L = 256, hidden scale 4, ridge 1, a refit
+    with 3 sweeps every 100 frames, gamma 0.99); ``preset_options`` overrides fields of the preset (e.g.
+    ``{"input_scale": INPUT_SCALES["CartPole-v1"]}``), and ``num_hidden``, ``hidden_scale`` and
+    ``gamma`` override it when given. Explore with :func:`~torchrl_rnql.robust.robust_exploration`.
+    ``preset=None`` (the default) is the paper's RNQL, with L = 50, hidden scale 1 and gamma 0.9
+    where those are not given.
 
     ``delay_value=False`` (the default here) bootstraps from the online network, as the paper does;
     ``True`` keeps a target copy (update it with :class:`~torchrl.objectives.HardUpdate`).
@@ -95,6 +107,15 @@ def make_learner(
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
+    if preset is not None:
+        if preset != "robust" or algo != "rnql":
+            raise ValueError(f"preset must be None or 'robust' (with algo='rnql'), got preset={preset!r}, algo={algo!r}")
+        return _robust_learner(observation_size, action_spec, dict(preset_options or {}), num_hidden=num_hidden,
+                               hidden_scale=hidden_scale, gamma=gamma, activation=activation, seed=seed,
+                               delay_value=delay_value, in_key=in_key, device=device)
+    num_hidden = 50 if num_hidden is None else num_hidden
+    hidden_scale = 1.0 if hidden_scale is None else hidden_scale
+    gamma = 0.9 if gamma is None else gamma
     num_actions = int(action_spec.space.n)
     if algo == "dqn":
         net = MLP(in_features=observation_size, out_features=num_actions, num_cells=list(dqn_cells), device=device)
@@ -114,3 +135,26 @@ def make_learner(
         updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=lr), max_grad_norm=max_grad_norm)
     loss.make_value_estimator(gamma=gamma)
     return Learner(algo=algo, net=net, actor=actor, loss=loss, updater=updater)
+
+
+def _robust_learner(observation_size: int, action_spec: TensorSpec, options: dict, *, activation: str, seed,
+                    delay_value: bool, in_key: str, device, **given) -> Learner:
+    """The ``preset="robust"`` learner of :func:`make_learner` (docs/robust.md)."""
+    from torchrl_rnql.robust import ROBUST, FittedQUpdater, ScaledOSELMQNet
+
+    fields = {f.name for f in dataclasses.fields(ROBUST)}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(f"preset_options: unknown fields {unknown}; the preset has {sorted(fields)}")
+    options.update({k: v for k, v in given.items() if v is not None})
+    if activation != "sigmoid":
+        options.setdefault("activation", activation)
+    p = dataclasses.replace(ROBUST, **options)
+    net = ScaledOSELMQNet(observation_size, int(action_spec.space.n), p.num_hidden, activation=p.activation,
+                          seed=seed, hidden_scale=p.hidden_scale, input_scale=p.input_scale, device=device)
+    actor = QValueActor(net, spec=action_spec, in_keys=[in_key])
+    loss = RNQLLoss(actor, delay_value=delay_value, action_space=action_spec)
+    updater = FittedQUpdater(loss, ridge=p.ridge, refit_every=p.refit_every, sweeps=p.sweeps, capacity=p.capacity,
+                             rls_between=p.rls_between)
+    loss.make_value_estimator(gamma=p.gamma)
+    return Learner(algo="rnql", net=net, actor=actor, loss=loss, updater=updater)

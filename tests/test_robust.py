@@ -1,0 +1,182 @@
+"""The robust RNQL preset: FittedQUpdater refits, Gram bookkeeping, bad input, determinism, learning."""
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Categorical
+
+from torchrl_rnql import FittedQUpdater, OSELMUpdater, ScaledOSELMQNet, make_learner
+from torchrl_rnql.oselm.hidden import hidden_features
+from torchrl_rnql.robust import ROBUST, INPUT_SCALES
+
+D, A = 3, 2
+
+
+def learner(**options):
+    options = {"num_hidden": 16, "refit_every": 10_000, **options}
+    return make_learner("rnql", D, Categorical(A), preset="robust", seed=0, preset_options=options)
+
+
+def batch(n, seed=0, terminated=None):
+    g = torch.Generator().manual_seed(seed)
+    term = torch.rand(n, 1, generator=g) < 0.2 if terminated is None else terminated
+    return TensorDict({
+        "observation": torch.randn(n, D, generator=g),
+        "action": torch.randint(0, A, (n,), generator=g),
+        ("next", "observation"): torch.randn(n, D, generator=g),
+        ("next", "reward"): torch.rand(n, 1, generator=g),
+        ("next", "done"): term.clone(),
+        ("next", "terminated"): term,
+    }, [n])
+
+
+def features(up, x):
+    return hidden_features(x.to(torch.float64), up.net.hidden.weight, up.net.hidden.bias, "sigmoid")
+
+
+def ridge_lstsq(H, y, lam):
+    """min ||H b - y||^2 + lam ||b||^2 as an ordinary least-squares problem on stacked rows."""
+    L = H.shape[1]
+    M = torch.cat([H, lam ** 0.5 * torch.eye(L, dtype=H.dtype)])
+    return torch.linalg.lstsq(M, torch.cat([y, torch.zeros(L, dtype=H.dtype)]).unsqueeze(-1)).solution.squeeze(-1)
+
+
+@pytest.mark.parametrize("sweeps", [1, 3])
+def test_refit_equals_batch_least_squares_with_frozen_targets(sweeps):
+    lr = learner(sweeps=sweeps, ridge=0.5)
+    up = lr.updater
+    data = batch(80)
+    up.step(data)
+    up.refit()
+    H, Hn = features(up, data["observation"]), features(up, data["next", "observation"])
+    act, r = data["action"], data["next", "reward"].squeeze(-1).double()
+    cont = 0.99 * (~data["next", "terminated"].squeeze(-1)).double()
+    beta = torch.zeros(16, A, dtype=torch.float64)
+    for _ in range(sweeps):  # each sweep's targets come from the previous beta, frozen
+        y = r + cont * (Hn @ beta).max(-1).values
+        beta = torch.stack([ridge_lstsq(H[act == a], y[act == a], 0.5) for a in range(A)], -1)
+    assert torch.allclose(lr.net.beta.double(), beta, atol=1e-8, rtol=0)
+    assert up.num_refits == 1 and up.initialized
+
+
+def test_incremental_gram_equals_recomputed_including_a_wrapped_ring():
+    up = learner(capacity=50).updater
+    for i in range(7):  # 7 x 13 = 91 rows through a ring of 50
+        up.step(batch(13, seed=i))
+    assert up.replay_size == 50
+    H = features(up, up.obs)
+    for a in range(A):
+        rows = H[up.action == a]
+        assert torch.allclose(up.gram[a], rows.T @ rows, atol=1e-9, rtol=0)
+    assert up.gram.dtype == torch.float64
+    assert torch.linalg.eigvalsh(up.gram + up.ridge * torch.eye(16, dtype=torch.float64)).min() > 0
+
+
+def test_rls_between_refits_keeps_P_the_inverse_of_the_regularised_gram():
+    up = learner(rls_between=True, refit_every=40).updater
+    up.step(batch(40))  # refit
+    for i in range(3):
+        up.step(batch(5, seed=i + 1))  # RLS steps
+    assert up.num_refits == 1
+    eye = torch.eye(16, dtype=torch.float64)
+    for a in range(A):
+        assert torch.allclose(up.P[a], torch.linalg.inv(up.gram[a] + up.ridge * eye), atol=1e-9, rtol=0)
+        assert torch.linalg.eigvalsh(up.P[a]).min() > 0
+
+
+@pytest.mark.parametrize("key, value, match", [
+    (("next", "reward"), torch.full((6, 1), float("nan")), "reward"),
+    ("observation", torch.zeros(6, D + 1), "observation"),
+    ("action", torch.full((6,), A), "action"),
+])
+def test_bad_input_raises_naming_it_and_changes_nothing(key, value, match):
+    lr = learner(refit_every=10)
+    lr.updater.step(batch(8))
+    before = {k: v.clone() for k, v in lr.updater.state_dict().items()}
+    beta = lr.net.beta.detach().clone()
+    bad = batch(6, seed=1)
+    bad.set(key, value)
+    with pytest.raises(ValueError, match=match):
+        lr.updater.step(bad)  # 8 + 6 would have refitted
+    for k, v in lr.updater.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    assert torch.equal(lr.net.beta, beta)
+
+
+def test_empty_batch_and_bad_options_raise():
+    with pytest.raises(ValueError, match="empty"):
+        learner().updater.step(batch(0))
+    with pytest.raises(ValueError, match="ridge"):
+        learner(ridge=0.0)
+    with pytest.raises(ValueError, match="preset_options"):
+        learner(not_a_field=1)
+    with pytest.raises(ValueError, match="preset"):
+        make_learner("dqn", D, Categorical(A), preset="robust")
+
+
+def test_same_seed_same_result():
+    betas = []
+    for _ in range(2):
+        lr = learner(refit_every=30, rls_between=True)
+        for i in range(4):
+            lr.updater.step(batch(20, seed=i))
+        betas.append(lr.net.beta.detach().clone())
+    assert torch.equal(*betas) and betas[0].abs().sum() > 0
+
+
+def test_preset_values_and_the_paper_default():
+    lr = make_learner("rnql", 4, Categorical(2), preset="robust", preset_options={"input_scale": INPUT_SCALES["CartPole-v1"]})
+    up = lr.updater
+    assert isinstance(up, FittedQUpdater) and isinstance(lr.net, ScaledOSELMQNet)
+    assert (lr.net.num_hidden, up.ridge, up.refit_every, up.sweeps) == (ROBUST.num_hidden, ROBUST.ridge,
+                                                                      ROBUST.refit_every, ROBUST.sweeps)
+    assert lr.loss.value_estimator.gamma == ROBUST.gamma
+    paper = make_learner("rnql", 4, Categorical(2))
+    assert isinstance(paper.updater, OSELMUpdater) and paper.net.num_hidden == 50
+    assert paper.loss.value_estimator.gamma == 0.9
+
+
+def test_scaled_net_folds_the_input_scale_into_the_hidden_weights():
+    scale = torch.tensor([2.0, 0.5, 4.0])
+    net = ScaledOSELMQNet(D, A, 8, seed=3, hidden_scale=4.0, input_scale=scale)
+    from torchrl_rnql import OSELMQNet
+
+    plain = OSELMQNet(D, A, 8, seed=3, hidden_scale=4.0)
+    x = torch.randn(5, D, dtype=torch.float64)
+    assert torch.allclose(net.features(x), plain.features(x / scale), atol=1e-12)
+    net.reset_parameters()
+    assert torch.allclose(net.features(x), plain.features(x / scale), atol=1e-12)
+    with pytest.raises(ValueError, match="input_scale"):
+        ScaledOSELMQNet(D, A, 8, input_scale=[1.0, 0.0, 1.0])
+
+
+def test_preset_learns_cartpole_in_a_plain_torchrl_loop():
+    """Seed 1005 (a tuning seed) as benchmarks/robust_cartpole.py runs it: solved (greedy mean of its 10
+    evaluation episodes >= 475) after 2,000 frames, about 2 s. Also checks the benchmark is reproducible."""
+    gym = pytest.importorskip("gymnasium")
+    from tensordict.nn import TensorDictSequential
+    from torchrl.collectors import Collector
+    from torchrl.envs import GymEnv
+
+    from torchrl_rnql import robust_exploration
+
+    torch.manual_seed(1005)
+    env = GymEnv("CartPole-v1")
+    env.set_seed(1005)
+    lr = make_learner("rnql", 4, env.action_spec, preset="robust", seed=1005,
+                      preset_options={"input_scale": INPUT_SCALES["CartPole-v1"]})
+    explore = robust_exploration(env.action_spec)
+    collector = Collector(env, TensorDictSequential(lr.actor, explore), frames_per_batch=50, total_frames=2000,
+                          auto_register_policy_transforms=False)
+    for data in collector:
+        lr.updater.step(data)
+        explore.step(data.numel())
+    collector.shutdown()
+    genv, total = gym.make("CartPole-v1"), 0.0
+    with torch.no_grad():
+        for ep in range(10):
+            obs, _ = genv.reset(seed=10_000 + 100 * 1005 + ep)
+            done = False
+            while not done:
+                obs, r, term, trunc, _ = genv.step(int(lr.net(torch.as_tensor(obs, dtype=torch.float64)).argmax()))
+                total, done = total + r, term or trunc
+    assert total / 10 >= 475

@@ -1,0 +1,355 @@
+"""Robust RNQL: fitted-Q refits of the closed-form output weights over a replay (docs/robust.md).
+
+- :class:`FittedQUpdater`: keeps every transition it is given; every ``refit_every`` frames it solves
+  beta per action by ridge regression over the whole replay, ``sweeps`` times, each sweep with TD(0)
+  targets bootstrapped from the previous beta and frozen for that sweep (fitted Q iteration, Ernst et
+  al. 2005). The per-action Gram matrices H_a^T H_a are kept up to date row by row, in float64.
+  Between refits it can also take recursive least-squares steps from the refit's covariance.
+- :class:`ScaledOSELMQNet`: an :class:`~torchrl_rnql.OSELMQNet` whose inputs are divided by a fixed
+  scale, folded into the random hidden weights (so every consumer of the net sees the same h(s)).
+- :data:`ROBUST` (:class:`RobustPreset`): the measured preset, ``make_learner("rnql", ...,
+  preset="robust")``; :func:`robust_exploration` its epsilon-greedy schedule.
+
+The hidden layer stays random and fixed and beta stays closed form: nothing is back-propagated.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.objectives.value import TD0Estimator
+from torchrl.trainers import OptimizationStepper
+
+from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
+from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
+from torchrl_rnql.oselm._checks import check_state_tensor
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+from torchrl_rnql.oselm.hidden import hidden_features
+from torchrl_rnql.updaters import _find_oselm_net
+
+__all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES"]
+
+#: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
+#: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
+#: velocity; Acrobot: cos/sin are in [-1, 1], the joint speed limits are 4 pi and 9 pi).
+INPUT_SCALES = {
+    "CartPole-v1": (2.4, 3.0, 0.21, 3.0),
+    "Acrobot-v1": (1.0, 1.0, 1.0, 1.0, 4 * math.pi, 9 * math.pi),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustPreset:
+    """The values of the robust RNQL preset (measured on CartPole-v1, docs/robust.md).
+
+    ``input_scale=None`` leaves the inputs as they are; pass the task's scale (e.g.
+    ``INPUT_SCALES["CartPole-v1"]``) through ``preset_options``.
+    """
+
+    num_hidden: int = 256
+    hidden_scale: float = 4.0
+    activation: str = "sigmoid"
+    input_scale: tuple[float, ...] | None = None
+    gamma: float = 0.99
+    ridge: float = 1.0
+    refit_every: int = 100
+    sweeps: int = 3
+    rls_between: bool = False
+    capacity: int = 100_000
+    eps_init: float = 1.0
+    eps_end: float = 0.05
+    eps_frames: int = 10_000
+
+
+ROBUST = RobustPreset()
+"""The robust preset: L = 256 sigmoid nodes, U[-4, 4] hidden weights, ridge 1, refit every 100
+frames with 3 frozen-target sweeps, gamma 0.99, epsilon-greedy 1 -> 0.05 over 10k frames."""
+
+
+def robust_exploration(spec: TensorSpec, preset: RobustPreset = ROBUST, **kwargs):
+    """TorchRL's :class:`~torchrl.modules.EGreedyModule` with the preset's schedule (``.step(frames)`` it)."""
+    from torchrl.modules import EGreedyModule
+
+    return EGreedyModule(spec, eps_init=preset.eps_init, eps_end=preset.eps_end,
+                         annealing_num_steps=preset.eps_frames, **kwargs)
+
+
+class ScaledOSELMQNet(OSELMQNet):
+    """:class:`~torchrl_rnql.OSELMQNet` on inputs divided by a fixed ``input_scale``.
+
+    h(s) = g(W (s / c) + b) = g((W / c) s + b): the scale is folded into the hidden weights once
+    (and again after :meth:`reset_parameters`), so the actor, :class:`~torchrl_rnql.OSELMUpdater`,
+    :class:`FittedQUpdater` and a greedy evaluation all compute the same features from raw
+    observations. ``input_scale`` is kept as a buffer for the record. Other arguments: as
+    :class:`~torchrl_rnql.OSELMQNet`.
+    """
+
+    def __init__(self, in_features: int, num_actions: int, num_hidden: int, *,
+                 input_scale: Sequence[float] | torch.Tensor | None = None, **kwargs: Any) -> None:
+        super().__init__(in_features, num_actions, num_hidden, **kwargs)
+        if kwargs.get("activation", "sigmoid") == "rbf":
+            raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
+        scale = torch.ones(in_features, dtype=torch.float64) if input_scale is None else \
+            torch.as_tensor(input_scale, dtype=torch.float64).flatten()
+        if scale.shape != (in_features,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):
+            raise ValueError(f"input_scale must be {in_features} positive finite numbers, got {input_scale!r}.")
+        self.register_buffer("input_scale", scale.to(self.beta.device))
+        self._fold()
+
+    def _fold(self) -> None:
+        with torch.no_grad():
+            self.hidden.weight.div_(self.input_scale.to(self.hidden.weight.dtype))
+
+    def reset_parameters(self) -> None:
+        super().reset_parameters()
+        self._fold()
+
+
+class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
+    """Closed-form fitted-Q refits of an :class:`~torchrl_rnql.OSELMQNet`'s beta over a replay.
+
+    ``step(batch)`` takes the transitions of a Collector batch (any batch shape), as
+    :class:`~torchrl_rnql.OSELMUpdater` does, and stores them in its own replay (observation,
+    action, reward, next observation, terminated; a ring of ``capacity``). Feed it every collected
+    batch once: it is its own replay buffer (replaying a sample of a TorchRL buffer into it would
+    store those transitions twice). Each stored row adds h(s) h(s)^T to the Gram matrix G_a of its
+    action (a row pushed out of a full ring subtracts its own), in float64.
+
+    Every ``refit_every`` frames, ``sweeps`` fitted-Q sweeps (Ernst et al. 2005): the TD(0) targets
+    ``y = r + gamma (1 - terminated) max_a' h(s') beta_prev`` from the previous beta (frozen for the
+    sweep), then per action the ridge solution ``beta_a = (G_a + ridge I)^-1 H_a^T y_a`` by Cholesky
+    (G_a + ridge I is SPD for ridge > 0). Old targets are recomputed at every refit, which plain RLS
+    never does (it keeps every stale bootstrapped target forever). gamma is read from the loss's
+    TD(0) value estimator (``loss.make_value_estimator(gamma=...)``). With ``rls_between=True``, each
+    transition after the first refit also takes a recursive least-squares step on its action's
+    column from P_a = (G_a + ridge I)^-1 (the covariance of the refit, float64, SPD). With
+    ``loss.delay_value`` the target copy of beta is set to each refit's beta.
+
+    A batch is validated whole before anything changes (the checks of OSELMUpdater: missing keys,
+    shapes, dtypes, devices, NaN/inf observations or rewards, invalid actions, an empty batch):
+    :class:`ValueError` names the key and the replay, the Gram matrices and beta stay as they were.
+    A step that refits is applied whole or not at all.
+
+    Args:
+        loss (RNQLLoss): the loss whose value network holds the OSELMQNet; beta is written there.
+
+    Keyword Args:
+        ridge (float): the ridge lambda > 0. refit_every (int): frames between refits.
+        sweeps (int): fitted-Q sweeps per refit. capacity (int): replay size (a ring).
+        rls_between (bool): recursive least-squares steps between refits.
+
+    Metrics of :meth:`step` (0-d float64): ``td_loss`` and ``q_values`` of the batch before it is
+    absorbed, ``replay_size``, ``num_refits``, ``refit`` (1.0 when this step refitted), ``initialized``.
+    """
+
+    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "P")
+
+    def __init__(self, loss: RNQLLoss, *, ridge: float = 1.0, refit_every: int = 500, sweeps: int = 3,
+                 capacity: int = 100_000, rls_between: bool = False) -> None:
+        nn.Module.__init__(self)
+        if not isinstance(loss, RNQLLoss):
+            raise TypeError(f"FittedQUpdater needs an RNQLLoss, got {type(loss).__name__}.")
+        if not (ridge > 0 and math.isfinite(ridge)):
+            raise ValueError(f"ridge must be a positive finite number, got {ridge!r}.")
+        for name, value in (("refit_every", refit_every), ("sweeps", sweeps), ("capacity", capacity)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        object.__setattr__(self, "loss", loss)
+        self.net, self.observation_key = _find_oselm_net(loss.value_network)
+        self.ridge, self.refit_every, self.sweeps = float(ridge), int(refit_every), int(sweeps)
+        self.capacity, self.rls_between = int(capacity), bool(rls_between)
+        L, A = self.net.beta.shape
+        d, device = self.net.in_features, self.net.beta.device
+        f64 = dict(dtype=torch.float64, device=device)
+        self.register_buffer("obs", torch.zeros(self.capacity, d, **f64))
+        self.register_buffer("next_obs", torch.zeros(self.capacity, d, **f64))
+        self.register_buffer("reward", torch.zeros(self.capacity, **f64))
+        self.register_buffer("action", torch.zeros(self.capacity, dtype=torch.int64, device=device))
+        self.register_buffer("terminated", torch.zeros(self.capacity, dtype=torch.bool, device=device))
+        self.register_buffer("gram", torch.zeros(A, L, L, **f64))
+        self.register_buffer("P", torch.eye(L, **f64).expand(A, L, L).clone() / self.ridge)
+        # frames seen (all time), frames since the last refit, refits done
+        self.register_buffer("counters", torch.zeros(3, dtype=torch.int64, device=device))
+        params = loss.value_network_params
+        self._keys = [self._find_param_key(params, p) for p in (self.net.beta, self.net.hidden.weight,
+                                                                 self.net.hidden.bias)]
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in ("loss", "net"):
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    @staticmethod
+    def _find_param_key(params: TensorDictBase, parameter: torch.Tensor):
+        for key, value in params.items(True, True):
+            if value is parameter or (value.shape == parameter.shape and value.data_ptr() == parameter.data_ptr()):
+                return key
+        raise RuntimeError("a weight of the OSELMQNet is not among the loss's value-network parameters.")
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def replay_size(self) -> int:
+        return min(int(self.counters[0]), self.capacity)
+
+    @property
+    def num_refits(self) -> int:
+        return int(self.counters[2])
+
+    @property
+    def initialized(self) -> bool:
+        """Whether beta has been refitted at least once (before that it is the zero prior)."""
+        return self.num_refits > 0
+
+    def _weights(self):
+        beta, weight, bias = (self.loss.value_network_params.get(k) for k in self._keys)
+        if not (beta.device == weight.device == bias.device == self.gram.device):
+            raise RuntimeError(f"FittedQUpdater: beta is on {beta.device}, the hidden weights on {weight.device} "
+                               f"and the updater's state on {self.gram.device}: move the loss and the updater "
+                               "together (loss.to(device), updater.to(device)).")
+        return beta, weight, bias
+
+    def _features(self, x: torch.Tensor, weights) -> torch.Tensor:
+        return hidden_features(x, weights[1], weights[2], self.net.hidden.activation).to(torch.float64)
+
+    def _gamma(self) -> float:
+        estimator = self.loss.value_estimator
+        if not isinstance(estimator, TD0Estimator):
+            raise ValueError(f"FittedQUpdater bootstraps TD(0) targets; the loss's value estimator is "
+                             f"{type(estimator).__name__}: call loss.make_value_estimator(gamma=...) (TD0).")
+        return float(estimator.gamma)
+
+    # -- the update -----------------------------------------------------------------------------
+    def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
+        """Store a batch of transitions; refit when ``refit_every`` frames have passed. Returns metrics."""
+        batch = trainer_or_batch if sub_batch is None else sub_batch
+        if not isinstance(batch, TensorDictBase):
+            raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
+        batch = batch.unsqueeze(0) if batch.batch_dims == 0 else batch.reshape(-1)
+        if batch.shape[0] == 0:
+            raise ValueError(f"step got an empty batch (batch size {list(batch.batch_size)}): pass at least one "
+                             "transition.")
+        weights = self._weights()
+        validate_transitions(batch, self.loss, observation_key=self.observation_key,
+                             in_features=self.net.in_features, num_actions=self.net.num_actions,
+                             device=weights[0].device)
+        gamma = self._gamma()
+        keys = self.loss.tensor_keys
+        n = batch.shape[0]
+        obs = batch.get(self.observation_key).to(torch.float64)
+        next_obs = batch.get(("next", self.observation_key)).to(torch.float64)
+        reward = batch.get(("next", keys.reward)).reshape(n).to(torch.float64)
+        term = batch.get(("next", keys.terminated)).reshape(n).to(torch.bool)
+        act = action_index(self.loss.action_space, batch.get(keys.action), batch.shape)
+        with torch.no_grad():
+            beta = weights[0].detach().to(torch.float64)
+            H, Hn = self._features(obs, weights), self._features(next_obs, weights)
+            q = (H @ beta).gather(-1, act.unsqueeze(-1)).squeeze(-1)
+            y = reward + gamma * (~term) * (Hn @ beta).max(-1).values
+            td_loss, q_mean = (y - q).pow(2).mean(), q.mean()
+            refit = int(self.counters[1]) + n >= self.refit_every
+            guard = all_or_nothing(self, *self._betas(weights)) if refit or self.rls_between else _nothing()
+            with guard:
+                self._store(obs, next_obs, reward, term, act, H, weights)
+                if self.rls_between and self.initialized:
+                    self._rls(weights[0], H, act, y)
+                if refit:
+                    self._refit(weights, gamma)
+        f64 = dict(dtype=torch.float64, device=self.gram.device)
+        return TensorDict(td_loss=td_loss, q_values=q_mean, replay_size=torch.tensor(float(self.replay_size), **f64),
+                          num_refits=torch.tensor(float(self.num_refits), **f64),
+                          refit=torch.tensor(float(refit), **f64),
+                          initialized=torch.tensor(float(self.initialized), **f64))
+
+    def _betas(self, weights) -> list[torch.Tensor]:
+        target = [self.loss.target_value_network_params.get(self._keys[0])] if self.loss.delay_value else []
+        return [weights[0], *target]
+
+    def _store(self, obs, next_obs, reward, term, act, H, weights) -> None:
+        """Write the rows into the ring and keep the Gram matrices equal to H_a^T H_a of the replay."""
+        n = frames = obs.shape[0]
+        if n > self.capacity:  # only the newest `capacity` rows can stay
+            obs, next_obs, reward, term, act, H = (t[-self.capacity:] for t in (obs, next_obs, reward, term, act, H))
+            n = self.capacity
+        start = int(self.counters[0])
+        occupied = min(start, self.capacity)  # the ring fills slots 0, 1, ... in order
+        slots = torch.arange(start + frames - n, start + frames, device=self.gram.device) % self.capacity
+        full = slots[slots < occupied]
+        if full.numel():  # rows pushed out of the ring leave the Gram matrices
+            old = self._features(self.obs[full], weights)
+            self._add_gram(old, self.action[full], sign=-1.0)
+        self._add_gram(H, act, sign=1.0)
+        self.obs[slots], self.next_obs[slots], self.reward[slots] = obs, next_obs, reward
+        self.terminated[slots], self.action[slots] = term, act
+        self.counters[0] += frames
+        self.counters[1] += frames
+
+    def _add_gram(self, H: torch.Tensor, act: torch.Tensor, sign: float) -> None:
+        for a in act.unique().tolist():
+            rows = H[act == a]
+            self.gram[a].addmm_(rows.T, rows, alpha=sign)
+
+    def _rls(self, beta: torch.Tensor, H, act, y) -> None:
+        """Recursive least squares (Woodbury) on each taken action's column, from P_a."""
+        for a in act.unique().tolist():
+            h, t, P = H[act == a], y[act == a], self.P[a]
+            PH = P @ h.T                                             # L x k
+            S = torch.eye(h.shape[0], dtype=P.dtype, device=P.device) + h @ PH
+            K = torch.linalg.solve(S, PH.T).T                        # L x k
+            col = beta[:, a].to(torch.float64)
+            beta[:, a] = (col + K @ (t - h @ col)).to(beta.dtype)
+            P -= K @ PH.T
+            self.P[a] = 0.5 * (P + P.T)
+
+    def _refit(self, weights, gamma: float) -> None:
+        """``sweeps`` fitted-Q sweeps of per-action ridge regression over the whole replay."""
+        size, (L, A) = self.replay_size, self.net.beta.shape
+        H, Hn = self._features(self.obs[:size], weights), self._features(self.next_obs[:size], weights)
+        act, reward = self.action[:size], self.reward[:size]
+        cont = gamma * (~self.terminated[:size]).to(torch.float64)
+        eye = torch.eye(L, dtype=torch.float64, device=H.device)
+        chol = torch.linalg.cholesky(self.gram + self.ridge * eye)   # A x L x L; SPD for ridge > 0
+        onehot = torch.nn.functional.one_hot(act, A).to(torch.float64)
+        beta = weights[0].detach().to(torch.float64)
+        for _ in range(self.sweeps):
+            y = reward + cont * (Hn @ beta).max(-1).values          # frozen: from the previous beta
+            rhs = torch.einsum("nl,na->al", H, onehot * y.unsqueeze(-1)).unsqueeze(-1)  # H_a^T y_a
+            beta = torch.cholesky_solve(rhs, chol).squeeze(-1).T    # L x A
+        if not bool(torch.isfinite(beta).all()):
+            raise ValueError("FittedQUpdater: the refit produced a non-finite beta; nothing was changed.")
+        if self.rls_between:
+            self.P.copy_(torch.cholesky_inverse(chol))
+        for b in self._betas(weights):
+            b.data.copy_(beta.to(b.dtype))
+        self.counters[1] = 0
+        self.counters[2] += 1
+
+    def refit(self) -> None:
+        """Refit now, over the replay as it is (e.g. at the end of training)."""
+        if self.replay_size == 0:
+            raise ValueError("FittedQUpdater.refit: the replay is empty.")
+        with torch.no_grad(), all_or_nothing(self, *self._betas(self._weights())):
+            self._refit(self._weights(), self._gamma())
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        for name in ("obs", "next_obs", "reward", "gram", "P"):
+            check_state_tensor(state_dict, prefix + name, getattr(self, name).shape)
+        super()._load_from_state_dict(state_dict, prefix, *args)
+
+    def extra_repr(self) -> str:
+        return (f"ridge={self.ridge}, refit_every={self.refit_every}, sweeps={self.sweeps}, "
+                f"capacity={self.capacity}, rls_between={self.rls_between}")
+
+
+class _nothing:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
