@@ -197,7 +197,10 @@ def test_reproduce_writes_everything_under_out_then_re_renders_from_its_trials(t
     record = json.loads((run / "run.json").read_text())
     assert (run / "results" / "run.json").read_bytes() == (run / "run.json").read_bytes()
     assert record["protocol"] == dict(vars(TINY), trials=1) and record["command"] == "rnql-reproduce"
-    assert (record["commit"], record["dirty"], record["quick"], record["tuning"]) == ("unknown", False, True, None)
+    from torchrl_rnql.experiments.tuning import load_tuning
+
+    # the tuning the protocol applied (the shipped record) is the run's, whatever it is
+    assert (record["commit"], record["dirty"], record["quick"], record["tuning"]) == ("unknown", False, True, load_tuning())
     assert {"torch", "torchrl", "cpu", "cores"} <= set(record["environment"])
     unit = {(u["kind"], u["algo"]): u for u in record["units"]}[("avoidance", "rnql")]
     assert unit["config"]["num_hidden"] == TINY.num_hidden and unit["config"]["covariance"] == "shared"

@@ -326,3 +326,34 @@ def test_the_committed_results_page_re_renders_from_its_records():
     assert render_from_records(page) == page.read_text(), (
         "docs/results.md differs from what docs/results/ renders to: re-render it with "
         "rnql-reproduce --from_trials --out docs/results --page docs/results.md")
+
+
+def test_the_committed_readme_summary_is_what_the_records_render_to():
+    """README.md's results summary is generated from the committed records (rnql-reproduce --readme)."""
+    from torchrl_rnql.experiments.report.records import read_records
+    from torchrl_rnql.experiments.report.summary import readme_block
+
+    if not (REPO / "docs" / "results" / "run.json").is_file():
+        pytest.skip("docs/results/run.json is not committed yet (regenerate with rnql-reproduce --readme README.md)")
+    assert readme_block(read_records(REPO / "docs" / "results")) in (REPO / "README.md").read_text(), (
+        "README.md's results summary differs from the committed records: re-render it with "
+        "rnql-reproduce --from_trials --out docs/results --page docs/results.md --readme README.md")
+
+
+def test_update_readme_rewrites_only_its_block_and_refuses_a_readme_without_one(tmp_path):
+    from torchrl_rnql.experiments.report.records import read_records
+    from torchrl_rnql.experiments.report.summary import BEGIN, END, readme_summary, update_readme
+
+    rec = read_records(records_folder(tmp_path).with_suffix(""))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{BEGIN}\nold\n{END}\nafter\n")
+    text = update_readme(readme, rec)
+    summary = readme_summary(rec)
+    assert text == readme.read_text() == f"# title\n\nbefore\n{BEGIN}\n{summary}\n{END}\nafter\n"
+    assert "converged in" in summary and ("confirmed" in summary) and "old" not in text
+    readme.write_text("no block here\n")
+    with pytest.raises(ValueError, match="expected one results-summary block"):
+        update_readme(readme, rec)
+    assert readme.read_text() == "no block here\n"  # a refused call changes nothing
+    quick = read_records(records_folder(tmp_path / "q", quick=True).with_suffix(""))
+    assert readme_summary(quick).startswith("A smoke run") and "confirmed" not in readme_summary(quick)

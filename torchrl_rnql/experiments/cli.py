@@ -277,8 +277,10 @@ def _reproduce_parser() -> ArgumentParser:
                         help="re-render the page (and the figures whose modules are there) from the records in --out, "
                              "no training; --out docs/results --page docs/results.md re-renders the committed page")
     parser.add_argument("--tuning", type=Optional[str], default=None,
-                        help="a tuning record (JSON) to copy into run.json (null: <page folder>/<page name>/tuning.json "
-                             "where it exists)")
+                        help="with --from_trials: a tuning record (JSON) to show where run.json has none (a run records "
+                             "the shipped tuning it applies)")
+    parser.add_argument("--readme", type=Optional[str], default=None,
+                        help="rewrite the results-summary block of this README from the records (maintainers: README.md)")
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
                              "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
@@ -298,12 +300,21 @@ def _reproduce(ns) -> None:
         raise UsageError("--from_trials re-renders a finished run with its own protocol: --quick and --trials do not apply")
     if ns.tuning is not None and not os.path.isfile(ns.tuning):
         raise UsageError(f"--tuning: no file {ns.tuning}")
+    if ns.tuning is not None and not ns.from_trials:
+        raise UsageError("--tuning applies to --from_trials only: a run records the shipped tuning it applies")
+    if ns.readme is not None:
+        from torchrl_rnql.experiments.report.summary import BEGIN, END
+
+        text = open(ns.readme).read() if os.path.isfile(ns.readme) else ""
+        if text.count(BEGIN) != 1 or text.count(END) != 1:
+            raise UsageError(f"--readme: {ns.readme} has no results-summary block (one {BEGIN!r} ... {END!r})")
     _set_threads()
     from torchrl_rnql.experiments.reproduction import reproduce
 
     argv = " ".join(sys.argv[1:])
     reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
-              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning)
+              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning,
+              readme=ns.readme)
 
 
 def reproduce_main(argv=None) -> int:

@@ -51,15 +51,6 @@ def render_from_records(page, *, tuning=None) -> str:
     return render_page(rec, figures=plan, fig_rel="figures", records_rel=records_folder(page).name)
 
 
-def _load_tuning(path, folder: Path) -> Optional[dict]:
-    path = Path(path) if path is not None else folder / "tuning.json"
-    if not path.is_file():
-        if path != folder / "tuning.json":
-            raise FileNotFoundError(f"--tuning: no file {path}")
-        return None
-    return json.loads(path.read_text())
-
-
 def _write_json(path: Path, data) -> None:
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
@@ -69,7 +60,8 @@ def _write_json(path: Path, data) -> None:
 def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | None = None,
               out: str | Path = "outputs/reproduce", page: str | Path | None = None, from_trials: bool = False,
               command: str = "rnql-reproduce", log: Callable[[str], object] = print,
-              protocol: Optional[Protocol] = None, tuning: str | Path | None = None) -> Path:
+              protocol: Optional[Protocol] = None, tuning: str | Path | None = None,
+              readme: str | Path | None = None) -> Path:
     """Run the paper's evaluation (Tables 2-5, combined navigation, Figs. 5-17) and write its results page.
 
     Args:
@@ -87,8 +79,11 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         log: receives one line per thing written.
         protocol: the budgets (default: :class:`~torchrl_rnql.experiments.protocol.Protocol`, or
             ``QUICK`` with ``quick``); ``trials`` overrides its ``trials``.
-        tuning: a tuning record (JSON) copied into ``run.json`` (default: the records folder's
-            ``tuning.json`` where it exists); with ``from_trials``, used where run.json has none.
+        tuning: with ``from_trials`` only, a tuning record (JSON) shown where run.json has none. A
+            run records the tuning its protocol applies: the shipped ``tuning.json``
+            (:mod:`~torchrl_rnql.experiments.tuning`) when ``protocol.tuned``, else none.
+        readme: a README whose results-summary block is rewritten from the records
+            (:func:`~torchrl_rnql.experiments.report.summary.update_readme`).
 
     Returns:
         The path of the results page.
@@ -123,7 +118,12 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         workers = (os.cpu_count() or 1) if workers is None else workers
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-        tuning_record = _load_tuning(tuning, folder)
+        if tuning is not None:
+            raise ValueError("tuning: a run records the tuning its protocol applies (the shipped tuning.json "
+                             "when protocol.tuned); --tuning only adds a record to a --from_trials re-render")
+        from torchrl_rnql.experiments.tuning import load_tuning
+
+        tuning_record = load_tuning() if proto.tuned else None
         commit, dirty = git_state()  # before this run writes anything
         environment = environment_record()
         out.mkdir(parents=True, exist_ok=True)
@@ -149,5 +149,10 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
     atomic_write_bytes(page, lambda f: f.write(text.encode("utf-8")))
+    if readme is not None:
+        from torchrl_rnql.experiments.report.summary import update_readme
+
+        update_readme(readme, read_records(folder, tuning_file=tuning if from_trials else None))
+        log(f"wrote the results summary in {readme}")
     log(f"wrote {page} ({wall / 60:.1f} min of wall time{' when the trials ran' if from_trials else ''})")
     return page
