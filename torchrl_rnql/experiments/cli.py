@@ -336,6 +336,8 @@ def _swap(ns) -> None:
     for name in ("total_frames", "frames_per_batch", "batch_size", "num_hidden", "init_samples", "eval_episodes"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    if args.preset != "none" and args.algo != "rnql":
+        raise UsageError(f"--preset {args.preset}: a preset of rnql; use --algo rnql (got --algo {args.algo})")
     import gymnasium as gym
 
     if args.env not in gym.registry:

@@ -180,6 +180,8 @@ class SwapArgs:
 
     algo: Literal["dqn", "rnql", "bpql"] = "dqn"
     """dqn (MLP + DQNLoss + Adam), rnql (OSELMQNet + RNQLLoss + OSELMUpdater) or bpql (the same network, every weight by SGD)"""
+    preset: Literal["none", "robust"] = "none"
+    """rnql only: robust = make_learner's robust preset (docs/robust.md): ScaledOSELMQNet + FittedQUpdater, its own replay (refits every 100 frames), epsilon-greedy 1 -> 0.05 over 10k frames; frames_per_batch 1 becomes 50 and replay_size, learning_starts, target_update, num_hidden, init_samples, alpha, forgetting, lr do not apply"""
     env: str = "CartPole-v1"
     """a gymnasium id with a Discrete action space"""
     seed: int = 0

@@ -3,11 +3,19 @@
     rnql-swap-dqn --algo dqn  --env CartPole-v1
     rnql-swap-dqn --algo rnql --env CartPole-v1
     rnql-swap-dqn --algo bpql --env CartPole-v1 --frames_per_batch 1 --replay_size 0
+    rnql-swap-dqn --algo rnql --preset robust --env CartPole-v1
 
 Everything else is the same TorchRL pipeline: GymEnv, Collector, an optional replay buffer, an
 optional target updater, a TensorBoard logger (CleanRL's tags: ``charts/episodic_return``,
 ``charts/SPS``, ``losses/td_loss``, ``losses/q_values``) and a tqdm progress bar. Look for the three
 ``# <-- swap`` blocks. The command-line options are :class:`SwapArgs`; a run writes under ``out``.
+
+``--preset robust`` (rnql only) builds the learner with ``make_learner("rnql", ..., preset="robust")``
+(docs/robust.md) and sets what its updater needs: :class:`~torchrl_rnql.FittedQUpdater` keeps its own
+replay, so every collected batch goes to it (no replay buffer, no target network: each refit freezes
+its targets), the Collector batch is 50 frames where ``frames_per_batch`` is left at 1, and the
+exploration is the preset's epsilon-greedy schedule. The input scale is
+``torchrl_rnql.robust.INPUT_SCALES[env]`` where the env has one, the raw observation otherwise.
 """
 from __future__ import annotations
 
@@ -26,7 +34,9 @@ from torchrl.modules import EGreedyModule, MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import get_logger
 
-from torchrl_rnql import BoltzmannModule, GradientUpdater, make_bpql, OSELMQNet, OSELMUpdater, RNQLLoss
+from torchrl_rnql import (BoltzmannModule, GradientUpdater, make_bpql, make_learner, OSELMQNet, OSELMUpdater, RNQLLoss,
+                          robust_exploration)
+from torchrl_rnql.robust import INPUT_SCALES
 from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 from torchrl_rnql.experiments.config import SwapArgs
 
@@ -35,6 +45,8 @@ __all__ = ["SwapArgs", "run"]
 
 def run(args: SwapArgs) -> dict:
     """Train ``args.algo`` in the pipeline and evaluate it greedily; returns the result record."""
+    if args.preset not in ("none", "robust") or (args.preset == "robust" and args.algo != "rnql"):
+        raise ValueError(f"preset must be 'none' or 'robust' (with algo 'rnql'), got {args.preset!r} with {args.algo!r}")
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
@@ -44,28 +56,17 @@ def run(args: SwapArgs) -> dict:
     spec = env.action_spec
     n_obs, n_act = env.observation_spec["observation"].shape[-1], spec.shape[-1]
 
-    # <-- swap 1/3: the network ------------------------------------------------------------------
-    if args.algo == "dqn":
-        net = MLP(in_features=n_obs, out_features=n_act, num_cells=[128, 128], device=device)
+    robust = args.preset == "robust"
+    if robust:  # the robust preset (docs/robust.md): swaps 1/3 and 2/3 in one call
+        learner = make_learner("rnql", n_obs, spec, preset="robust", seed=args.seed, gamma=args.gamma, device=device,
+                               preset_options={"input_scale": INPUT_SCALES.get(args.env)})
+        net, actor, loss, updater = learner.net, learner.actor, learner.loss, learner.updater
     else:
-        net = OSELMQNet(n_obs, n_act, args.num_hidden, seed=args.seed, device=device,
-                        trainable_hidden=args.algo == "bpql")
-    actor = QValueActor(net, spec=spec, in_keys=["observation"])
+        net, actor, loss, updater = _swap_lines(args, n_obs, n_act, spec, device)
 
-    # <-- swap 2/3: the loss (and how its weights are updated) ------------------------------------
-    if args.algo == "dqn":
-        loss = DQNLoss(actor, delay_value=args.target_update > 0)
-        updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=args.lr), max_grad_norm=10)
-    elif args.algo == "rnql":
-        loss = RNQLLoss(actor, delay_value=args.target_update > 0)  # like DQNLoss
-        updater = OSELMUpdater(loss, init_samples=args.init_samples, alpha=args.alpha, forgetting=args.forgetting)
-    elif args.algo == "bpql":
-        loss, updater = make_bpql(actor, lr=args.lr)
-    else:
-        raise ValueError(f"unknown --algo {args.algo!r}")
-    loss.make_value_estimator(gamma=args.gamma)
-
-    if args.algo == "dqn":
+    if robust:  # the preset's schedule: epsilon 1 -> 0.05 over 10k frames
+        exploration = robust_exploration(spec, device=device)
+    elif args.algo == "dqn":
         exploration = EGreedyModule(spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=args.total_frames // 2,
                                     device=device)
     else:  # the paper's Boltzmann exploration (eq. 19-20)
@@ -77,9 +78,11 @@ def run(args: SwapArgs) -> dict:
     )
     replay = (
         ReplayBuffer(storage=LazyTensorStorage(args.replay_size, device=device), batch_size=args.batch_size)
-        if args.replay_size else None
+        if args.replay_size and not robust else None  # FittedQUpdater is its own replay: feed it every batch
     )
-    collector = Collector(env, policy, frames_per_batch=args.frames_per_batch, total_frames=args.total_frames,
+    # the preset was measured with batches of 50 frames (docs/robust.md); the default 1 becomes 50
+    frames_per_batch = 50 if robust and args.frames_per_batch == 1 else args.frames_per_batch
+    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=args.total_frames,
                           device=device)
     logger = get_logger("tensorboard", logger_name=str(out / "tensorboard"), experiment_name=f"{args.env}__{args.algo}__{args.seed}")
 
@@ -122,7 +125,7 @@ def run(args: SwapArgs) -> dict:
 
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         returns = [env.rollout(10_000, actor)["next", "reward"].sum().item() for _ in range(args.eval_episodes)]
-    result = {"algo": args.algo, "frames": frames, "sps": round(sps),
+    result = {"algo": args.algo, "preset": args.preset, "frames_per_batch": frames_per_batch, "frames": frames, "sps": round(sps),
               "greedy_return": sum(returns) / len(returns)}
     logger.log_scalar("eval/greedy_return", result["greedy_return"], step=frames)
     logger.experiment.flush()
@@ -131,3 +134,28 @@ def run(args: SwapArgs) -> dict:
     print(result)
     print(f"wrote {path} and TensorBoard logs to {out / 'tensorboard'}")
     return result
+
+
+def _swap_lines(args: SwapArgs, n_obs: int, n_act: int, spec, device):
+    """The network, actor, loss and updater of ``args.algo``: the lines the swap changes."""
+    # <-- swap 1/3: the network ------------------------------------------------------------------
+    if args.algo == "dqn":
+        net = MLP(in_features=n_obs, out_features=n_act, num_cells=[128, 128], device=device)
+    else:
+        net = OSELMQNet(n_obs, n_act, args.num_hidden, seed=args.seed, device=device,
+                        trainable_hidden=args.algo == "bpql")
+    actor = QValueActor(net, spec=spec, in_keys=["observation"])
+
+    # <-- swap 2/3: the loss (and how its weights are updated) ------------------------------------
+    if args.algo == "dqn":
+        loss = DQNLoss(actor, delay_value=args.target_update > 0)
+        updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=args.lr), max_grad_norm=10)
+    elif args.algo == "rnql":
+        loss = RNQLLoss(actor, delay_value=args.target_update > 0)  # like DQNLoss
+        updater = OSELMUpdater(loss, init_samples=args.init_samples, alpha=args.alpha, forgetting=args.forgetting)
+    elif args.algo == "bpql":
+        loss, updater = make_bpql(actor, lr=args.lr)
+    else:
+        raise ValueError(f"unknown --algo {args.algo!r}")
+    loss.make_value_estimator(gamma=args.gamma)
+    return net, actor, loss, updater

@@ -1,0 +1,493 @@
+"""The learning benchmark suite: every task x algorithm x seed, one JSON record per run (docs/benchmarks.md).
+
+Tasks: the gymnasium control tasks CartPole-v1, Acrobot-v1 and MountainCar-v0 (own reward; solved
+when the greedy mean over 10 episodes reaches gymnasium's ``reward_threshold``: 475, -100, -110),
+and the robot tasks RNQL/Avoidance-v0 (the honest stop rule), RNQL/GoalSeeking-v0 (the goal from
+the training start and the four test starts) and RNQL/Navigation-v0:<world> (the two modules
+switched by eq. 9, from every nav_* start of simple, complex or maze).
+
+Algorithms: rnql (the paper's), rnql-robust (``make_learner(..., preset="robust")``), bpql, dqn
+(TorchRL) and sb3-dqn (Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters).
+
+    python benchmarks/suite.py --tasks CartPole-v1 --algos rnql-robust sb3-dqn --seeds $(seq 0 19) \
+        --json benchmarks/results/suite.json --report docs/benchmarks.md
+    python benchmarks/suite.py --json benchmarks/results/suite.json --report docs/benchmarks.md  # report only
+    python benchmarks/suite.py --merge piece1.json piece2.json --json suite.json       # merge pieces
+
+A second call skips the runs already in ``--json`` (a run is one task, algo, seed), so the suite can
+be run in pieces (one task or algorithm per call, even in parallel processes: writes are locked).
+The robot tasks' modules go to ``<json stem>_modules/`` beside ``--json``; navigation reuses the
+avoidance and goal-seeking modules of the same algorithm and seed (training them first where missing).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import pathlib
+import sys
+import time
+
+GYM_TASKS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+NAV_WORLDS = {"simple": [("simple", None)], "complex": [("complex", None)], "maze": [("maze", "near"), ("maze", "far")]}
+NAV_TASKS = tuple(f"RNQL/Navigation-v0:{w}" for w in NAV_WORLDS)
+ROBOT_KINDS = {"RNQL/Avoidance-v0": "avoidance", "RNQL/GoalSeeking-v0": "goal_seeking"}
+TASKS = GYM_TASKS + tuple(ROBOT_KINDS) + NAV_TASKS
+ALGOS = ("rnql", "rnql-robust", "bpql", "dqn", "sb3-dqn")
+THRESHOLDS = {"CartPole-v1": 475.0, "Acrobot-v1": -100.0, "MountainCar-v0": -110.0}
+"""gymnasium's ``reward_threshold`` of each task's registration (checked against the registry at run time)."""
+
+NOT_APPLICABLE = {
+    **{(t, "rnql-robust"): "the preset's FittedQUpdater has no batched version: train_batch (the robot tasks' "
+                           "batched learners and honest stop rule) builds rnql/bpql/dqn only"
+       for t in (*ROBOT_KINDS, *NAV_TASKS)},
+    **{(t, "sb3-dqn"): "optional in the issue and not wired: the robot tasks' stop rule runs inside train_batch"
+       for t in (*ROBOT_KINDS, *NAV_TASKS)},
+}
+
+# rl-baselines3-zoo, hyperparams/dqn.yml (DLR-RM/rl-baselines3-zoo @ 019107eb14187e85dd4cc72076390376662609b4)
+ZOO_DQN = {
+    "CartPole-v1": dict(n_timesteps=200_000, learning_rate=2.5e-4, batch_size=512, buffer_size=100_000,
+                        learning_starts=0, gamma=0.99, target_update_interval=5000, train_freq=16,
+                        gradient_steps=4, exploration_fraction=0.06, exploration_final_eps=0.11),
+    "Acrobot-v1": dict(n_timesteps=150_000, learning_rate=2.5e-4, batch_size=512, buffer_size=100_000,
+                       learning_starts=0, gamma=0.99, target_update_interval=5000, train_freq=16,
+                       gradient_steps=4, exploration_fraction=0.06, exploration_final_eps=0.11),
+    "MountainCar-v0": dict(n_timesteps=120_000, learning_rate=4e-3, batch_size=128, buffer_size=10_000,
+                           learning_starts=1000, gamma=0.98, target_update_interval=5000, train_freq=16,
+                           gradient_steps=8, exploration_fraction=0.2, exploration_final_eps=0.07,
+                           policy_kwargs=dict(net_arch=[256, 256])),
+}
+OUR_FRAMES = {"CartPole-v1": 25_000, "Acrobot-v1": 100_000, "MountainCar-v0": 120_000,
+              "RNQL/Avoidance-v0": 15_000, "RNQL/GoalSeeking-v0": 5_000}
+"""Default budgets (frames; learning steps on the robot tasks: the protocol's caps) of rnql/rnql-robust/bpql/dqn."""
+MOUNTAINCAR_SCALE = (1.2, 0.07)
+"""rnql-robust's input scale on MountainCar-v0 (position bound, speed bound); not in robust.INPUT_SCALES, not tuned."""
+EVAL_EPISODES = 10
+
+
+class UsageError(Exception):
+    """Bad input: one line on stderr, exit 2."""
+
+
+def default_frames(task: str, algo: str) -> int:
+    if algo == "sb3-dqn":
+        return ZOO_DQN[task]["n_timesteps"]
+    return OUR_FRAMES.get(task, 0)
+
+
+def key(record: dict) -> tuple:
+    return record["task"], record["algo"], int(record["seed"])
+
+
+# ------------------------------------------------------------------------------------ the records
+@contextlib.contextmanager
+def _locked(path: pathlib.Path):
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def load_records(path) -> list[dict]:
+    path = pathlib.Path(path)
+    if not path.exists():
+        return []
+    try:
+        records = json.loads(path.read_text())
+        if not isinstance(records, list) or not all(isinstance(r, dict) and {"task", "algo", "seed"} <= set(r)
+                                                    for r in records):
+            raise ValueError("expected a list of run records")
+    except ValueError as err:
+        raise UsageError(f"--json {path}: not a suite record file ({' '.join(str(err).split())})") from None
+    return records
+
+
+def save_records(path, new: list[dict]) -> list[dict]:
+    """Add ``new`` to the records in ``path`` (read again under a lock; a run already there is kept), atomically."""
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    path = pathlib.Path(path)
+    with _locked(path):
+        records = load_records(path)
+        seen = {key(r) for r in records}
+        for r in new:  # a run already there (or twice in new) is kept once, the first
+            if key(r) not in seen:
+                seen.add(key(r))
+                records.append(r)
+        atomic_write_bytes(path, lambda f: f.write(json.dumps(records, indent=1).encode()))
+    return records
+
+
+def meta() -> dict:
+    """The command, the machine and the commit of a run (stored in each record; the report lists them)."""
+    import platform
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    cpu = platform.processor() or ""
+    with contextlib.suppress(OSError):
+        cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), cpu)
+    import os
+
+    return dict(command="python benchmarks/suite.py " + " ".join(sys.argv[1:]), commit=git("rev-parse", "HEAD")
+                + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else ""),
+                machine=f"{cpu}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, "
+                        f"Python {platform.python_version()}")
+
+
+def record(task, algo, seed, *, solved, frames_to_solve, final, threshold, wall_s, curve, budget, **extra) -> dict:
+    return dict(task=task, algo=algo, seed=int(seed), solved=bool(solved),
+                frames_to_solve=None if frames_to_solve is None else int(frames_to_solve),
+                final_greedy_return=None if final is None else float(final), threshold=float(threshold),
+                wall_s=round(float(wall_s), 3), curve=[[int(f), float(v)] for f, v in curve], budget=int(budget),
+                **extra)
+
+
+# -------------------------------------------------------------------------------------- gym tasks
+def greedy_mean(act, task: str, seed: int, episodes: int = EVAL_EPISODES) -> float:
+    """Mean return of the greedy policy ``act(obs) -> int`` over ``episodes`` episodes (reset seeds
+    10000 + 100 seed + i, as benchmarks/robust_cartpole.py)."""
+    import gymnasium as gym
+
+    env, total = gym.make(task), 0.0
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=10_000 + 100 * seed + ep)
+        done = False
+        while not done:
+            obs, r, term, trunc, _ = env.step(act(obs))
+            total += float(r)
+            done = term or trunc
+    env.close()
+    return total / episodes
+
+
+def _net_act(net):
+    import torch
+
+    dtype = next(t.dtype for t in (*net.parameters(), *net.buffers()) if t.is_floating_point())
+
+    def act(obs):
+        with torch.no_grad():
+            return int(net(torch.as_tensor(obs, dtype=dtype)).argmax())
+    return act
+
+
+def _gym_agent(task, algo, seed, spec, n_obs):
+    """(learner, exploration, dqn_extras) of our algorithms on a gym task; the options are recorded."""
+    from torchrl.modules import EGreedyModule
+
+    from torchrl_rnql import BoltzmannModule, make_learner, robust_exploration
+    from torchrl_rnql.robust import INPUT_SCALES
+
+    boltzmann = dict(temperature=1.0, temperature_min=0.02, decay=0.999)
+    if algo == "rnql-robust":
+        scale = INPUT_SCALES.get(task, MOUNTAINCAR_SCALE if task == "MountainCar-v0" else None)
+        options = dict(preset="robust", input_scale=scale)
+        learner = make_learner("rnql", n_obs, spec, preset="robust", seed=seed, preset_options={"input_scale": scale})
+        return learner, robust_exploration(spec), options
+    if algo == "rnql":  # benchmarks/cartpole_learning.py's "rnql": shared P, LSQI N0 = 100, one chunk per batch
+        options = dict(num_hidden=100, gamma=0.99, init_samples=100, alpha=1.0, covariance="shared", chunk_size=None)
+        return make_learner("rnql", n_obs, spec, seed=seed, **options), BoltzmannModule(spec, **boltzmann), \
+            dict(options, boltzmann=boltzmann)
+    if algo == "bpql":
+        options = dict(num_hidden=100, gamma=0.99, lr=0.05)
+        return make_learner("bpql", n_obs, spec, seed=seed, **options), BoltzmannModule(spec, **boltzmann), \
+            dict(options, boltzmann=boltzmann)
+    options = dict(gamma=0.99, lr=1e-3, dqn_cells=(128, 128), delay_value=True, max_grad_norm=10.0)
+    extras = dict(replay=50_000, batch_size=64, learning_starts=1000, target_update=500, eps=[1.0, 0.05, 10_000],
+                  updates_per_frame=1)
+    return make_learner("dqn", n_obs, spec, seed=seed, **options), \
+        EGreedyModule(spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=10_000), dict(options, **extras)
+
+
+def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
+    """One run of rnql/rnql-robust/bpql/dqn: a TorchRL Collector of ``fpb`` frames per batch, each batch
+    to ``updater.step`` (dqn: to a replay, one sampled gradient step per frame); every ``eval_every``
+    frames the greedy evaluation (not in the wall time); stops when solved or at ``budget``."""
+    import torch
+    import tqdm
+    from tensordict.nn import TensorDictSequential
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.envs import GymEnv
+    from torchrl.objectives import HardUpdate
+
+    torch.manual_seed(seed)
+    env = GymEnv(task)
+    env.set_seed(seed)
+    spec, n_obs = env.action_spec, env.observation_spec["observation"].shape[-1]
+    learner, explore, options = _gym_agent(task, algo, seed, spec, n_obs)
+    replay = target = None
+    if algo == "dqn":
+        replay = ReplayBuffer(storage=LazyTensorStorage(options["replay"]), batch_size=options["batch_size"])
+        target = HardUpdate(learner.loss, value_network_update_interval=options["target_update"])
+    collector = Collector(env, TensorDictSequential(learner.actor, explore), frames_per_batch=fpb,
+                          total_frames=budget, auto_register_policy_transforms=False)
+    act, threshold = _net_act(learner.net), THRESHOLDS[task]
+    curve, solved_at, frame, wall, error = [], None, 0, 0.0, None
+    bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} seed {seed}", disable=not progress, mininterval=1.0, leave=False)
+    t0 = time.perf_counter()
+    try:
+        for batch in collector:
+            frame += batch.numel()
+            if replay is None:
+                learner.updater.step(batch)
+            else:
+                replay.extend(batch.reshape(-1))
+                if frame >= options["learning_starts"]:
+                    for _ in range(batch.numel()):
+                        learner.updater.step(replay.sample())
+                        target.step()
+            explore.step(batch.numel())
+            bar.update(batch.numel())
+            if frame % eval_every == 0 or frame >= budget:
+                wall += time.perf_counter() - t0
+                score = greedy_mean(act, task, seed)
+                curve.append((frame, score))
+                bar.set_postfix(greedy=f"{score:.1f}")
+                t0 = time.perf_counter()
+                if score >= threshold:
+                    solved_at = frame
+                    break
+    except (ValueError, RuntimeError) as err:  # a diverged fit (non-finite targets or Q-values)
+        error = " ".join(str(err).split())[:300]
+    wall += time.perf_counter() - t0
+    bar.close()
+    collector.shutdown()
+    return record(task, algo, seed, solved=solved_at is not None, frames_to_solve=solved_at,
+                  final=curve[-1][1] if curve else None, threshold=threshold, wall_s=wall, curve=curve,
+                  budget=budget, frames=frame, options=options, error=error)
+
+
+def run_sb3(task, seed, budget, eval_every, progress=True) -> dict:
+    """Stable-Baselines3 DQN with the zoo's hyperparameters, evaluated and stopped as :func:`run_gym`."""
+    import gymnasium as gym
+    import torch
+    import tqdm
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    hp = {k: v for k, v in ZOO_DQN[task].items() if k != "n_timesteps"}
+    threshold, state = THRESHOLDS[task], dict(curve=[], solved_at=None, wall=0.0)
+    bar = tqdm.tqdm(total=budget, desc=f"{task} sb3-dqn seed {seed}", disable=not progress, mininterval=1.0,
+                    leave=False)
+
+    class Evaluate(BaseCallback):
+        def _on_step(self) -> bool:
+            bar.update(1)
+            n = self.num_timesteps
+            if n % eval_every and n < budget:
+                return True
+            state["wall"] += time.perf_counter() - state["t0"]
+            score = greedy_mean(lambda obs: int(self.model.predict(obs, deterministic=True)[0]), task, seed)
+            state["curve"].append((n, score))
+            bar.set_postfix(greedy=f"{score:.1f}")
+            state["t0"] = time.perf_counter()
+            if score >= threshold:
+                state["solved_at"] = n
+                return False
+            return True
+
+    torch.manual_seed(seed)
+    model = DQN("MlpPolicy", gym.make(task), seed=seed, device="cpu", verbose=0, **hp)
+    state["t0"] = time.perf_counter()
+    model.learn(total_timesteps=budget, callback=Evaluate())
+    state["wall"] += time.perf_counter() - state["t0"]
+    bar.close()
+    curve = state["curve"]
+    return record(task, "sb3-dqn", seed, solved=state["solved_at"] is not None, frames_to_solve=state["solved_at"],
+                  final=curve[-1][1] if curve else None, threshold=threshold, wall_s=state["wall"], curve=curve,
+                  budget=budget, frames=int(model.num_timesteps), options=dict(ZOO_DQN[task]), error=None)
+
+
+# ------------------------------------------------------------------------------------ robot tasks
+def _protocol(budget: int, success_steps: int):
+    from torchrl_rnql.experiments.protocol import Protocol
+
+    return Protocol(avoidance_steps=budget, goal_steps=budget, success_steps=success_steps)
+
+
+def run_robot(task, algo, seeds, budget, success_steps, modules) -> list[dict]:
+    """The seeds of ``(task, algo)`` as one batch of learners (the protocol's train_batch units and
+    configuration, stop rule check_starts="all"); goal seeking then tests the train and test starts."""
+    from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
+
+    kind, proto = ROBOT_KINDS[task], _protocol(budget, success_steps)
+    out = []
+    for trial in train_trial_batch(kind, algo, seeds, proto, str(modules)):
+        wall = trial["train_time_s"] if trial["train_time_s"] == trial["train_time_s"] else 0.0
+        curve = trial["learning_curve"]
+        common = dict(wall_s=wall, curve=curve, budget=budget, module=trial["checkpoint"],
+                      error=trial.get("error") or None, frames=trial["train_steps"])
+        if kind == "avoidance":
+            out.append(record(task, algo, trial["seed"], solved=trial["converged"],
+                              frames_to_solve=trial["train_steps"] if trial["converged"] else None,
+                              final=curve[-1][1] if curve else 0, threshold=success_steps, **common))
+            continue
+        tests = evaluate_trial(trial, proto, str(modules))["tests"] if trial["checkpoint"] else {}
+        reached = {s: bool(tests.get(s, {}).get("reached", False)) for s in ["train", *GOAL_TEST_STARTS]}
+        solved = all(reached.values())
+        out.append(record(task, algo, trial["seed"], solved=solved,
+                          frames_to_solve=trial["train_steps"] if solved else None,
+                          final=sum(reached.values()) / len(reached), threshold=1.0, reached=reached, **common))
+    return out
+
+
+def run_navigation(task, algo, seed, avoid, goal, modules, nav_steps=2000) -> dict:
+    """The avoidance and goal-seeking modules of ``(algo, seed)`` switched by eq. 9 from every nav_* start
+    (protocol.navigate_trial's runs, for one world); solved when every start reaches the goal."""
+    from torchrl_rnql.experiments.checkpoints import load_module
+    from torchrl_rnql.experiments.navigation import navigate_lean
+    from torchrl_rnql.experiments.protocol import NAV_STARTS
+
+    runs = []
+    if avoid["module"] and goal["module"]:
+        a, _ = load_module(pathlib.Path(modules) / avoid["module"], task="avoidance")
+        g, _ = load_module(pathlib.Path(modules) / goal["module"], task="goal_seeking")
+        for world, goal_name in NAV_WORLDS[task.split(":")[1]]:
+            for start in NAV_STARTS:
+                r, reached = navigate_lean(a, g, world, goal_name, start, max_steps=nav_steps)
+                runs.append(dict(world=world, goal=goal_name or "goal", start=start, reached=reached,
+                                 collision=bool(r.info["collision"]), steps=r.steps))
+    frames = avoid["frames"] + goal["frames"]
+    frac = sum(r["reached"] for r in runs) / len(runs) if runs else 0.0
+    return record(task, algo, seed, solved=bool(runs) and frac == 1.0, frames_to_solve=frames if frac == 1.0 else None,
+                  final=frac, threshold=1.0, wall_s=avoid["wall_s"] + goal["wall_s"], curve=[(frames, frac)],
+                  budget=avoid["budget"] + goal["budget"], runs=runs, frames=frames,
+                  error=None if runs else "a module failed to start")
+
+
+# ---------------------------------------------------------------------------------------- the CLI
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        raise UsageError(message)
+
+
+def parse(argv) -> argparse.Namespace:
+    p = _Parser(prog="suite.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="*", default=[], help=f"any of {', '.join(TASKS)}")
+    p.add_argument("--algos", nargs="*", default=[], help=f"any of {', '.join(ALGOS)}")
+    p.add_argument("--seeds", nargs="*", type=int, default=[])
+    p.add_argument("--frames", type=int, default=None,
+                   help="budget of every run (default: per task and algorithm, see docs/benchmarks.md)")
+    p.add_argument("--eval_every", type=int, default=1000, help="frames between greedy evaluations (gym tasks)")
+    p.add_argument("--frames_per_batch", type=int, default=50, help="Collector batch of rnql/rnql-robust/bpql/dqn")
+    p.add_argument("--success_steps", type=int, default=50_000,
+                   help="avoidance: the collision-free greedy steps of the stop rule (the paper's 50,000)")
+    p.add_argument("--json", required=True, help="the run records (read, extended, written atomically)")
+    p.add_argument("--report", default=None, help="write the report (figures in <its folder>/figures/benchmarks/)")
+    p.add_argument("--merge", nargs="+", default=[], help="add the records of these files to --json (no runs)")
+    p.add_argument("--no_progress", action="store_true")
+    ns = p.parse_args(argv)
+    for name, given, known in (("--tasks", ns.tasks, TASKS), ("--algos", ns.algos, ALGOS)):
+        unknown = [x for x in given if x not in known]
+        if unknown:
+            raise UsageError(f"{name}: unknown {unknown}; choose from {list(known)}")
+    if (ns.tasks or ns.algos or ns.seeds) and not (ns.tasks and ns.algos and ns.seeds):
+        raise UsageError("a run needs --tasks, --algos and --seeds (give none of them to only merge or report)")
+    if ns.seeds and (len(set(ns.seeds)) != len(ns.seeds) or min(ns.seeds) < 0):
+        raise UsageError(f"--seeds: expected distinct seeds >= 0, got {ns.seeds}")
+    for name in ("frames", "eval_every", "frames_per_batch", "success_steps"):
+        value = getattr(ns, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name}: must be >= 1, got {value}")
+    if ns.eval_every % ns.frames_per_batch:
+        raise UsageError(f"--eval_every ({ns.eval_every}) must be a multiple of --frames_per_batch ({ns.frames_per_batch})")
+    for path in ns.merge:
+        if not pathlib.Path(path).is_file():
+            raise UsageError(f"--merge: no file {path}")
+    if not (ns.tasks or ns.merge or ns.report):
+        raise UsageError("nothing to do: give --tasks/--algos/--seeds, --merge or --report")
+    return ns
+
+
+def _say(r: dict) -> None:
+    solved = f"solved at {r['frames_to_solve']}" if r["solved"] else "not solved"
+    print(f"{r['task']} {r['algo']} seed {r['seed']}: {solved}, final {r['final_greedy_return']}, "
+          f"{r['wall_s']:.1f} s{'; error: ' + r['error'] if r.get('error') else ''}", flush=True)
+
+
+def run(ns) -> list[dict]:
+    import torch
+
+    torch.set_num_threads(1)
+    path = pathlib.Path(ns.json)
+    modules = path.with_name(path.stem + "_modules")
+    records, m, progress = load_records(path), meta(), not ns.no_progress
+
+    def done(task, algo, seed):
+        return any(key(r) == (task, algo, seed) for r in records)
+
+    def keep(new):
+        nonlocal records
+        for r in new:
+            r["meta"] = m
+            _say(r)
+        records = save_records(path, new)
+
+    def robot(task, algo, seeds):
+        todo = [s for s in seeds if not done(task, algo, s)]
+        if todo:
+            keep(run_robot(task, algo, todo, ns.frames or OUR_FRAMES[task], ns.success_steps, modules))
+
+    for task in ns.tasks:
+        for algo in ns.algos:
+            if (task, algo) in NOT_APPLICABLE:
+                print(f"{task} {algo}: not applicable ({NOT_APPLICABLE[(task, algo)]})")
+                continue
+            skipped = [s for s in ns.seeds if done(task, algo, s)]
+            if skipped:
+                print(f"{task} {algo}: seeds {skipped} already in {path}, skipped")
+            todo = [s for s in ns.seeds if s not in skipped]
+            if task in GYM_TASKS:
+                import gymnasium as gym
+
+                if gym.spec(task).reward_threshold != THRESHOLDS[task]:  # pragma: no cover - a gymnasium change
+                    raise UsageError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
+                for s in todo:
+                    budget = ns.frames or default_frames(task, algo)
+                    keep([run_sb3(task, s, budget, ns.eval_every, progress) if algo == "sb3-dqn" else
+                          run_gym(task, algo, s, budget, ns.eval_every, ns.frames_per_batch, progress)])
+            elif task in ROBOT_KINDS:
+                robot(task, algo, todo)
+            elif todo:  # navigation: the two modules of each seed (trained here as batches when missing)
+                for module_task in ROBOT_KINDS:
+                    robot(module_task, algo, todo)
+                by = {key(r): r for r in records}
+                keep([run_navigation(task, algo, s, by[("RNQL/Avoidance-v0", algo, s)],
+                                     by[("RNQL/GoalSeeking-v0", algo, s)], modules) for s in todo])
+    return records
+
+
+def main(argv=None) -> int:
+    try:
+        ns = parse(sys.argv[1:] if argv is None else list(argv))
+        records = load_records(ns.json)
+        if ns.merge:
+            records = save_records(ns.json, [r for p in ns.merge for r in load_records(p)])
+            print(f"{ns.json}: {len(records)} records")
+        if ns.tasks:
+            records = run(ns)
+        if ns.report:
+            sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+            from suite_report import write_report
+
+            print(f"wrote {write_report(records, ns.report, source=ns.json)}")
+    except UsageError as err:
+        print(f"suite.py: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""The learning benchmark suite (benchmarks/suite.py) and the robust preset on rnql-swap-dqn."""
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SCHEMA = {"task", "algo", "seed", "solved", "frames_to_solve", "final_greedy_return", "threshold", "wall_s", "curve"}
+
+
+@pytest.fixture
+def suite(monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import suite as module
+
+    return module
+
+
+@pytest.fixture
+def report(suite):
+    import suite_report
+
+    return suite_report
+
+
+def _smoke(suite, path, *extra):
+    return suite.main(["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--frames", "200",
+                       "--eval_every", "100", "--json", str(path), "--no_progress", *extra])
+
+
+def test_a_run_writes_one_record_of_the_schema_and_a_second_call_skips_it(suite, tmp_path, monkeypatch, capsys):
+    path = tmp_path / "runs.json"
+    assert _smoke(suite, path) == 0
+    (rec,) = json.loads(path.read_text())
+    assert SCHEMA <= set(rec)
+    assert (rec["task"], rec["algo"], rec["seed"], rec["threshold"]) == ("CartPole-v1", "rnql-robust", 0, 475.0)
+    assert [f for f, _ in rec["curve"]] == [100, 200] and rec["final_greedy_return"] == rec["curve"][-1][1]
+    assert rec["solved"] == (rec["frames_to_solve"] is not None) and rec["wall_s"] > 0
+    assert {"command", "commit", "machine"} <= set(rec["meta"])
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("a finished run was run again")
+
+    monkeypatch.setattr(suite, "run_gym", no_run)
+    capsys.readouterr()
+    assert _smoke(suite, path) == 0
+    assert "already in" in capsys.readouterr().out
+    assert json.loads(path.read_text()) == [rec]
+
+
+def test_the_same_seed_gives_the_same_run(suite, tmp_path):
+    a, b = (suite.run_gym("CartPole-v1", "rnql-robust", 3, 150, 50, 50, progress=False) for _ in range(2))
+    assert a["curve"] == b["curve"] and a["solved"] == b["solved"]
+
+
+def test_merge_adds_pieces_without_duplicates(suite, tmp_path):
+    def rec(task, seed):
+        return dict(task=task, algo="rnql", seed=seed, solved=False, frames_to_solve=None, final_greedy_return=1.0,
+                    threshold=475.0, wall_s=1.0, curve=[[100, 1.0]], budget=100)
+
+    one, two = tmp_path / "1.json", tmp_path / "2.json"
+    one.write_text(json.dumps([rec("CartPole-v1", 0)]))
+    two.write_text(json.dumps([rec("CartPole-v1", 0), rec("Acrobot-v1", 0)]))
+    assert suite.main(["--merge", str(one), str(two), "--json", str(tmp_path / "all.json")]) == 0
+    assert [(r["task"], r["seed"]) for r in json.loads((tmp_path / "all.json").read_text())] == \
+        [("CartPole-v1", 0), ("Acrobot-v1", 0)]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tasks", "CartPole-v2", "--algos", "rnql", "--seeds", "0"], "--tasks: unknown ['CartPole-v2']"),
+    (["--tasks", "CartPole-v1", "--algos", "ppo", "--seeds", "0"], "--algos: unknown ['ppo']"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql"], "needs --tasks, --algos and --seeds"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "0", "--eval_every", "70"], "multiple of"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "suite.py"), *argv, "--json",
+                           str(tmp_path / "x.json")], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("suite.py: error:")
+    assert not (tmp_path / "x.json").exists()
+
+
+def _synthetic():
+    def rec(task, algo, seed, solved, frames, wall, curve, threshold=475.0, budget=25_000, **extra):
+        return dict(task=task, algo=algo, seed=seed, solved=solved, frames_to_solve=frames if solved else None,
+                    final_greedy_return=curve[-1][1], threshold=threshold, wall_s=wall, curve=curve, budget=budget,
+                    meta=dict(command="python benchmarks/suite.py --synthetic", commit="abc", machine="test box"),
+                    **extra)
+
+    runs = [rec("CartPole-v1", "rnql-robust", s, True, 2000 + 1000 * s, 2.0 + s, [[1000, 100.0], [2000 + 1000 * s, 480.0]])
+            for s in range(19)]
+    runs.append(rec("CartPole-v1", "rnql-robust", 19, False, None, 30.0, [[1000, 50.0], [25_000, 300.0]]))
+    runs += [rec("CartPole-v1", "sb3-dqn", s, s < 10, 50_000, 60.0, [[50_000, 480.0 if s < 10 else 10.0]],
+                 budget=200_000)
+             for s in range(20)]
+    nav = [dict(start=f"nav_{i}", reached=i != 4) for i in range(1, 5)]
+    runs += [rec("RNQL/Navigation-v0:simple", "rnql", s, False, None, 5.0, [[9000, 0.75]], threshold=1.0, runs=nav)
+             for s in range(2)]
+    return runs
+
+
+def test_the_report_is_computed_from_the_records(report, tmp_path):
+    runs = _synthetic()
+    page = report.write_report(runs, tmp_path / "benchmarks.md", source="synthetic.json")
+    text = page.read_text()
+    # CartPole: 19/20 solved, median frames of the solved 2000..20000 = 11000, median wall of 2..20 and 30
+    assert "| rnql-robust | 20 | 19/20 | 11,000 | 11.5 |" in text
+    assert "| sb3-dqn | 20 | 10/20 | 50,000 | 60.0 |" in text
+    assert "| rnql | 2 (smoke) | 0/2 |" in text
+    assert (tmp_path / "figures" / "benchmarks" / "CartPole-v1.png").is_file()
+    assert "python benchmarks/suite.py --synthetic" in text and "test box" in text and "`abc`" in text
+    by = {(t["target"].split(":")[0], t["algo"]): t for t in report.targets(runs)}
+    cart = by[("CartPole-v1", "rnql-robust")]
+    assert cart["result"] == "19/20" and cart["status"] == "met"
+    assert by[("CartPole-v1", "sb3-dqn")]["status"] == "missed"  # 0 of its runs within 25k frames
+    nav = by[("Navigation", "rnql")]
+    assert nav["result"] == "6/8 = 75.0%" and nav["status"].startswith("missed (smoke") and "-20.0 points" in nav["margin"]
+    versus = by[("CartPole-v1", "rnql-robust vs sb3-dqn")]
+    # success 95% >= 50%, mean wall (sum 2..20 = 209, + 30) / 20 = 11.95 s vs 60 s: ratio 0.20 <= 1/3
+    assert versus["status"] == "met" and "wall ratio 0.20" in versus["margin"]
+    assert "| CartPole-v1: >= 19/20 solved within 25k frames | rnql-robust | 19/20 | met |" in text
+
+
+def test_curve_band_keeps_a_stopped_runs_last_value(report):
+    xs, mean, lo, hi = report.curve_band([{"curve": [[1, 0.0], [2, 10.0]]}, {"curve": [[1, 2.0]]}])
+    assert xs == [1, 2] and mean == [1.0, 6.0] and lo[0] < 1.0 < hi[0]
+
+
+# ---------------------------------------------------------------------------- rnql-swap-dqn --preset
+def test_swap_runs_the_robust_preset(tmp_path, capsys):
+    from torchrl_rnql.experiments.cli import swap_main
+
+    assert swap_main(["--algo", "rnql", "--preset", "robust", "--total_frames", "300", "--eval_episodes", "1",
+                      "--device", "cpu", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["preset"] == "robust" and result["frames_per_batch"] == 50 and result["frames"] == 300
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--algo", "rnql", "--preset", "robustt"], 'key "preset"'),
+    (["--algo", "dqn", "--preset", "robust"], "--preset robust: a preset of rnql"),
+])
+def test_a_bad_preset_is_one_line(argv, message, tmp_path, capsys):
+    from torchrl_rnql.experiments.cli import swap_main
+
+    with pytest.raises(SystemExit) as exit_:
+        swap_main([*argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
