@@ -24,13 +24,15 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=TUNING_SEEDS)
     parser.add_argument("--path", default=str(TUNING_PATH), help="where the choice is written")
+    parser.add_argument("--cells", default="docs/results/tuning_cells.jsonl",
+                        help="where every cell's compact record is written (the raw records of the choice)")
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 1:
         parser.error("--workers must be >= 1")
     command = "python scripts/tune.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
         tune(args.algos, out=args.out, backend=args.backend, workers=args.workers, seeds=args.seeds,
-             path=args.path, command=command.strip())
+             path=args.path, cells_path=args.cells, command=command.strip())
     except ValueError as err:
         print(f"tune.py: error: {err}", file=sys.stderr)
         return 2

@@ -27,7 +27,7 @@ import math
 import pathlib
 from typing import Any, Callable, Optional
 
-__all__ = ["BUDGET_CONFIGS", "SPACES", "TUNED_FROM", "TUNING_PATH", "TUNING_SEEDS", "choose", "load_tuning",
+__all__ = ["BUDGET_CONFIGS", "SPACES", "TUNED_FROM", "TUNING_PATH", "TUNING_SEEDS", "choose", "compact_cell", "load_tuning",
            "score_points", "tune", "tuned_overrides"]
 
 TUNING_SEEDS = list(range(1000, 1005))
@@ -111,16 +111,18 @@ def choose(rows: list[dict]) -> dict:
 
 
 def tune(algos=None, *, out="outputs/tune", backend: str = "local", workers: Optional[int] = None,
-         seeds=None, path=TUNING_PATH, command: str = "", progress: bool = True,
+         seeds=None, path=TUNING_PATH, cells_path=None, command: str = "", progress: bool = True,
          log: Callable[[str], Any] = print) -> dict:
     """Tune ``algos`` (default: every algorithm of :data:`SPACES`) and write the choice to ``path``.
 
     Each algorithm's sweep streams to ``<out>/<algo>/results.jsonl`` and resumes from it. Algorithms
-    already in ``path`` and not named keep their entry.
+    already in ``path`` and not named keep their entry. With ``cells_path``, every cell's compact
+    record (:func:`compact_cell`) goes there too, one JSON line each (the raw records of the choice).
     """
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
     from torchrl_rnql.experiments.protocol import Protocol, _train_config
     from torchrl_rnql.experiments.report.page import environment_record
+    from torchrl_rnql.experiments.report.records import git_state
     from torchrl_rnql.experiments.sweep import SweepSpec, run_sweep
 
     algos = list(algos or SPACES)
@@ -134,6 +136,7 @@ def tune(algos=None, *, out="outputs/tune", backend: str = "local", workers: Opt
     record = load_tuning(path) or {}
     record = dict(record, seeds=seeds, budget={"configs": BUDGET_CONFIGS, "seeds": len(seeds)}, score=SCORE,
                   algos=dict(record.get("algos", {})))
+    cells: list[dict] = []
     for algo in algos:
         space = SPACES[algo]
         if _grid_size(space) != BUDGET_CONFIGS:
@@ -144,14 +147,33 @@ def tune(algos=None, *, out="outputs/tune", backend: str = "local", workers: Opt
         log(f"tuning {algo}: {BUDGET_CONFIGS} configurations x {len(seeds)} seeds")
         records = run_sweep(SweepSpec(grid=space, seeds=seeds, base=base), pathlib.Path(out) / algo,
                             backend=backend, workers=workers, progress=progress, log=log)
+        cells.extend(compact_cell(algo, r, space) for r in records)
         rows = score_points(records, space, cap=base["max_train_steps"])
         best = choose(rows)
         record["algos"][algo] = dict(space=space, configs_tried=len(rows), points=rows, chosen=best["config"],
                                      chosen_score=best["success"] / max(best["of"], 1))
         log(f"{algo}: chose {best['config']} ({best['success']}/{best['of']} succeeded)")
-    env = environment_record()
-    record.update(command=command, commit=env["commit"], versions={k: v for k, v in env.items() if k != "commit"})
+    commit, dirty = git_state()
+    record.update(command=command, commit=commit, dirty=dirty, versions=environment_record())
     path = pathlib.Path(path)
     atomic_write_bytes(path, lambda f: f.write((json.dumps(record, indent=1, sort_keys=True) + "\n").encode()))
     log(f"wrote {path}")
+    if cells_path is not None:
+        cells_path = pathlib.Path(cells_path)
+        kept = [c for c in _read_cells(cells_path) if c["algo"] not in algos]
+        lines = "".join(json.dumps(c, sort_keys=True) + "\n" for c in kept + cells)
+        atomic_write_bytes(cells_path, lambda f: f.write(lines.encode()))
+        log(f"wrote {cells_path} ({len(kept) + len(cells)} cells)")
     return record
+
+
+def compact_cell(algo: str, record: dict, space: dict) -> dict:
+    """A sweep cell's record, compact: its grid point and seed, how training ended, how each test run ended."""
+    return dict(algo=algo, seed=record["config"]["seed"], point={k: record["config"][k] for k in sorted(space)},
+                converged=bool(record["converged"]), train_steps=record["train_steps"],
+                tests={start: t["outcome"] for start, t in (record.get("tests") or {}).items()},
+                error=record.get("error", ""))
+
+
+def _read_cells(path: pathlib.Path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
