@@ -68,7 +68,7 @@ def row(table: str, label: str) -> list[str]:
 def records_folder(tmp_path, *, quick=False, tuning=None, results=None, nav=None):
     """A docs-like folder: <tmp>/docs/results/ with the records of a synthetic 3-seed run; the page path."""
     res, nav_rows = paper_like()
-    run = run_record(P.Protocol(trials=3), quick=quick, command="rnql-reproduce --trials 3", wall_s=90.0,
+    run = run_record(P.Protocol(trials=3, tuned=False), quick=quick, command="rnql-reproduce --trials 3", wall_s=90.0,
                      commit="f" * 40, dirty=True, environment=ENV, tuning=tuning)
     page = tmp_path / "docs" / "results.md"
     write_records(page.with_suffix(""), run, res if results is None else results, nav_rows if nav is None else nav)

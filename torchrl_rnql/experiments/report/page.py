@@ -79,8 +79,15 @@ def _protocol(run: dict) -> str:
     for kind, t in sorted(tasks.items()):
         rule = ("`success_steps` greedy steps without a collision" + (" or a stall" if t.get("stall_rule") else "")
                 if kind == "avoidance" else "the goal reached within `success_steps` greedy steps")
+        modes = {u["config"].get("check_starts", "first") for u in units if u["kind"] == kind}
+        every = t.get("check_starts_all") or [t["check_start"]]
+        if modes == {"all"} and len(every) > 1:
+            starts = (", ".join(f"`{s}`" for s in every) + " (`check_starts` = \"all\": every run must pass; "
+                      "the runs advance in lockstep and the check stops at the first failing step)")
+        else:
+            starts = f"`{t['check_start']}`" + (f" (`check_starts` per unit: {sorted(modes)})" if len(modes) > 1 else "")
         lines.append(f"- {kind}: `{t['env_id']}` in `{t['default_world']}`, training from `{t['train_start']}`, "
-                     f"checks from `{t['check_start']}`; passes with {rule}"
+                     f"checks from {starts}; passes with {rule}"
                      + (f"; environment options {_v(t['env_kwargs'])}" if t.get("env_kwargs") else "") + ".")
     stall = rules.get("stall")
     if stall:
@@ -160,6 +167,11 @@ own numbers for Tables 2-5 are lost; its claims are quoted from its text.
 {_tuning(rec.tuning, proto['trials'])}## Table 2: avoidance training
 
 {training_table(results, "avoidance", table2)}
+
+The learners of a unit train as one batch (docs/batched.md), so a trial's training time is the batch's
+wall time until that learner converged: it counts the whole batch's steps, and the other worker ran
+another unit meanwhile. Compare the time columns of two algorithms with that in mind; the step
+columns do not depend on it.
 
 Collision-free moving time of the trained policies (each trial from each world's starts); how each
 run ended: ran to the cap, collision or stall:

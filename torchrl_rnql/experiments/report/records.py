@@ -90,7 +90,8 @@ def _rules() -> dict:
                 and isinstance(p.default, (int, float, str, bool, tuple, type(None)))}
 
     tasks = {name: dict(env_id=t.env_id, default_world=t.default_world, train_start=_plain(t.train_start),
-                        check_start=_plain(t.check_start), stall_rule=t.make_until is StallDetector,
+                        check_start=_plain(t.check_start), check_starts_all=_plain(list(t.check_starts("all"))),
+                        stall_rule=t.make_until is StallDetector,
                         env_kwargs=_plain(dict(t.env_kwargs))) for name, t in TASKS.items()}
     skip = ("world", "start", "goal", "render_mode", "max_episode_steps")
     return dict(stall=defaults(StallDetector), tasks=tasks, environment_defaults=defaults(RobotEnv.__init__, skip))
