@@ -8,6 +8,10 @@ the records file. The reproduction page renders the table from that file.
 from __future__ import annotations
 
 import argparse
+import json
+import pathlib
+import shlex
+import sys
 
 from torchrl_rnql.experiments.sensitivity import HIDDEN, MULTIPLES, run_sensitivity
 
@@ -27,6 +31,13 @@ def main(argv=None) -> int:
         parser.error("--hidden must be >= 1 and --multiples > 0")
     run_sensitivity(args.records, out=args.out, seeds=args.seeds, workers=args.workers, hidden=args.hidden,
                     multiples=args.multiples)
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    # the command beside the records: the results page names it under the table
+    meta = pathlib.Path(args.records).with_suffix(".json")
+    command = "python scripts/sensitivity.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    atomic_write_bytes(meta, lambda f: f.write(json.dumps({"command": command.strip()}).encode()))
+    print(f"wrote {meta}")
     return 0
 
 
