@@ -12,7 +12,7 @@ from torchrl_rnql.experiments.reproduction import reproduce
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TINY = P.Protocol(trials=1, avoidance_steps=300, goal_steps=300, success_steps=200, goal_check_steps=100,
-                  nav_steps=100, check_every=100, num_hidden=10)
+                  nav_steps=100, check_every=100, num_hidden=10, tuned=False)
 
 
 def _row(table: str, label: str) -> list[str]:
@@ -199,8 +199,9 @@ def test_reproduce_writes_everything_under_out_then_re_renders_from_its_trials(t
     assert record["protocol"] == dict(vars(TINY), trials=1) and record["command"] == "rnql-reproduce"
     from torchrl_rnql.experiments.tuning import load_tuning
 
-    # the tuning the protocol applied (the shipped record) is the run's, whatever it is
-    assert (record["commit"], record["dirty"], record["quick"], record["tuning"]) == ("unknown", False, True, load_tuning())
+    # an untuned protocol records no tuning (a tuned one records the shipped record it applied)
+    assert (record["commit"], record["dirty"], record["quick"], record["tuning"]) == ("unknown", False, True, None)
+    assert load_tuning() is not None  # the shipped choice exists; TINY leaves it out on purpose
     assert {"torch", "torchrl", "cpu", "cores"} <= set(record["environment"])
     unit = {(u["kind"], u["algo"]): u for u in record["units"]}[("avoidance", "rnql")]
     assert unit["config"]["num_hidden"] == TINY.num_hidden and unit["config"]["covariance"] == "shared"
