@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -106,7 +105,10 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
             log(f"wrote the records in {folder}")
         if tuning is not None and rec.run.get("tuning") is None and \
                 Path(tuning).resolve() != (folder / "tuning.json").resolve():
-            shutil.copyfile(tuning, folder / "tuning.json")
+            from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+            data = Path(tuning).read_bytes()  # copied atomically, as every file the command writes
+            atomic_write_bytes(folder / "tuning.json", lambda f: f.write(data))
         wall = rec.run["wall_s"]
     else:
         t0 = time.perf_counter()
