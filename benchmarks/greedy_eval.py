@@ -6,7 +6,12 @@ times the same avoidance policy (an OSELMQNet, L = 50) in `RNQL/Avoidance-v0` th
 
 * TorchRL: `GymEnv(...).rollout(policy=QValueActor(net))`;
 * TorchRL, no env checks: the same with `GymEnv` built on the unwrapped environment;
-* lean: a plain gymnasium loop over `env.unwrapped` with `GreedyQPolicy` (numpy), as the scripts use.
+* lean: a plain gymnasium loop over `env.unwrapped` with `GreedyQPolicy` (numpy), as the scripts use;
+* lean, public queries: the same with the environment's rays and collision test made through
+  pymunk's public `segment_query_first` / `shape_query` (what the environments did before
+  `rnql_envs._queries.SpaceQueries`), the same answers bit for bit;
+* lockstep: `lockstep_rollouts` over 4 and 12 copies (the four-start stop-rule check; the twelve
+  test runs of a trial), one forward pass per step for all of them; the rate counts every run's steps.
 
     python benchmarks/greedy_eval.py [--steps 5000]
 """
@@ -21,7 +26,10 @@ from torchrl.envs import GymEnv, GymWrapper
 from torchrl.modules import QValueActor
 
 import rnql_envs  # noqa: F401
+from rnql_envs._queries import SpaceQueries
+from rnql_envs.robot import OBSTACLE_FILTER
 from torchrl_rnql import GreedyQPolicy, OSELMQNet, greedy_rollout
+from torchrl_rnql.evaluation import lockstep_rollouts
 
 
 def main() -> None:
@@ -58,6 +66,19 @@ def main() -> None:
     rows.append(("lean: unwrapped env + GreedyQPolicy (numpy)", r.steps / (time.perf_counter() - t)))
 
     lean_rate = rows[-1][1]
+
+    public = gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped
+    public.reset()
+    public.sensor._queries = public.body._queries = SpaceQueries(public.space, OBSTACLE_FILTER, fast=False)
+    t = time.perf_counter()
+    r = greedy_rollout(public, policy, max_steps=args.steps)
+    rows.append(("lean, pymunk's public queries", r.steps / (time.perf_counter() - t)))
+
+    for copies in (4, 12):
+        envs = [gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped for _ in range(copies)]
+        t = time.perf_counter()
+        runs = lockstep_rollouts(envs, policy, max_steps=args.steps)
+        rows.append((f"lean, lockstep_rollouts over {copies} runs", sum(r.steps for r in runs) / (time.perf_counter() - t)))
     print(f"greedy evaluation, {args.steps} steps, 1 thread\n")
     print("| path | steps/s | lean / this |")
     print("|---|---|---|")

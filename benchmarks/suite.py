@@ -61,8 +61,6 @@ ZOO_DQN = {
 OUR_FRAMES = {"CartPole-v1": 25_000, "Acrobot-v1": 100_000, "MountainCar-v0": 120_000,
               "RNQL/Avoidance-v0": 15_000, "RNQL/GoalSeeking-v0": 5_000}
 """Default budgets (frames; learning steps on the robot tasks: the protocol's caps) of rnql/rnql-robust/bpql/dqn."""
-MOUNTAINCAR_SCALE = (1.2, 0.07)
-"""rnql-robust's input scale on MountainCar-v0 (position bound, speed bound); not in robust.INPUT_SCALES, not tuned."""
 EVAL_EPISODES = 10
 
 
@@ -191,7 +189,7 @@ def _gym_agent(task, algo, seed, spec, n_obs):
 
     boltzmann = dict(temperature=1.0, temperature_min=0.02, decay=0.999)
     if algo == "rnql-robust":
-        scale = INPUT_SCALES.get(task, MOUNTAINCAR_SCALE if task == "MountainCar-v0" else None)
+        scale = INPUT_SCALES.get(task)
         options = dict(preset="robust", input_scale=scale)
         learner = make_learner("rnql", n_obs, spec, preset="robust", seed=seed, preset_options={"input_scale": scale})
         return learner, robust_exploration(spec), options

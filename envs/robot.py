@@ -18,6 +18,8 @@ from enum import IntFlag
 import numpy as np
 import pymunk
 
+from ._queries import SpaceQueries
+
 __all__ = [
     "WHEEL_RADIUS",
     "HALF_AXLE",
@@ -154,6 +156,7 @@ class RobotBody:
         self.body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         self.shape = pymunk.Poly.create_box(self.body, (self.length, self.width))
         self.shape.filter = OBSTACLE_FILTER
+        self._queries = None
 
     @property
     def circumradius(self) -> float:
@@ -175,7 +178,7 @@ class RobotBody:
 
     def collides(self, space: pymunk.Space, x: float, y: float, theta: float) -> bool:
         """Whether the body at this pose touches any obstacle or wall in ``space``."""
-        body = self.body
-        body.position = (x, y)
-        body.angle = theta
-        return bool(space.shape_query(self.shape))
+        queries = self._queries
+        if queries is None or queries.space is not space:
+            queries = self._queries = SpaceQueries(space, OBSTACLE_FILTER)
+        return queries.overlaps(self.body, self.shape, x, y, theta)

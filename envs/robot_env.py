@@ -412,7 +412,7 @@ class RobotEnv(gym.Env):
         fractions = self._fractions
         return {
             "pose": np.array(self.pose),
-            "ranges": np.array(fractions) * reach,
+            "ranges": np.multiply(fractions, reach),
             # numpy scalars (np.float64 is a float; np.bool_ converts like bool) so that readers
             # which need a dtype, such as TorchRL's default_info_dict_reader, take them as they are
             "min_range": np.float64(min(fractions) * reach),

@@ -12,6 +12,7 @@ from typing import Sequence
 import numpy as np
 import pymunk
 
+from ._queries import SpaceQueries
 from .robot import OBSTACLE_FILTER, RobotBody
 
 __all__ = ["RangeSensor"]
@@ -54,6 +55,7 @@ class RangeSensor:
         self._rays = tuple(
             (math.cos(a), math.sin(a), body.edge_distance(a)) for a in radians.tolist()
         )
+        self._queries: SpaceQueries | None = None
 
     def __len__(self) -> int:
         return len(self._rays)
@@ -66,23 +68,34 @@ class RangeSensor:
     def read_fractions(self, space: pymunk.Space, x: float, y: float, theta: float) -> list[float]:
         """The ranges as fractions ``d_i / max_range`` in ``[0, 1]`` (1 where nothing is hit).
 
-        This is the hot path of every environment step: one ``segment_query_first`` per sensor,
-        and the normalised reading is pymunk's hit fraction ``alpha`` itself, so it lies in
-        ``[0, 1]`` exactly, with no division or clipping.
+        This is the hot path of every environment step: one ``segment_query_first`` per sensor
+        (made through :class:`~rnql_envs._queries.SpaceQueries`, the same Chipmunk call without
+        pymunk's per-call objects), and the normalised reading is pymunk's hit fraction ``alpha``
+        itself, so it lies in ``[0, 1]`` exactly, with no division or clipping.
         """
+        queries = self._queries
+        if queries is None or queries.space is not space:
+            queries = self._queries = SpaceQueries(space, OBSTACLE_FILTER)
         c, s = math.cos(theta), math.sin(theta)
         reach = self.max_range
-        query = space.segment_query_first
-        flt = OBSTACLE_FILTER
         radius = self.beam_radius
         out = []
+        if queries.fast:  # ray_fraction's Chipmunk call, inlined: this loop is most of a step
+            first, space_ptr, flt, info, null = queries.segment_query_first_args()
+            for ux, uy, offset in self._rays:
+                dx = c * ux - s * uy
+                dy = s * ux + c * uy
+                ox = x + offset * dx
+                oy = y + offset * dy
+                hit = first(space_ptr, (ox, oy), (ox + reach * dx, oy + reach * dy), radius, flt, info)
+                out.append(1.0 if hit == null else info.alpha)
+            return out
         for ux, uy, offset in self._rays:
             dx = c * ux - s * uy
             dy = s * ux + c * uy
             ox = x + offset * dx
             oy = y + offset * dy
-            hit = query((ox, oy), (ox + reach * dx, oy + reach * dy), radius, flt)
-            out.append(1.0 if hit is None else hit.alpha)
+            out.append(queries.ray_fraction(ox, oy, ox + reach * dx, oy + reach * dy, radius))
         return out
 
     def ray_segments(self, x: float, y: float, theta: float, ranges: Sequence[float] | None = None) -> np.ndarray:

@@ -100,3 +100,60 @@ def test_behaviour_switch_rejects_bad_input():
     switch = BehaviourSwitch(avoid, goal, Categorical(5), num_ranges=5, sensor_range=40.0)
     with pytest.raises(ValueError, match="ranges"):
         switch(TensorDict(observation=torch.rand(2, 5), batch_size=[2]))
+
+
+def _mlp():
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Linear(5, 32), torch.nn.ReLU(), torch.nn.Linear(32, 32), torch.nn.Tanh(),
+                               torch.nn.Linear(32, 5))
+
+
+@pytest.mark.parametrize("kind", ["sigmoid", "tanh", "rbf", "mlp"])
+def test_greedy_policy_rows_of_a_batch_are_computed_as_alone(kind):
+    # lockstep_rollouts relies on this: a run's actions do not depend on the runs beside it
+    policy = GreedyQPolicy(_mlp() if kind == "mlp" else _random_net(5, 5, kind, hidden_scale=2.0))
+    rng = np.random.default_rng(3)
+    for size in (1, 2, 3, 4, 7, 16, 80):
+        batch = rng.uniform(0, 1, (size, 5)).astype(np.float32)
+        q = policy.q_values(batch)
+        np.testing.assert_array_equal(q, np.stack([policy.q_values(o) for o in batch]))  # bit for bit
+        assert policy.actions(batch).tolist() == [policy(o) for o in batch]
+
+
+def test_lockstep_rollouts_are_the_single_runs_step_for_step():
+    from torchrl_rnql.evaluation import lockstep_rollouts
+    from torchrl_rnql.experiments.behaviours import StallDetector
+
+    net = _random_net(5, 5, "sigmoid", seed=4, hidden_scale=3.0)
+    policy = GreedyQPolicy(net)
+    starts = ["nav_1", "nav_2", "nav_3", "nav_4"]
+    make = lambda: gym.make("RNQL/Avoidance-v0", world="complex").unwrapped  # noqa: E731
+    runs = lockstep_rollouts([make() for _ in starts], policy, max_steps=2000, options=[{"start": s} for s in starts],
+                             untils=[StallDetector() for _ in starts])
+    for start, run in zip(starts, runs):
+        alone = greedy_rollout(make(), policy, max_steps=2000, options={"start": start}, until=StallDetector())
+        assert (run.steps, run.outcome, run.total_reward) == (alone.steps, alone.outcome, alone.total_reward)
+        np.testing.assert_array_equal(run.info["pose"], alone.info["pose"])
+    # a plain callable (no .actions) is asked once per run and gives the same runs
+    plain = lockstep_rollouts([make() for _ in starts], lambda o: policy(o), max_steps=2000,
+                              options=[{"start": s} for s in starts], untils=[StallDetector() for _ in starts])
+    assert [(r.steps, r.outcome) for r in plain] == [(r.steps, r.outcome) for r in runs]
+
+
+def test_lockstep_rollouts_stop_after_the_step_of_the_first_failure():
+    from torchrl_rnql.evaluation import lockstep_rollouts
+
+    envs = [gym.make("RNQL/Avoidance-v0", world="simple").unwrapped for _ in range(2)]
+    straight = lambda obs: 2  # noqa: E731
+    # driving straight, the robot collides after 85 steps from nav_1 and after 118 from nav_2
+    alone = [greedy_rollout(env, straight, max_steps=10_000, options={"start": s}) for env, s in zip(envs, ["nav_1", "nav_2"])]
+    assert [r.outcome for r in alone] == ["collision", "collision"] and alone[0].steps < alone[1].steps
+    runs = lockstep_rollouts(envs, straight, max_steps=10_000, options=[{"start": "nav_1"}, {"start": "nav_2"}],
+                             failed=lambda r: r.outcome == "collision")
+    assert runs[0].steps == alone[0].steps and runs[1] is None  # nav_2's run stopped, unfinished
+    both = lockstep_rollouts(envs, straight, max_steps=10_000, options=[{"start": "nav_1"}, {"start": "nav_2"}])
+    assert [r.steps for r in both] == [r.steps for r in alone]
+    one = lockstep_rollouts(envs, straight, max_steps=3, options=[{"start": "nav_1"}, None])
+    assert [r.outcome for r in one] == ["cap", "cap"] and [r.steps for r in one] == [3, 3]
+    with pytest.raises(ValueError, match="2 environments but 1 options"):
+        lockstep_rollouts(envs, straight, max_steps=3, options=[None])

@@ -276,13 +276,14 @@ def test_trial_records_carry_the_curve_and_outcomes_and_reuse_exactly_the_checks
 
 
 def _count_runs(monkeypatch) -> list:
-    runs, real = [], BehaviourTask.greedy
+    """Record the task of every greedy test run evaluate_trial makes (they run in lockstep)."""
+    runs, real = [], P._lockstep
 
-    def greedy(self, *args, **kwargs):
-        runs.append(self.name)
-        return real(self, *args, **kwargs)
+    def lockstep(task, envs, *args, **kwargs):
+        runs.extend([task.name] * len(envs))
+        return real(task, envs, *args, **kwargs)
 
-    monkeypatch.setattr(BehaviourTask, "greedy", greedy)
+    monkeypatch.setattr(P, "_lockstep", lockstep)
     return runs
 
 

@@ -17,7 +17,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 import torch
 
-__all__ = ["GreedyQPolicy", "Rollout", "TrialSummary", "greedy_rollout", "summarize_trials"]
+__all__ = ["GreedyQPolicy", "Rollout", "TrialSummary", "greedy_rollout", "lockstep_rollouts", "summarize_trials"]
 
 
 _NUMPY_ACTIVATIONS = {torch.nn.Tanh: np.tanh, torch.nn.ReLU: lambda z: np.maximum(z, 0.0),
@@ -71,18 +71,28 @@ class GreedyQPolicy:
         self.beta = net.beta.detach().cpu().numpy().astype(np.float64)
 
     def q_values(self, observation: np.ndarray) -> np.ndarray:
-        """``Q(s, .)`` for one observation (1-D) or a batch (2-D)."""
+        """``Q(s, .)`` for one observation (1-D) or a batch (2-D).
+
+        Every row is computed exactly as it would be alone: the products are ``numpy.einsum``
+        contractions (no BLAS), whose result for a row does not depend on the rows beside it, so a
+        batch of lockstep runs (:func:`lockstep_rollouts`) takes the actions that each run takes by
+        itself (``tests/test_evaluation.py`` checks this bit for bit).
+        """
         x = np.asarray(observation, dtype=np.float64)[..., self.observation_slice]
         if self.layers is not None:
             for weight, bias, activation in self.layers:
-                x = activation(x @ weight.T + bias)
+                x = activation(np.einsum("...k,lk->...l", x, weight) + bias)
             return x
         if self.activation == "rbf":
             h = np.exp(-self.bias * ((x[..., None, :] - self.weight) ** 2).sum(-1))
         else:
-            z = x @ self.weight.T + self.bias
+            z = np.einsum("...k,lk->...l", x, self.weight) + self.bias
             h = 1.0 / (1.0 + np.exp(-z)) if self.activation == "sigmoid" else np.tanh(z)
-        return h @ self.beta
+        return np.einsum("...l,la->...a", h, self.beta)
+
+    def actions(self, observations: np.ndarray) -> np.ndarray:
+        """The greedy action of each row of a batch ``(B, obs)``, int64 ``(B,)``; row ``i`` is ``self(observations[i])``."""
+        return np.argmax(self.q_values(observations), axis=-1)
 
     def __call__(self, observation: np.ndarray) -> int:
         return int(np.argmax(self.q_values(observation)))
@@ -174,6 +184,77 @@ def greedy_rollout(
         trajectory=np.stack(trajectory) if trajectory is not None else None,
         stopped=stopped,
     )
+
+
+def lockstep_rollouts(
+    envs: Sequence[Any],
+    policy: Callable[[np.ndarray], int],
+    *,
+    max_steps: int,
+    options: Optional[Sequence[Optional[dict]]] = None,
+    untils: Optional[Sequence[Optional[Callable[[dict], bool]]]] = None,
+    failed: Optional[Callable[[Rollout], bool]] = None,
+) -> list[Optional[Rollout]]:
+    """Greedy runs of one frozen ``policy`` on several environments at once, advanced in lockstep.
+
+    Run ``k`` is ``greedy_rollout(envs[k], policy, max_steps=max_steps, options=options[k],
+    until=untils[k])`` step for step; the runs only share the policy's forward pass: each step asks
+    ``policy.actions`` (:meth:`GreedyQPolicy.actions`) once for the observations of all running
+    runs, where the policy has it (else ``policy`` once per run). That is what makes many long
+    greedy runs cheap (docs/performance.md, "Greedy evaluation path").
+
+    Args:
+        envs: one gymnasium environment per run (``env.unwrapped`` for speed).
+        policy: observation -> action index, optionally with ``actions(batch) -> indices``.
+
+    Keyword Args:
+        max_steps: the step cap of every run.
+        options: ``env.reset`` options per run (None: none).
+        untils: an extra stop condition per run, as ``greedy_rollout``'s ``until`` (fresh ones:
+            they may keep state, as :class:`~torchrl_rnql.experiments.behaviours.StallDetector`).
+        failed: asked of each run as it ends; once a run has failed, the runs stop after the step
+            in which it ended, and those still running get ``None`` (the stop rule's early exit).
+
+    Returns:
+        one :class:`Rollout` (or ``None``, see ``failed``) per environment, in order.
+    """
+    n = len(envs)
+    options = list(options) if options is not None else [None] * n
+    untils = list(untils) if untils is not None else [None] * n
+    if len(options) != n or len(untils) != n:
+        raise ValueError(f"lockstep_rollouts: {n} environments but {len(options)} options and {len(untils)} untils")
+    batch = getattr(policy, "actions", None)
+    obs, infos, totals = [None] * n, [None] * n, [0.0] * n
+    for k, env in enumerate(envs):
+        obs[k], infos[k] = env.reset(options=options[k])
+    out: list[Optional[Rollout]] = [None] * n
+    running, steps, stop = list(range(n)), 0, False
+    while running and not stop and steps < max_steps:
+        steps += 1
+        if batch is not None:
+            acts = batch(np.stack([obs[k] for k in running])).tolist()
+        else:
+            acts = [policy(obs[k]) for k in running]
+        still = []
+        for k, action in zip(running, acts):
+            obs[k], reward, terminated, truncated, info = envs[k].step(action)
+            totals[k] += float(reward)
+            infos[k] = info
+            stopped = False
+            until = untils[k]
+            if until is not None and not terminated and until(info):
+                terminated = stopped = True
+            if terminated or truncated:
+                out[k] = Rollout(steps=steps, terminated=bool(terminated), truncated=bool(truncated and not terminated),
+                                 total_reward=totals[k], info=info, stopped=stopped)
+                stop = stop or (failed is not None and failed(out[k]))
+            else:
+                still.append(k)
+        running = still
+    if not stop:
+        for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
+            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=totals[k], info=infos[k])
+    return out
 
 
 @dataclasses.dataclass

@@ -37,10 +37,12 @@ __all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robus
 
 #: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
 #: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
-#: velocity; Acrobot: cos/sin are in [-1, 1], the joint speed limits are 4 pi and 9 pi).
+#: velocity; Acrobot: cos/sin are in [-1, 1], the joint speed limits are 4 pi and 9 pi; MountainCar:
+#: the position bound 1.2 and the speed bound 0.07).
 INPUT_SCALES = {
     "CartPole-v1": (2.4, 3.0, 0.21, 3.0),
     "Acrobot-v1": (1.0, 1.0, 1.0, 1.0, 4 * math.pi, 9 * math.pi),
+    "MountainCar-v0": (1.2, 0.07),
 }
 
 

@@ -15,7 +15,7 @@ from typing import Any, Callable, Optional, Sequence
 import gymnasium as gym
 
 import rnql_envs  # registers the RNQL/* ids
-from torchrl_rnql.evaluation import Rollout, greedy_rollout
+from torchrl_rnql.evaluation import Rollout, greedy_rollout, lockstep_rollouts
 from torchrl_rnql.experiments.config import ConfigError
 
 __all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "CheckResult", "StallDetector", "make_check_env",
@@ -130,8 +130,9 @@ class BehaviourTask:
         steps from each start of ``check_starts(cfg.check_starts)``, passed only if ``succeeded``
         holds for every run (docs/experiments.md, "The stop rules").
 
-        ``envs`` holds one environment per start (:meth:`check_env`); the runs advance in lockstep,
-        one step each in turn, and the check stops at the first step where a run fails, so a policy
+        ``envs`` holds one environment per start (:meth:`check_env`); the runs advance in lockstep
+        (:func:`~torchrl_rnql.evaluation.lockstep_rollouts`, one forward pass for all of them per
+        step), and the check stops at the first step where a run fails, so a policy
         that fails from some start costs a few steps rather than a full run from each start before
         it. Each run is the one :meth:`greedy` gives from that start, step for step: a named start
         has no randomness and the environments no noise.
@@ -140,39 +141,11 @@ class BehaviourTask:
         if not isinstance(envs, (list, tuple)) or len(envs) != len(starts):
             raise ValueError(f"check: expected a list of {len(starts)} environments (one per start {list(starts)}, "
                              f"see check_env), got {type(envs).__name__}")
-        cap = cfg.success_steps
-        runs = []
-        for env, start in zip(envs, starts):
-            obs, info = env.reset(options={"start": start})
-            runs.append(dict(env=env, obs=obs, total=0.0, until=self.make_until() if self.make_until else None))
-        ended: dict = {}
-        passed, running, steps = True, list(range(len(starts))), 0
-        while running and passed and steps < cap:
-            steps += 1
-            still = []
-            for k in running:
-                run = runs[k]
-                run["obs"], reward, terminated, truncated, info = run["env"].step(policy(run["obs"]))
-                run["total"] += float(reward)
-                stopped = False
-                if run["until"] is not None and not terminated and run["until"](info):
-                    terminated = stopped = True
-                if terminated or truncated:
-                    rollout = Rollout(steps=steps, terminated=bool(terminated), truncated=bool(truncated and not terminated),
-                                      total_reward=run["total"], info=info, stopped=stopped)
-                    ended[starts[k]] = rollout
-                    passed = passed and self.succeeded(rollout, cfg)
-                else:
-                    run["info"] = info
-                    still.append(k)
-            running = still
-        if passed:
-            for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
-                rollout = Rollout(steps=steps, terminated=False, truncated=True, total_reward=runs[k]["total"],
-                                  info=runs[k]["info"])
-                ended[starts[k]] = rollout
-                passed = passed and self.succeeded(rollout, cfg)
-        rollouts = {s: ended[s] for s in starts if s in ended}
+        untils = [self.make_until() if self.make_until else None for _ in starts]
+        runs = lockstep_rollouts(envs, policy, max_steps=cfg.success_steps, options=[{"start": s} for s in starts],
+                                 untils=untils, failed=lambda r: not self.succeeded(r, cfg))
+        rollouts = {s: r for s, r in zip(starts, runs) if r is not None}
+        passed = all(self.succeeded(r, cfg) for r in rollouts.values()) and len(rollouts) == len(starts)
         return CheckResult(passed=passed, rollouts=rollouts,
                            curve_steps=min(int(self.curve(r, cfg)) for r in rollouts.values()))
 
