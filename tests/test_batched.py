@@ -108,8 +108,11 @@ def test_batched_rls_frozen_learners_and_rejected_calls_change_nothing(covarianc
     for k, v in rls.state_dict().items():
         assert torch.equal(v, state[k]), k
     assert torch.equal(beta, b_before)
-    with pytest.raises(ValueError, match="only forgetting=1.0"):
-        BatchedRLS(N, L, A, forgetting=0.99)
+    for bad, match in [(dict(forgetting=0.0), r"forgetting must be in \(0, 1\]"),
+                       (dict(forgetting=1.5), r"forgetting must be in \(0, 1\]"),
+                       (dict(forgetting=0.99, max_trace=-1.0), "max_trace must be")]:
+        with pytest.raises(ValueError, match=match):
+            BatchedRLS(N, L, A, **bad)
     copy = BatchedRLS(N, L, A, covariance=covariance)
     copy.load_state_dict(rls.state_dict())
     assert torch.equal(copy.P, rls.P) and torch.equal(copy.initialized, rls.initialized)
@@ -189,13 +192,14 @@ def OSELMNetOf(batched):
 
 
 # -- the pipeline: learner i of N equals the N = 1 run with seed_i ---------------------------------
-def _run(algo, seeds, covariance=None, steps=STEPS, active_fn=None, record=False, gamma=0.9):
+def _run(algo, seeds, covariance=None, steps=STEPS, active_fn=None, record=False, gamma=0.9, forgetting=1.0):
     """The single-run loop with N learners: policy, N env steps (autoreset), update, anneal."""
     n = len(seeds)
     envs = [gymnasium.make("RNQL/Avoidance-v0", world="simple", start="random") for _ in seeds]
     obs = torch.stack([torch.as_tensor(e.reset(seed=s)[0]) for e, s in zip(envs, seeds)])
     learner = make_batched_learner(algo, 5, 5, seeds, num_hidden=50, init_samples=100, alpha=1.0,
-                                   covariance=covariance or "shared", gamma=gamma, lr=0.1)
+                                   covariance=covariance or "shared", gamma=gamma, lr=0.1,
+                                   **(dict(forgetting=forgetting) if algo == "rnql" else {}))
     explore = BatchedBoltzmann(seeds, temperature=1.0, temperature_min=0.02, decay=0.998)
     transitions = []
     for t in range(steps):
@@ -215,6 +219,16 @@ def _run(algo, seeds, covariance=None, steps=STEPS, active_fn=None, record=False
         for i in done.flatten().nonzero().flatten().tolist():
             obs[i] = torch.as_tensor(envs[i].reset()[0])
     return learner, explore, transitions
+
+
+def replay_into(single, transitions) -> None:
+    """Feed a recorded batch-of-one run's transitions, one at a time, to a single learner's updater."""
+    for td in transitions:
+        td = td.unsqueeze(0)
+        for key in ("observation", ("next", "observation")):
+            td[key] = td[key].to(F64)  # the single learner's Q-values take the observation's dtype
+        td.pop("action_value")
+        single.updater.step(td)
 
 
 def _state(learner, i):
@@ -247,12 +261,7 @@ def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance):
     batch, _, transitions = _run(algo, [seed], covariance, record=True, gamma=float(torch.tensor(0.9)))
     single = make_learner(algo, 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
                           alpha=1.0, covariance=covariance or "shared", chunk_size=1, lr=0.1)
-    for td in transitions:
-        td = td.unsqueeze(0)
-        for key in ("observation", ("next", "observation")):
-            td[key] = td[key].to(F64)  # the single learner's Q-values take the observation's dtype
-        td.pop("action_value")
-        single.updater.step(td)
+    replay_into(single, transitions)
     torch.testing.assert_close(batch.net.beta[0], single.net.beta.detach(), rtol=0, atol=1e-11)
     if algo == "bpql":
         torch.testing.assert_close(batch.net.hidden.weight[0], single.net.hidden.weight.detach(), rtol=0, atol=1e-11)

@@ -1,4 +1,6 @@
 """train_batch: the seeds of one configuration trained side by side, each learner as it would alone."""
+import dataclasses
+
 import pytest
 import torch
 
@@ -49,5 +51,19 @@ def test_only_seeds_may_differ():
         check_batchable([make_config(seed=0), make_config(seed=1, alpha=2.0)])
     with pytest.raises(ConfigError, match="distinct"):
         check_batchable([make_config(seed=0), make_config(seed=0)])
-    with pytest.raises(ConfigError, match="forgetting"):
-        check_batchable([make_config(seed=0, forgetting=0.99)])
+    check_batchable([make_config(seed=0, forgetting=0.99), make_config(seed=1, forgetting=0.99)])  # batches
+    with pytest.raises(ConfigError, match=r"differ: \['forgetting'\]"):
+        check_batchable([make_config(seed=0, forgetting=0.99), make_config(seed=1)])
+    with pytest.raises(ConfigError, match=r"forgetting: must be in \(0, 1\]"):  # a config made without make_config
+        check_batchable([dataclasses.replace(make_config(seed=0), forgetting=1.5)])
+
+
+def test_forgetting_reaches_the_batched_learners(tmp_path):
+    """train_batch with forgetting < 1: each learner still equals its batch of one, bit for bit."""
+    cfgs = [make_config(**BASE, forgetting=0.99, seed=s) for s in (5, 9)]
+    batch = train_batch(cfgs, tmp_path / "batch")
+    alone = train_batch(cfgs[1:], tmp_path / "alone")[0]
+    assert torch.equal(batch[1].net.beta, alone.net.beta)
+    assert batch[1].train_steps == alone.train_steps
+    plain = train_batch([make_config(**BASE, seed=9)], tmp_path / "plain")[0]
+    assert not torch.equal(plain.net.beta, alone.net.beta)  # forgetting changed the learning

@@ -270,15 +270,17 @@ class BatchedRNQLUpdater(_BatchedUpdater):
     completes ``N0`` starts it (LSQI with ``alpha``, eq. 13, or ``init="original"``). Afterwards the
     eq. 14 target ``y = r + gamma (1 - terminated) max_a' Q(s', a')`` is taken from the online
     network, ``delta = y - Q(s, a)``, and the taken action's row target ``Q(s, a) + eta delta`` goes
-    to :meth:`BatchedRLS.update_taken`. ``covariance`` is ``"shared"`` or ``"per_action"``; only
-    ``forgetting=1.0``. Everything is computed in float64.
+    to :meth:`BatchedRLS.update_taken`. ``covariance`` is ``"shared"`` or ``"per_action"``;
+    ``forgetting < 1`` is the regularised forgetting of
+    :class:`~torchrl_rnql.oselm.RecursiveLeastSquares` per learner
+    (and per action), with its ``max_trace``. Everything is computed in float64.
 
     Args:
         net (BatchedOSELMQNet): the learners' network (fixed hidden layers).
 
     Keyword Args:
-        gamma, eta, init, init_samples, alpha, covariance, forgetting: as for :class:`OSELMUpdater`
-            (``gamma`` is the TD(0) discount its loss's value estimator holds).
+        gamma, eta, init, init_samples, alpha, covariance, forgetting, max_trace: as for
+            :class:`OSELMUpdater` (``gamma`` is the TD(0) discount its loss's value estimator holds).
         observation_key: the observation entry of a batch.
 
     :meth:`step` returns ``td_error`` (``r - Q(s, a)`` while storing), ``q_value``, ``initialized``.
@@ -286,7 +288,8 @@ class BatchedRNQLUpdater(_BatchedUpdater):
 
     def __init__(self, net: BatchedOSELMQNet, *, gamma: float = 0.9, eta: float = 1.0, init: str = "lsqi",
                  init_samples: int = 100, alpha: float = 1.0, covariance: str = "per_action",
-                 forgetting: float = 1.0, observation_key: NestedKey = "observation") -> None:
+                 forgetting: float = 1.0, max_trace: Optional[float] = None,
+                 observation_key: NestedKey = "observation") -> None:
         super().__init__(net, gamma, observation_key)
         if net.trainable_hidden:
             raise ValueError("RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
@@ -295,7 +298,8 @@ class BatchedRNQLUpdater(_BatchedUpdater):
         if int(init_samples) < 1:
             raise ValueError(f"init_samples must be >= 1, got {init_samples}.")
         N, L, A, dev = net.num_learners, net.num_hidden, net.num_actions, net.beta.device
-        self.rls, self.covariance = BatchedRLS(N, L, A, covariance=covariance, forgetting=forgetting, device=dev), covariance
+        self.rls = BatchedRLS(N, L, A, covariance=covariance, forgetting=forgetting, max_trace=max_trace, device=dev)
+        self.covariance = covariance
         self.init, self.init_samples, self.alpha, self.eta = init, int(init_samples), float(alpha), float(eta)
         f64 = dict(dtype=torch.float64, device=dev)
         self.register_buffer("init_features", torch.zeros(N, self.init_samples, L, **f64))
@@ -392,7 +396,8 @@ class BatchedLearner:
 def make_batched_learner(algo: str, observation_size: int, num_actions: int, seeds: Sequence[int], *,
                          num_hidden: int = 50, activation: str = "sigmoid", hidden_scale: float = 1.0,
                          gamma: float = 0.9, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
-                         eta: float = 1.0, covariance: str = "per_action", lr: float = 0.1,
+                         eta: float = 1.0, covariance: str = "per_action", forgetting: float = 1.0,
+                         max_trace: Optional[float] = None, lr: float = 0.1,
                          dqn_cells: Sequence[int] = (128, 128), replay_size: int = 10_000, batch_size: int = 32,
                          target_update: int = 500, max_grad_norm: Optional[float] = 10.0,
                          in_key: str = "observation", device=None) -> BatchedLearner:
@@ -400,7 +405,8 @@ def make_batched_learner(algo: str, observation_size: int, num_actions: int, see
 
     ``"dqn"``: :class:`~torchrl_rnql.batched_dqn.BatchedMLPQNet` of ``dqn_cells`` and
     :class:`~torchrl_rnql.batched_dqn.BatchedDQNUpdater` (replay, target network, Adam at ``lr``,
-    clipping at ``max_grad_norm``). Options that do not apply to ``algo`` are ignored.
+    clipping at ``max_grad_norm``). ``forgetting`` and ``max_trace`` are RNQL's regularised
+    forgetting (:class:`BatchedRLS`). Options that do not apply to ``algo`` are ignored.
 
     Examples:
         >>> from torchrl_rnql.batched import make_batched_learner
@@ -421,7 +427,8 @@ def make_batched_learner(algo: str, observation_size: int, num_actions: int, see
                                trainable_hidden=algo == "bpql", hidden_scale=hidden_scale, device=device)
     if algo == "rnql":
         updater = BatchedRNQLUpdater(net, gamma=gamma, eta=eta, init=init, init_samples=init_samples,
-                                     alpha=alpha, covariance=covariance, observation_key=in_key)
+                                     alpha=alpha, covariance=covariance, forgetting=forgetting,
+                                     max_trace=max_trace, observation_key=in_key)
     elif algo == "bpql":
         updater = BatchedBPQLUpdater(net, gamma=gamma, lr=lr, observation_key=in_key)
     actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])

@@ -39,7 +39,11 @@ _PER_LEARNER = ("seed",)
 
 
 def check_batchable(cfgs: Sequence[TrainConfig]) -> None:
-    """Raise :class:`ConfigError` unless the configurations differ in their seeds only."""
+    """Raise :class:`ConfigError` unless the configurations differ in their seeds only.
+
+    Any ``forgetting`` in ``(0, 1]`` batches (the batched learners' regularised forgetting, with the
+    default ``max_trace``, as :func:`~torchrl_rnql.experiments.training.train` runs it).
+    """
     if not cfgs:
         raise ConfigError("a batch needs at least one configuration")
     first = {k: v for k, v in dataclasses.asdict(cfgs[0]).items() if k not in _PER_LEARNER}
@@ -51,8 +55,8 @@ def check_batchable(cfgs: Sequence[TrainConfig]) -> None:
     seeds = [c.seed for c in cfgs]
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"a batch's seeds must be distinct, got {seeds}")
-    if cfgs[0].forgetting != 1.0:
-        raise ConfigError("forgetting: the batched learners support forgetting=1.0 only (use train() for < 1)")
+    if not 0 < cfgs[0].forgetting <= 1:
+        raise ConfigError(f"forgetting: must be in (0, 1], got {cfgs[0].forgetting}")
 
 
 def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optional[BehaviourTask] = None,
@@ -78,7 +82,8 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     learner = make_batched_learner(cfg.algo, n_obs, n_actions, seeds, num_hidden=cfg.num_hidden,
                                    activation=cfg.activation, hidden_scale=cfg.hidden_scale, gamma=cfg.gamma,
                                    init=cfg.init, init_samples=cfg.init_samples, alpha=cfg.alpha, eta=cfg.eta,
-                                   covariance=cfg.covariance, lr=cfg.lr, dqn_cells=(cfg.dqn_cells,) * 2,
+                                   covariance=cfg.covariance, forgetting=cfg.forgetting, lr=cfg.lr,
+                                   dqn_cells=(cfg.dqn_cells,) * 2,
                                    replay_size=cfg.replay_size, batch_size=cfg.batch_size,
                                    target_update=cfg.target_update)
     exploration = BatchedBoltzmann(seeds, temperature=cfg.temperature, temperature_min=cfg.temperature_min,

@@ -125,8 +125,8 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
     """Train and test the cells of one work unit; returns one record per cell.
 
     Cells that differ in their seeds only train as one batch of learners
-    (:func:`~torchrl_rnql.experiments.batched_training.train_batch`); others (or a batch whose start
-    fails, or forgetting < 1) train one after another with :func:`~torchrl_rnql.experiments.training.train`.
+    (:func:`~torchrl_rnql.experiments.batched_training.train_batch`, forgetting < 1 included); others (or
+    a batch whose start fails) train one after another with :func:`~torchrl_rnql.experiments.training.train`.
     """
     import time
 

@@ -10,7 +10,10 @@ Learner ``i`` of a batch computes what it would compute alone (``N = 1``), bit f
 matrix-vector product is an elementwise product and a reduction over the last dimension, whose
 result for one row does not depend on how many rows there are (``bmm`` takes another kernel for a
 batch of one), and :func:`per_learner` keeps elementwise kernels from depending on ``N``. The numerics are those of the one-row path of :meth:`RecursiveLeastSquares.update_unchecked`
-(``P <- P - g g^T`` with ``g = P h / sqrt(d)``, ``beta += P h err / d``, ``d = 1 + h^T P h``).
+(``P <- P - g g^T`` with ``g = P h / sqrt(d)``, ``beta += P h err / d``, ``d = 1 + h^T P h``),
+with regularised forgetting for ``forgetting < 1`` (``d = lambda_f + h^T P h``, ``P <- (P - g g^T) /
+lambda_f`` and, every ``K``-th update call of each covariance, the prior's information: the
+:meth:`RecursiveLeastSquares._add_prior` step, batched over the covariances it is due for).
 See docs/batched.md.
 """
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from torchrl_rnql.oselm._checks import SAFETY_TOL
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import ACTIVATIONS, RandomHiddenLayer
 from torchrl_rnql.oselm.rls import RecursiveLeastSquares
@@ -195,7 +199,18 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
     dtype through casts. Each learner has its own start (:meth:`initialize`), LSQI multiplier
     ``lam``, ``initialized`` flag and ``num_updates`` count (buffers, in the state_dict).
 
-    Only ``forgetting=1.0`` (plain OS-ELM) is supported for now.
+    **Forgetting.** ``forgetting < 1`` is the regularised forgetting of
+    :class:`RecursiveLeastSquares` (docs/oselm.md, regularised forgetting), per covariance: every
+    row divides ``P`` by ``lambda_f``, and every ``K = prior_period`` update calls of a covariance
+    (``K = min(L, floor(1 / (1 - lambda_f)))``; per action, the calls that took that action) the
+    prior's information ``rho I``, ``rho = K (1 - lambda_f) delta_n``, is added to ``P^-1`` and
+    ``beta`` (all of ``beta_n`` with a shared ``P``, column ``a`` per action) shrinks accordingly.
+    ``delta_n = L / max_trace`` is set per learner by :meth:`initialize` (``max_trace=None``:
+    ``1e4 trace(P0_n)``). The buffers ``delta (N,)`` and ``since_prior`` (``(N,)`` or ``(N, A)``:
+    update calls since the prior was last added) are in the state_dict. Learner ``n`` computes
+    what a :class:`RecursiveLeastSquares` / :class:`PerActionRLS` with the same ``forgetting`` and
+    ``max_trace`` computes from the same rows (within rounding), and the prior steps fall on the
+    same calls. With ``forgetting=1.0`` none of this runs: the arithmetic is plain OS-ELM's.
 
     Args:
         num_learners: ``N``.
@@ -204,7 +219,9 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
 
     Keyword Args:
         covariance: ``"shared"`` or ``"per_action"``.
-        forgetting: must be 1.0.
+        forgetting: the forgetting factor ``lambda_f`` in ``(0, 1]`` (1: plain OS-ELM).
+        max_trace: sets the prior precision ``delta = L / max_trace`` of regularised forgetting, as
+            for :class:`RecursiveLeastSquares` (``None``: ``1e4 trace(P0)``, per learner).
         dtype: dtype of ``P``.
         device: where the state lives.
 
@@ -221,9 +238,16 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         ...                  torch.rand(3, dtype=torch.float64), active)
         >>> rls.num_updates.tolist()
         [1, 0, 1]
+        >>> forgetful = BatchedRLS(2, 4, 2, forgetting=0.75)  # K = min(4, floor(1 / 0.25)) = 4
+        >>> beta, _ = forgetful.initialize(H0[:2], T0[:2], alpha=0.5)
+        >>> for _ in range(5):
+        ...     forgetful.update_taken(beta, torch.rand(2, 4, dtype=torch.float64), torch.tensor([0, 1]),
+        ...                            torch.rand(2, dtype=torch.float64))
+        >>> forgetful.prior_period, forgetful.since_prior.tolist()  # the prior was added at call 4
+        (4, [1, 1])
     """
 
-    _keep_dtype_buffers = ("P", "lam")
+    _keep_dtype_buffers = ("P", "lam", "delta")
 
     def __init__(
         self,
@@ -233,6 +257,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         *,
         covariance: str = "shared",
         forgetting: float = 1.0,
+        max_trace: Optional[float] = None,
         dtype: torch.dtype = torch.float64,
         device=None,
     ) -> None:
@@ -242,26 +267,45 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         A = _positive_int(num_columns, "num_columns")
         if covariance not in COVARIANCES:
             raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
-        if float(forgetting) != 1.0:
-            raise ValueError(
-                f"BatchedRLS supports only forgetting=1.0 (plain OS-ELM) for now, got {forgetting!r}; "
-                "use RecursiveLeastSquares / PerActionRLS one learner at a time for forgetting < 1"
-            )
         if not dtype.is_floating_point:
             raise ValueError(f"dtype must be a floating dtype, got {dtype}")
+        # the single-learner class validates forgetting and max_trace and fixes the period K
+        reference = RecursiveLeastSquares(L, forgetting=forgetting, max_trace=max_trace, dtype=torch.float64)
         self.num_learners, self.num_features, self.num_columns = N, L, A
-        self.covariance, self.forgetting = covariance, 1.0
+        self.covariance, self.forgetting, self.max_trace = covariance, reference.forgetting, reference.max_trace
+        self._period = reference.prior_period
         shape = (N, L, L) if covariance == "shared" else (N, A, L, L)
         self.register_buffer("P", torch.zeros(shape, dtype=dtype, device=device))
         self.register_buffer("lam", torch.zeros(N, dtype=torch.float64, device=device))
         self.register_buffer("initialized", torch.zeros(N, dtype=torch.bool, device=device))
         self.register_buffer("num_updates", torch.zeros(N, dtype=torch.int64, device=device))
+        # regularised forgetting (unused when forgetting == 1): the prior precision per learner and the
+        # update calls per covariance since the prior's information was last added
+        self.register_buffer("delta", torch.zeros(N, dtype=torch.float64, device=device))
+        self.register_buffer("since_prior", torch.zeros(shape[:-2], dtype=torch.int64, device=device))
+
+    @property
+    def prior_period(self) -> int:
+        """``K``: each covariance adds the prior's information every ``K`` update calls (0 when ``lambda_f = 1``)."""
+        return self._period
 
     @property
     def trace(self) -> Tensor:
         """``trace(P_n)`` per learner, ``(N,)``; per action, the mean over the actions (as :class:`PerActionRLS`)."""
         tr = self.P.diagonal(dim1=-2, dim2=-1).sum(-1)
         return tr if tr.ndim == 1 else tr.mean(-1)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # the forgetting state is checked before anything is copied (torch checks the shapes)
+        for name, ok, what in (
+            ("delta", lambda t: bool((torch.isfinite(t) & (t >= 0)).all()), "finite numbers >= 0"),
+            ("since_prior", lambda t: bool(((t >= 0) & (t < max(self._period, 1))).all()),
+             f"integers in [0, {max(self._period, 1)}) (prior_period = {self._period})"),
+        ):
+            value = state_dict.get(prefix + name)
+            if isinstance(value, Tensor) and value.shape == getattr(self, name).shape and not ok(value.detach()):
+                raise ValueError(f"{prefix}{name}: expected {what}")
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def _learner_index(self, learners: Learners) -> Tensor:
         """``learners`` (None = all, a list of indices or a bool mask ``(N,)``) as int64 indices on the CPU."""
@@ -285,7 +329,8 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         ``H0`` is ``(k, N0, L)`` and ``T0`` ``(k, N0, A)`` for the ``k`` learners named by
         ``learners`` (None: all ``N``; else indices or a bool mask). Each runs
         :meth:`RecursiveLeastSquares.initialize` (``alpha=None``: the original OS-ELM start; else
-        LSQI); per action, every ``P_{n,a}`` starts from that ``P0``. Nothing changes if it raises.
+        LSQI); per action, every ``P_{n,a}`` starts from that ``P0``. It also sets the learner's
+        prior precision ``delta_n`` and restarts its ``since_prior`` counts. Nothing changes if it raises.
         """
         idx = self._learner_index(learners)
         k, L, A = idx.numel(), self.num_features, self.num_columns
@@ -295,8 +340,9 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
                                  f"{tuple(getattr(x, 'shape', ())) or type(x).__name__}")
         if H0.shape[1] != T0.shape[1]:
             raise ValueError(f"H0 has {H0.shape[1]} rows per learner but T0 has {T0.shape[1]}")
-        rls = RecursiveLeastSquares(L, dtype=self.P.dtype, device=self.P.device)
-        betas, lams, P0s = [], [], []
+        rls = RecursiveLeastSquares(L, forgetting=self.forgetting, max_trace=self.max_trace,
+                                    dtype=self.P.dtype, device=self.P.device)
+        betas, lams, P0s, deltas = [], [], [], []
         for j, n in enumerate(idx.tolist()):
             try:
                 beta0, lam = rls.initialize(H0[j], T0[j], alpha=alpha)
@@ -305,6 +351,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
             betas.append(beta0)
             lams.append(lam)
             P0s.append(rls.P.clone())
+            deltas.append(rls.prior_precision)
         dev = self.P.device
         P0 = torch.stack(P0s)
         index = idx.to(dev)
@@ -317,6 +364,8 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
             self.lam.index_copy_(0, index, lam)
             self.initialized.index_fill_(0, index, True)
             self.num_updates.index_fill_(0, index, 0)
+            self.delta.index_copy_(0, index, torch.tensor(deltas, dtype=torch.float64, device=dev))
+            self.since_prior.index_fill_(0, index, 0)
         return torch.stack(betas), lam
 
     # -- sequential phase (eq. 15-16) ---------------------------------------------------------------
@@ -325,36 +374,46 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         """One row per active learner, whose target differs from ``h beta`` only in the taken column.
 
         For each learner ``n`` with ``active[n]`` (None: all): ``P`` is ``P_n`` (shared) or
-        ``P_{n, a_n}`` (per action), ``d = 1 + h^T P h``, ``err = y_n - h beta[n, :, a_n]``, then
-        ``P <- P - g g^T`` with ``g = P h / sqrt(d)`` and ``beta[n, :, a_n] += P h err / d``; the
-        untaken columns have zero error (shared: as :meth:`RecursiveLeastSquares.update_taken`).
+        ``P_{n, a_n}`` (per action), ``d = lambda_f + h^T P h``, ``err = y_n - h beta[n, :, a_n]``,
+        then ``P <- (P - g g^T) / lambda_f`` with ``g = P h / sqrt(d)`` and
+        ``beta[n, :, a_n] += P h err / d``; the untaken columns have zero error (shared: as
+        :meth:`RecursiveLeastSquares.update_taken`). With ``lambda_f < 1``, a covariance's ``K``-th
+        call since its last prior step then adds the prior's information (class docstring).
 
         ``beta (N, L, A)`` is written in place (under ``no_grad``); ``h (N, L)``, ``actions (N,)``
         int64, ``y (N,)``, ``active (N,)`` bool. Inactive learners are not read beyond their shape
         and stay unchanged bit for bit. A wrong shape, dtype or device, a NaN/inf or out-of-range
-        action of an active learner, an uninitialised active learner or ``d <= 0`` raises
-        (``ValueError``, ``RuntimeError``) and changes nothing.
+        action of an active learner, an uninitialised active learner, ``d <= 0`` (with forgetting:
+        ``h^T P h`` below ``-tol``, as the single class refuses it) or a prior step whose Cholesky
+        factorisation fails raises (``ValueError``, ``RuntimeError``) and changes nothing: no ``P``,
+        ``beta`` or counter of any learner.
         """
         idx = self._check_taken(beta, h, actions, y, active)
         if idx is not None and idx.numel() == 0:
             return
-        N, L, A, dtype = self.num_learners, self.num_features, self.num_columns, self.P.dtype
+        N, L, A, dtype, lf = self.num_learners, self.num_features, self.num_columns, self.P.dtype, self.forgetting
         every = idx is None
         h, a, y = h.detach().to(dtype), actions, y.detach().to(dtype)
         if not every:
             h, a, y = h.index_select(0, idx), a.index_select(0, idx), y.index_select(0, idx)
         rows = torch.arange(N, device=h.device) if every else idx
+        flat = None
         if self.covariance == "shared":
             P = self.P if every else self.P.index_select(0, idx)
         else:
             flat = rows * A + a
             P = self.P.view(-1, L, L).index_select(0, flat)
         Ph = batched_matvec(P, h)
-        d = 1.0 + (h * Ph).sum(-1)
-        if not bool((d > 0).all() & torch.isfinite(d).all()):
-            bad = ~(torch.isfinite(d) & (d > 0))
-            raise ValueError(f"update is numerically unsafe (1 + h^T P h <= 0 or not finite) for learners "
-                             f"{rows[bad].tolist()}; nothing changed")
+        q = (h * Ph).sum(-1)
+        d = lf + q
+        if lf == 1.0:
+            safe = (d > 0) & torch.isfinite(d)
+        else:  # RecursiveLeastSquares's check: h^T P h >= 0 up to rounding
+            safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
+        if not bool(safe.all()):
+            what = "1 + h^T P h <= 0" if lf == 1.0 else "h^T P h < 0: P is not positive definite along h"
+            raise ValueError(f"update is numerically unsafe ({what} or not finite) for learners "
+                             f"{rows[~safe].tolist()}; nothing changed")
         b = beta.detach()
         b_sel = b if every else b.index_select(0, idx)
         taken = a.reshape(-1, 1, 1).expand(-1, L, 1)
@@ -364,6 +423,10 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         with torch.no_grad():
             # g_i g_j == g_j g_i bit for bit: P stays exactly symmetric
             outer = g.unsqueeze(-1) * g.unsqueeze(-2)
+            if lf != 1.0:
+                new_col = (col + Ph * (err / d).unsqueeze(-1)).to(b.dtype)
+                self._forgetting_update(P, outer, b, b_sel, new_col, taken, idx, rows, flat)
+                return
             if every and self.covariance == "shared":
                 self.P.sub_(outer)
             else:  # P - outer, written in place into the selected matrices
@@ -374,6 +437,97 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
             else:
                 b.index_copy_(0, idx, b_sel)
                 self.num_updates.index_add_(0, idx, torch.ones_like(idx))
+
+    def _forgetting_update(self, P: Tensor, outer: Tensor, b: Tensor, b_sel: Tensor, new_col: Tensor,
+                           taken: Tensor, idx: Optional[Tensor], rows: Tensor, flat: Optional[Tensor]) -> None:
+        """The rows' update with ``lambda_f < 1`` and the prior steps that are due: all computed, then written.
+
+        ``P`` (k, L, L) are the selected covariances, ``outer`` their ``g g^T``, ``new_col`` (k, L) the
+        updated taken columns; ``idx`` the active learners (None: all), ``rows`` their indices and
+        ``flat`` (per action) the indices of their ``P_{n, a_n}`` in ``P.view(-1, L, L)``.
+        """
+        L, lf, K, shared = self.num_features, self.forgetting, self._period, self.covariance == "shared"
+        every = idx is None
+        if shared:
+            since = self.since_prior if every else self.since_prior.index_select(0, idx)
+        else:
+            since = self.since_prior.view(-1).index_select(0, flat)
+        due = since + 1 >= K
+        since_new = torch.where(due, torch.zeros_like(since), since + 1)
+        due_idx = due.nonzero().flatten()
+        # Without a prior step nothing can fail from here on: the module's own P and beta are updated in
+        # place. With one, they are written only once it has succeeded. (P and b_sel are copies unless
+        # every learner is active; the shared P then is the module's own.)
+        final = not due_idx.numel()
+        P_new = (P.sub_(outer) if (P is not self.P or final) else torch.sub(P, outer)).div_(lf)  # exactly symmetric
+        b_new = (b_sel.scatter_ if (b_sel is not b or final) else b_sel.scatter)(2, taken, new_col.unsqueeze(-1))
+        if not final:  # RecursiveLeastSquares._add_prior on the covariances whose K-th call this is
+            who = rows.index_select(0, due_idx)
+            rho = (K * (1.0 - lf)) * self.delta.index_select(0, who)
+            if shared:
+                bd = b_new.index_select(0, due_idx).to(P.dtype)
+            else:
+                bd = new_col.index_select(0, due_idx).to(P.dtype)
+            Pd, bd = self._add_prior(P_new.index_select(0, due_idx), bd, rho.to(P.dtype), who)
+            P_new.index_copy_(0, due_idx, Pd)
+            if shared:
+                b_new.index_copy_(0, due_idx, bd.to(b.dtype))
+            else:
+                b_due = b_new.index_select(0, due_idx).scatter(2, taken.index_select(0, due_idx),
+                                                              bd.to(b.dtype).unsqueeze(-1))
+                b_new.index_copy_(0, due_idx, b_due)
+        # everything is computed: write it
+        if P_new is self.P:
+            pass
+        elif shared and every:
+            self.P.copy_(P_new)
+        elif shared:
+            self.P.index_copy_(0, idx, P_new)
+        else:
+            self.P.view(-1, L, L).index_copy_(0, flat, P_new)
+        if shared and every:
+            self.since_prior.copy_(since_new)
+        elif shared:
+            self.since_prior.index_copy_(0, idx, since_new)
+        else:
+            self.since_prior.view(-1).index_copy_(0, flat, since_new)
+        if every:
+            if b_new is not b:
+                b.copy_(b_new)
+            self.num_updates.add_(1)
+        else:
+            b.index_copy_(0, idx, b_new)
+            self.num_updates.index_add_(0, idx, torch.ones_like(idx))
+
+    @staticmethod
+    def _add_prior(P: Tensor, b: Tensor, rho: Tensor, who: Tensor) -> Tuple[Tensor, Tensor]:
+        """:meth:`RecursiveLeastSquares._add_prior` for ``k`` covariances at once: new ``(P, b)``, nothing written.
+
+        ``P (k, L, L)``, ``b (k, L, A)`` (shared) or ``(k, L)`` (a column), ``rho (k,)``:
+        ``P_new = C (I + rho C^T C)^-1 C^T`` from ``P = C C^T``, symmetrised exactly, and
+        ``b - rho P_new b``. ``who`` names the learners in the error if a factorisation fails.
+        The matrix products are batched ``matmul``s over ``(k, L, L)`` and ``P_new b`` is
+        :func:`batched_matvec`, so each covariance's result does not depend on ``k``.
+        """
+        C, info = torch.linalg.cholesky_ex(P)
+        M = torch.matmul(C.mT, C).mul_(rho.view(-1, 1, 1))
+        M.diagonal(dim1=-2, dim2=-1).add_(1.0)
+        N, info_m = torch.linalg.cholesky_ex(M)  # M >= I: fails only on NaN
+        bad = (info != 0) | (info_m != 0)
+        if bool(bad.any()):
+            raise ValueError(
+                "update is numerically unsafe: P is not positive definite or not finite (its Cholesky "
+                f"factorisation failed while adding the prior's information) for learners {who[bad].tolist()}; "
+                "nothing changed"
+            )
+        Gt = torch.linalg.solve_triangular(N, C.mT, upper=False)
+        P_new = torch.matmul(Gt.mT, Gt)
+        P_new = torch.add(P_new, P_new.mT).mul_(0.5)
+        if b.ndim == 2:
+            Pb = batched_matvec(P_new, b)
+            return P_new, b - rho.unsqueeze(-1) * Pb
+        Pb = batched_matvec(P_new.unsqueeze(1), b.mT).mT  # (k, L, A): column by column
+        return P_new, b - rho.view(-1, 1, 1) * Pb
 
     def _check_taken(self, beta, h, actions, y, active) -> Optional[Tensor]:
         """Validate :meth:`update_taken`'s inputs; the active learners' indices (None: all are active)."""
@@ -410,4 +564,4 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
 
     def extra_repr(self) -> str:
         return (f"num_learners={self.num_learners}, num_features={self.num_features}, "
-                f"num_columns={self.num_columns}, covariance={self.covariance!r}")
+                f"num_columns={self.num_columns}, covariance={self.covariance!r}, forgetting={self.forgetting}")
