@@ -314,14 +314,16 @@ class BatchedRNQLUpdater(_BatchedUpdater):
     def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
         H, Q, Qn = self._forward_both(obs, nxt)
         q, delta = self._td(Q, Qn, a, r, term)
-        ready = self.rls.initialized
-        if bool(ready.all()):
-            self.rls.update_taken(self.net.beta, H, a, q + self.eta * delta, active)
-        else:
-            ready = ready.clone()
-            learning, storing = (ready, ~ready) if active is None else (active & ready, active & ~ready)
-            if bool(learning.any()):
-                self.rls.update_taken(self.net.beta, H, a, q + self.eta * delta, learning)
+        # the batch was validated (check_transitions) and H, q come from it: update_taken's own checks
+        # would repeat those (about 30 us a step at N = 20), so the checked entry point takes the rows
+        N, ready = self.net.num_learners, self.rls.initialized.clone()
+        learning = ready if active is None else active & ready
+        count = int(learning.sum())
+        if count:
+            idx = None if count == N else learning.nonzero().flatten()
+            self.rls.update_taken_checked(self.net.beta, H, a, q + self.eta * delta, idx)
+        if not bool(ready.all()):
+            storing = ~ready if active is None else active & ~ready
             if bool(storing.any()):
                 self._store(storing.nonzero().flatten(), H, a, r)
             delta = torch.where(ready, delta, r - q)

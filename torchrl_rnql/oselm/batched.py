@@ -388,7 +388,12 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         factorisation fails raises (``ValueError``, ``RuntimeError``) and changes nothing: no ``P``,
         ``beta`` or counter of any learner.
         """
-        idx = self._check_taken(beta, h, actions, y, active)
+        self.update_taken_checked(beta, h, actions, y, self._check_taken(beta, h, actions, y, active))
+
+    def update_taken_checked(self, beta: Tensor, h: Tensor, actions: Tensor, y: Tensor, idx: Optional[Tensor]) -> None:
+        """:meth:`update_taken` on inputs already validated, for the learners ``idx`` (int64 indices;
+        None: all): what :class:`~torchrl_rnql.batched.BatchedRNQLUpdater` calls after checking its
+        batch. The numerical safety check (``d``) and the all-or-nothing writes remain."""
         if idx is not None and idx.numel() == 0:
             return
         N, L, A, dtype, lf = self.num_learners, self.num_features, self.num_columns, self.P.dtype, self.forgetting
