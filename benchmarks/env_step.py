@@ -3,7 +3,10 @@
 Measures steps per second with ``gymnasium.utils.performance.benchmark_step`` (random actions,
 automatic resets) for each env built by ``gymnasium.make`` (so with gymnasium's default
 wrappers, the same as CartPole), and for the unwrapped env (the fast path of the experiments).
-The target is at least 0.2x CartPole's rate with 5 sensors.
+The target is at least 0.2x CartPole's rate with 5 sensors. A second table times the unwrapped robot
+envs with their rays and collision test made through pymunk's public queries
+(``segment_query_first``, ``shape_query``) against the direct Chipmunk calls of
+``rnql_envs._queries.SpaceQueries`` (the default), interleaved in the same run.
 
 Usage::
 
@@ -19,6 +22,8 @@ import gymnasium as gym
 from gymnasium.utils.performance import benchmark_step
 
 import rnql_envs
+from rnql_envs._queries import SpaceQueries
+from rnql_envs.robot import OBSTACLE_FILTER
 
 TARGET_RATIO = 0.2
 
@@ -31,6 +36,12 @@ def measure(make, seconds: float, repeats: int) -> float:
         best = max(best, benchmark_step(env, target_duration=seconds, seed=r))
         env.close()
     return best
+
+
+def public_queries(env):
+    """``env`` (unwrapped) with its rays and collision test on pymunk's public queries."""
+    env.sensor._queries = env.body._queries = SpaceQueries(env.space, OBSTACLE_FILTER, fast=False)
+    return env
 
 
 def main() -> None:
@@ -58,6 +69,12 @@ def main() -> None:
         print(f"| {env_id} | {world} | {wrapped:,.0f} | {wrapped / cartpole:.2f} | {raw:,.0f} | {raw / cartpole_raw:.2f} |")
     worst = min(w / cartpole for _, _, w, _ in rows[1:])
     print(f"\nworst ratio (gym.make): {worst:.2f}; target >= {TARGET_RATIO}: {'met' if worst >= TARGET_RATIO else 'NOT met'}")
+    print("\n| env | world | steps/s, direct Chipmunk queries | steps/s, pymunk's public queries | direct / public |")
+    print("|---|---|---:|---:|---:|")
+    for env_id, world, _, _ in rows[1:]:
+        direct = measure(lambda: gym.make(env_id, world=world).unwrapped, args.seconds, args.repeats)
+        public = measure(lambda: public_queries(gym.make(env_id, world=world).unwrapped), args.seconds, args.repeats)
+        print(f"| {env_id} | {world} | {direct:,.0f} | {public:,.0f} | {direct / public:.2f}x |")
 
 
 if __name__ == "__main__":
