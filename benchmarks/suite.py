@@ -181,54 +181,32 @@ def _net_act(net):
 
 
 def _gym_agent(task, algo, seed, spec, n_obs):
-    """(learner, exploration, dqn_extras) of our algorithms on a gym task; the options are recorded."""
-    from torchrl.modules import EGreedyModule
-
-    from torchrl_rnql import BoltzmannModule, make_learner, robust_exploration
+    """(learner, exploration, options) of rnql-robust on a gym task; the options are recorded."""
+    from torchrl_rnql import make_learner, robust_exploration
     from torchrl_rnql.robust import INPUT_SCALES
 
-    boltzmann = dict(temperature=1.0, temperature_min=0.02, decay=0.999)
-    if algo == "rnql-robust":
-        scale = INPUT_SCALES.get(task)
-        options = dict(preset="robust", input_scale=scale)
-        learner = make_learner("rnql", n_obs, spec, preset="robust", seed=seed, preset_options={"input_scale": scale})
-        return learner, robust_exploration(spec), options
-    if algo == "rnql":  # benchmarks/cartpole_learning.py's "rnql": shared P, LSQI N0 = 100, one chunk per batch
-        options = dict(num_hidden=100, gamma=0.99, init_samples=100, alpha=1.0, covariance="shared", chunk_size=None)
-        return make_learner("rnql", n_obs, spec, seed=seed, **options), BoltzmannModule(spec, **boltzmann), \
-            dict(options, boltzmann=boltzmann)
-    if algo == "bpql":
-        options = dict(num_hidden=100, gamma=0.99, lr=0.05)
-        return make_learner("bpql", n_obs, spec, seed=seed, **options), BoltzmannModule(spec, **boltzmann), \
-            dict(options, boltzmann=boltzmann)
-    options = dict(gamma=0.99, lr=1e-3, dqn_cells=(128, 128), delay_value=True, max_grad_norm=10.0)
-    extras = dict(replay=50_000, batch_size=64, learning_starts=1000, target_update=500, eps=[1.0, 0.05, 10_000],
-                  updates_per_frame=1)
-    return make_learner("dqn", n_obs, spec, seed=seed, **options), \
-        EGreedyModule(spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=10_000), dict(options, **extras)
+    if algo != "rnql-robust":
+        raise ValueError(f"{algo} runs as a batch of learners on the gym tasks (run_gym_batch)")
+    scale = INPUT_SCALES.get(task)
+    learner = make_learner("rnql", n_obs, spec, preset="robust", seed=seed, preset_options={"input_scale": scale})
+    return learner, robust_exploration(spec), dict(preset="robust", input_scale=scale)
 
 
 def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
-    """One run of rnql/rnql-robust/bpql/dqn: a TorchRL Collector of ``fpb`` frames per batch, each batch
-    to ``updater.step`` (dqn: to a replay, one sampled gradient step per frame); every ``eval_every``
-    frames the greedy evaluation (not in the wall time); stops when solved or at ``budget``."""
+    """One run of rnql-robust (its FittedQUpdater has no batched version): a TorchRL Collector of ``fpb``
+    frames per batch, each batch to ``updater.step``; every ``eval_every`` frames the greedy evaluation
+    (not in the wall time); stops when solved or at ``budget``."""
     import torch
     import tqdm
     from tensordict.nn import TensorDictSequential
     from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.envs import GymEnv
-    from torchrl.objectives import HardUpdate
 
     torch.manual_seed(seed)
     env = GymEnv(task)
     env.set_seed(seed)
     spec, n_obs = env.action_spec, env.observation_spec["observation"].shape[-1]
     learner, explore, options = _gym_agent(task, algo, seed, spec, n_obs)
-    replay = target = None
-    if algo == "dqn":
-        replay = ReplayBuffer(storage=LazyTensorStorage(options["replay"]), batch_size=options["batch_size"])
-        target = HardUpdate(learner.loss, value_network_update_interval=options["target_update"])
     collector = Collector(env, TensorDictSequential(learner.actor, explore), frames_per_batch=fpb,
                           total_frames=budget, auto_register_policy_transforms=False)
     act, threshold = _net_act(learner.net), THRESHOLDS[task]
@@ -238,14 +216,7 @@ def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
     try:
         for batch in collector:
             frame += batch.numel()
-            if replay is None:
-                learner.updater.step(batch)
-            else:
-                replay.extend(batch.reshape(-1))
-                if frame >= options["learning_starts"]:
-                    for _ in range(batch.numel()):
-                        learner.updater.step(replay.sample())
-                        target.step()
+            learner.updater.step(batch)
             explore.step(batch.numel())
             bar.update(batch.numel())
             if frame % eval_every == 0 or frame >= budget:
@@ -265,6 +236,81 @@ def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
     return record(task, algo, seed, solved=solved_at is not None, frames_to_solve=solved_at,
                   final=curve[-1][1] if curve else None, threshold=threshold, wall_s=wall, curve=curve,
                   budget=budget, frames=frame, options=options, error=error)
+
+
+BATCHED_GYM = {
+    "rnql": dict(learner=dict(num_hidden=100, gamma=0.99, init_samples=100, alpha=1.0, covariance="shared")),
+    "bpql": dict(learner=dict(num_hidden=100, gamma=0.99, lr=0.05)),
+    "dqn": dict(learner=dict(gamma=0.99, lr=1e-3, dqn_cells=(128, 128), replay_size=50_000, batch_size=64,
+                             target_update=500, max_grad_norm=10.0)),
+}
+"""The options of rnql / bpql / dqn on the gym tasks (:func:`run_gym_batch`): those of the per-seed runs
+(:func:`_gym_agent`, benchmarks/cartpole_learning.py), one transition per update, Boltzmann exploration
+for all three (T0 = 1, decay 0.999 per frame, T_min = 0.02): the batched pipeline's. Not tuned."""
+BOLTZMANN = dict(temperature=1.0, temperature_min=0.02, decay=0.999)
+
+
+def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True) -> list[dict]:
+    """The seeds of rnql/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
+
+    ``SeededVectorEnv`` (copy i reset first with seed i) -> ``make_batched_learner`` + ``BatchedBoltzmann``
+    -> ``step_and_maybe_reset`` -> ``updater.step`` (one transition per learner per frame; dqn: into its
+    replay, one minibatch step). Every ``eval_every`` frames each unsolved learner's frozen greedy
+    policy plays :func:`greedy_mean`'s 10 episodes (not in the wall time); a learner that reaches the
+    threshold is solved there and freezes. A learner's wall time is the batch's until it was solved
+    (the learners share the loop), as on the robot tasks.
+    """
+    import torch
+    import tqdm
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.vector_env import SeededVectorEnv
+
+    seeds, n = list(seeds), len(seeds)
+    torch.manual_seed(seeds[0])
+    env = SeededVectorEnv(task, seeds)
+    n_obs, n_act = env.observation_spec["observation"].shape[-1], int(env.action_spec.space.n)
+    options = dict(BATCHED_GYM[algo]["learner"], boltzmann=BOLTZMANN, updates_per_frame=1, batched=True)
+    learner = make_batched_learner(algo, n_obs, n_act, seeds, **BATCHED_GYM[algo]["learner"])
+    explore = BatchedBoltzmann(seeds, **BOLTZMANN)
+    policy = TensorDictSequential(learner.actor, explore)
+    threshold, active = THRESHOLDS[task], torch.ones(n, dtype=torch.bool)
+    curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
+    error, frame, wall = None, 0, 0.0
+    bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} x{n}", disable=not progress, mininterval=1.0, leave=False)
+    td = env.reset()
+    t0 = time.perf_counter()
+    try:
+        while frame < budget and bool(active.any()):
+            frame += 1
+            with torch.no_grad():
+                td = policy(td)
+            transition, td = env.step_and_maybe_reset(td)
+            learner.updater.step(transition, active)
+            explore.step(1, active)
+            bar.update(1)
+            if frame % eval_every == 0 or frame == budget:
+                wall += time.perf_counter() - t0
+                for i in active.nonzero().flatten().tolist():
+                    score = greedy_mean(GreedyQPolicy(learner.net.learner(i)), task, seeds[i])
+                    curves[i].append((frame, score))
+                    walls[i], frames[i] = wall, frame
+                    if score >= threshold:
+                        solved_at[i] = frame
+                        active[i] = False
+                bar.set_postfix(solved=sum(s is not None for s in solved_at))
+                t0 = time.perf_counter()
+    except (ValueError, RuntimeError) as err:  # a diverged fit: the unsolved learners end here
+        error = " ".join(str(err).split())[:300]
+    bar.close()
+    env.close()
+    return [record(task, algo, seed, solved=solved_at[i] is not None, frames_to_solve=solved_at[i],
+                   final=curves[i][-1][1] if curves[i] else None, threshold=threshold, wall_s=walls[i],
+                   curve=curves[i], budget=budget, frames=frames[i], options=options,
+                   error=error if solved_at[i] is None else None)
+            for i, seed in enumerate(seeds)]
 
 
 def run_sb3(task, seed, budget, eval_every, progress=True) -> dict:
@@ -452,8 +498,11 @@ def run(ns) -> list[dict]:
 
                 if gym.spec(task).reward_threshold != THRESHOLDS[task]:  # pragma: no cover - a gymnasium change
                     raise UsageError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
+                budget = ns.frames or default_frames(task, algo)
+                if algo in BATCHED_GYM and todo:  # the seeds as one batch of learners
+                    keep(run_gym_batch(task, algo, todo, budget, ns.eval_every, progress))
+                    continue
                 for s in todo:
-                    budget = ns.frames or default_frames(task, algo)
                     keep([run_sb3(task, s, budget, ns.eval_every, progress) if algo == "sb3-dqn" else
                           run_gym(task, algo, s, budget, ns.eval_every, ns.frames_per_batch, progress)])
             elif task in ROBOT_KINDS:

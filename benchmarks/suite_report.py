@@ -193,11 +193,17 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "frames the greedy policy plays 10 episodes (reset seeds 10000 + 100 seed + i); a run is *solved* at the "
              "first evaluation whose mean reaches gymnasium's registered `reward_threshold` (CartPole 475, Acrobot "
              "-100, MountainCar -110: the threshold gymnasium registers for MountainCar-v0, the 'solved' level of "
-             "the classic Gym leaderboard) and stops there. The wall time is training only. Seeds run one after "
-             "another (no batched gym learners here).",
-             "- **rnql / rnql-robust / bpql / dqn**: a TorchRL `Collector` (`--frames_per_batch`, default 50); each "
-             "batch goes to `learner.updater.step` (dqn: into a 50k replay, one sampled gradient step per frame, "
-             "hard target update every 500). Options are in each record's `options`.",
+             "the classic Gym leaderboard) and stops there (a learner of a batch freezes). The wall time is training only.",
+             "- **rnql / bpql / dqn** on the gym tasks: the seeds of one algorithm as one batch of learners "
+             "(`run_gym_batch`: `SeededVectorEnv`, `make_batched_learner`, `BatchedBoltzmann`, one transition per "
+             "learner and frame; dqn: a 50k replay per learner, one minibatch of 64 per frame, hard target update "
+             "every 500, Adam 1e-3, 128x128; rnql: the paper's shared P, L = 100, LSQI N0 = 100; bpql: L = 100, "
+             "SGD 0.05; Boltzmann T0 = 1, decay 0.999, T_min 0.02 for all three, untuned); a learner's wall time is "
+             "the batch's until it was solved. Records made before the batched runner (per-seed `Collector` runs) "
+             "say so by lacking `options.batched`.",
+             "- **rnql-robust**: one seed after another (its `FittedQUpdater` has no batched version), a TorchRL "
+             "`Collector` (`--frames_per_batch`, default 50) whose batches go to `learner.updater.step`. Options are "
+             "in each record's `options`.",
              "- **sb3-dqn**: Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters "
              "([hyperparams/dqn.yml](https://github.com/DLR-RM/rl-baselines3-zoo/blob/"
              "019107eb14187e85dd4cc72076390376662609b4/hyperparams/dqn.yml)); budgets "

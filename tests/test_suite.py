@@ -55,6 +55,17 @@ def test_the_same_seed_gives_the_same_run(suite, tmp_path):
     assert a["curve"] == b["curve"] and a["solved"] == b["solved"]
 
 
+@pytest.mark.parametrize("algo", ["rnql", "bpql", "dqn"])
+def test_gym_seeds_run_as_a_batch_and_each_learner_is_its_run_alone(suite, algo):
+    batch = suite.run_gym_batch("CartPole-v1", algo, [3, 4], 300, 100, progress=False)
+    assert [r["seed"] for r in batch] == [3, 4] and all(SCHEMA <= set(r) for r in batch)
+    assert all([f for f, _ in r["curve"]] == [100, 200, 300] for r in batch if not r["solved"])
+    alone = suite.run_gym_batch("CartPole-v1", algo, [4], 300, 100, progress=False)[0]
+    # learner 4 of the batch computes what it computes alone (the batched learners' guarantee)
+    assert alone["curve"] == batch[1]["curve"] and alone["options"]["batched"]
+    assert batch[0]["curve"] != batch[1]["curve"]
+
+
 def test_merge_adds_pieces_without_duplicates(suite, tmp_path):
     def rec(task, seed):
         return dict(task=task, algo="rnql", seed=seed, solved=False, frames_to_solve=None, final_greedy_return=1.0,
