@@ -277,13 +277,13 @@ def test_trial_records_carry_the_curve_and_outcomes_and_reuse_exactly_the_checks
 
 def _count_runs(monkeypatch) -> list:
     """Record the task of every greedy test run evaluate_trial makes (they run in lockstep)."""
-    runs, real = [], P._lockstep
+    runs, real = [], BehaviourTask.greedy_runs
 
-    def lockstep(task, envs, *args, **kwargs):
-        runs.extend([task.name] * len(envs))
-        return real(task, envs, *args, **kwargs)
+    def greedy_runs(self, envs, *args, **kwargs):
+        runs.extend([self.name] * len(envs))
+        return real(self, envs, *args, **kwargs)
 
-    monkeypatch.setattr(P, "_lockstep", lockstep)
+    monkeypatch.setattr(BehaviourTask, "greedy_runs", greedy_runs)
     return runs
 
 

@@ -117,6 +117,12 @@ class BehaviourTask:
         until = self.make_until() if self.make_until is not None else None
         return greedy_rollout(env, policy, max_steps=max_steps, until=until, **kwargs)
 
+    def greedy_runs(self, envs, policy, max_steps: int, **kwargs) -> list:
+        """:meth:`greedy` on each of ``envs`` at once, in lockstep (each with a fresh end condition):
+        :func:`~torchrl_rnql.evaluation.lockstep_rollouts` with ``kwargs`` (``options``, ``failed``)."""
+        untils = [self.make_until() if self.make_until is not None else None for _ in envs]
+        return lockstep_rollouts(envs, policy, max_steps=max_steps, untils=untils, **kwargs)
+
     def check_starts(self, mode: str = "all") -> tuple:
         """The starts of a check, ``check_start`` first: ``mode="first"`` that one only, ``"all"``
         also every other start of ``all_check_starts``."""
@@ -141,9 +147,8 @@ class BehaviourTask:
         if not isinstance(envs, (list, tuple)) or len(envs) != len(starts):
             raise ValueError(f"check: expected a list of {len(starts)} environments (one per start {list(starts)}, "
                              f"see check_env), got {type(envs).__name__}")
-        untils = [self.make_until() if self.make_until else None for _ in starts]
-        runs = lockstep_rollouts(envs, policy, max_steps=cfg.success_steps, options=[{"start": s} for s in starts],
-                                 untils=untils, failed=lambda r: not self.succeeded(r, cfg))
+        runs = self.greedy_runs(envs, policy, cfg.success_steps, options=[{"start": s} for s in starts],
+                                failed=lambda r: not self.succeeded(r, cfg))
         rollouts = {s: r for s, r in zip(starts, runs) if r is not None}
         passed = all(self.succeeded(r, cfg) for r in rollouts.values()) and len(rollouts) == len(starts)
         return CheckResult(passed=passed, rollouts=rollouts,

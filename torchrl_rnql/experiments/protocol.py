@@ -178,8 +178,8 @@ def _greedy_tests(kind: str, net, cfg, proto: Protocol, *, passed_check: bool = 
         world0 = cfg.world or task.default_world
         checked = {(world0, s) for s in task.check_starts(cfg.check_starts)} if passed_check and same_cap else set()
         runs = [(world, start) for world in AVOIDANCE_TEST_WORLDS for start in NAV_STARTS if (world, start) not in checked]
-        ended = _lockstep(task, [make_check_env(task, w, start=s, **env_kwargs) for w, s in runs], policy,
-                          proto.success_steps)
+        ended = task.greedy_runs([make_check_env(task, w, start=s, **env_kwargs) for w, s in runs], policy,
+                                 proto.success_steps)
         done = dict(zip(runs, ended))
         for world in AVOIDANCE_TEST_WORLDS:
             for start in NAV_STARTS:
@@ -189,19 +189,11 @@ def _greedy_tests(kind: str, net, cfg, proto: Protocol, *, passed_check: bool = 
                     tests[f"{world}/{start}"] = record(done[(world, start)])
     else:
         starts = ["train", *GOAL_TEST_STARTS]
-        ended = _lockstep(task, [make_check_env(task, "open", start=s, **env_kwargs) for s in starts], policy,
-                          proto.goal_check_steps)
+        ended = task.greedy_runs([make_check_env(task, "open", start=s, **env_kwargs) for s in starts], policy,
+                                 proto.goal_check_steps)
         for start, r in zip(starts, ended):
             tests[start] = dict(record(r), reached=task.succeeded(r, cfg))
     return tests
-
-
-def _lockstep(task, envs: list, policy, max_steps: int) -> list:
-    """``task.greedy(env, policy, max_steps)`` for each env (each from its env's own start), in lockstep."""
-    from torchrl_rnql.evaluation import lockstep_rollouts
-
-    untils = [task.make_until() if task.make_until is not None else None for _ in envs]
-    return lockstep_rollouts(envs, policy, max_steps=max_steps, untils=untils)
 
 
 def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> dict:
