@@ -28,6 +28,7 @@ import torch
 
 import rnql_envs  # noqa: F401
 from torchrl_rnql.experiments.batched_training import train_batch
+from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 from torchrl_rnql.experiments.config import make_config
 from torchrl_rnql.experiments.training import train
 from torchrl_rnql.oselm import RecursiveLeastSquares
@@ -92,8 +93,8 @@ def main() -> None:
             print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
                   f"{per_learner:.0f} | {per_learner / floor:.1f}x |", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(records, f, indent=1)
+        text = json.dumps(records, indent=1).encode()
+        atomic_write_bytes(args.json, lambda f: f.write(text))  # never a half-written file
 
 
 if __name__ == "__main__":
