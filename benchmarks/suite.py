@@ -6,7 +6,8 @@ and the robot tasks RNQL/Avoidance-v0 (the honest stop rule), RNQL/GoalSeeking-v
 the training start and the four test starts) and RNQL/Navigation-v0:<world> (the two modules
 switched by eq. 9, from every nav_* start of simple, complex or maze).
 
-Algorithms: rnql (the paper's), rnql-robust (``make_learner(..., preset="robust")``), bpql, dqn
+Algorithms: rnql (the paper's), rnql-robust (the robust preset as a batch of learners:
+``make_batched_robust_learner``; ``--per_seed``: ``make_learner(..., preset="robust")`` per seed), bpql, dqn
 (TorchRL) and sb3-dqn (Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters).
 
     python benchmarks/suite.py --tasks CartPole-v1 --algos rnql-robust sb3-dqn --seeds $(seq 0 19) \
@@ -38,9 +39,6 @@ THRESHOLDS = {"CartPole-v1": 475.0, "Acrobot-v1": -100.0, "MountainCar-v0": -110
 """gymnasium's ``reward_threshold`` of each task's registration (checked against the registry at run time)."""
 
 NOT_APPLICABLE = {
-    **{(t, "rnql-robust"): "the preset's FittedQUpdater has no batched version: train_batch (the robot tasks' "
-                           "batched learners and honest stop rule) builds rnql/bpql/dqn only"
-       for t in (*ROBOT_KINDS, *NAV_TASKS)},
     **{(t, "sb3-dqn"): "optional in the issue and not wired: the robot tasks' stop rule runs inside train_batch"
        for t in (*ROBOT_KINDS, *NAV_TASKS)},
 }
@@ -250,8 +248,22 @@ for all three (T0 = 1, decay 0.999 per frame, T_min = 0.02): the batched pipelin
 BOLTZMANN = dict(temperature=1.0, temperature_min=0.02, decay=0.999)
 
 
-def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True) -> list[dict]:
-    """The seeds of rnql/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
+def _robust_batch(task, n_obs, n_act, seeds, robust: dict):
+    """(learner, exploration, options) of rnql-robust for a batch of seeds; ``robust`` overrides preset fields."""
+    import dataclasses
+
+    from torchrl_rnql.batched_robust import make_batched_robust_learner
+    from torchrl_rnql.robust import INPUT_SCALES, ROBUST
+
+    fields = dict(dict(input_scale=INPUT_SCALES.get(task)), **robust)
+    learner, explore = make_batched_robust_learner(n_obs, n_act, seeds, **fields)
+    options = dict(dataclasses.asdict(dataclasses.replace(ROBUST, **fields)), preset="robust", batched=True,
+                   changed=sorted(robust))
+    return learner, explore, options
+
+
+def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None) -> list[dict]:
+    """The seeds of rnql/rnql-robust/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
 
     ``SeededVectorEnv`` (copy i reset first with seed i) -> ``make_batched_learner`` + ``BatchedBoltzmann``
     -> ``step_and_maybe_reset`` -> ``updater.step`` (one transition per learner per frame; dqn: into its
@@ -272,9 +284,12 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True) -> list[
     torch.manual_seed(seeds[0])
     env = SeededVectorEnv(task, seeds)
     n_obs, n_act = env.observation_spec["observation"].shape[-1], int(env.action_spec.space.n)
-    options = dict(BATCHED_GYM[algo]["learner"], boltzmann=BOLTZMANN, updates_per_frame=1, batched=True)
-    learner = make_batched_learner(algo, n_obs, n_act, seeds, **BATCHED_GYM[algo]["learner"])
-    explore = BatchedBoltzmann(seeds, **BOLTZMANN)
+    if algo == "rnql-robust":  # the preset (and the task's input scale), epsilon-greedy per learner
+        learner, explore, options = _robust_batch(task, n_obs, n_act, seeds, robust or {})
+    else:
+        options = dict(BATCHED_GYM[algo]["learner"], boltzmann=BOLTZMANN, updates_per_frame=1, batched=True)
+        learner = make_batched_learner(algo, n_obs, n_act, seeds, **BATCHED_GYM[algo]["learner"])
+        explore = BatchedBoltzmann(seeds, **BOLTZMANN)
     policy = TensorDictSequential(learner.actor, explore)
     threshold, active = THRESHOLDS[task], torch.ones(n, dtype=torch.bool)
     curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
@@ -306,10 +321,11 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True) -> list[
         error = " ".join(str(err).split())[:300]
     bar.close()
     env.close()
+    batch = dict(seeds=seeds, wall_s=round(max(walls), 3))  # the whole batch's training wall time
     return [record(task, algo, seed, solved=solved_at[i] is not None, frames_to_solve=solved_at[i],
                    final=curves[i][-1][1] if curves[i] else None, threshold=threshold, wall_s=walls[i],
                    curve=curves[i], budget=budget, frames=frames[i], options=options,
-                   error=error if solved_at[i] is None else None)
+                   error=error if solved_at[i] is None else None, batch=batch)
             for i, seed in enumerate(seeds)]
 
 
@@ -432,7 +448,12 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--report", default=None, help="write the report (figures in <its folder>/figures/benchmarks/)")
     p.add_argument("--merge", nargs="+", default=[], help="add the records of these files to --json (no runs)")
     p.add_argument("--no_progress", action="store_true")
+    p.add_argument("--robust", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="rnql-robust: override fields of the preset (tuning runs; recorded in the options)")
+    p.add_argument("--per_seed", action="store_true",
+                   help="rnql-robust on a gym task: one Collector run per seed (make_learner) instead of a batch")
     ns = p.parse_args(argv)
+    ns.robust = _robust_fields(ns.robust)
     for name, given, known in (("--tasks", ns.tasks, TASKS), ("--algos", ns.algos, ALGOS)):
         unknown = [x for x in given if x not in known]
         if unknown:
@@ -453,6 +474,25 @@ def parse(argv) -> argparse.Namespace:
     if not (ns.tasks or ns.merge or ns.report):
         raise UsageError("nothing to do: give --tasks/--algos/--seeds, --merge or --report")
     return ns
+
+
+def _robust_fields(pairs) -> dict:
+    """``FIELD=VALUE`` pairs as preset overrides (values parsed as JSON: numbers, lists, true/false)."""
+    import dataclasses
+
+    from torchrl_rnql.robust import ROBUST
+
+    known, out = {f.name for f in dataclasses.fields(ROBUST)}, {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in known:
+            raise UsageError(f"--robust: expected FIELD=VALUE with FIELD one of {sorted(known)}, got {pair!r}")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            raise UsageError(f"--robust {name}: {value!r} is not a number, list or true/false") from None
+        out[name] = tuple(parsed) if isinstance(parsed, list) else parsed
+    return out
 
 
 def _say(r: dict) -> None:
@@ -499,8 +539,8 @@ def run(ns) -> list[dict]:
                 if gym.spec(task).reward_threshold != THRESHOLDS[task]:  # pragma: no cover - a gymnasium change
                     raise UsageError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
                 budget = ns.frames or default_frames(task, algo)
-                if algo in BATCHED_GYM and todo:  # the seeds as one batch of learners
-                    keep(run_gym_batch(task, algo, todo, budget, ns.eval_every, progress))
+                if (algo in BATCHED_GYM or algo == "rnql-robust" and not ns.per_seed) and todo:  # one batch
+                    keep(run_gym_batch(task, algo, todo, budget, ns.eval_every, progress, ns.robust))
                     continue
                 for s in todo:
                     keep([run_sb3(task, s, budget, ns.eval_every, progress) if algo == "sb3-dqn" else

@@ -54,6 +54,14 @@ def _scaled(status: str, n: int) -> str:
     return status if n >= FULL_SCALE else f"{status} (smoke: N={n})"
 
 
+def run_wall(runs) -> float:
+    """Training wall time per run: the batches' wall times (each counted once) plus those of the runs
+    made alone, over the number of runs; what a user waits per seed when the seeds run as batches."""
+    batches = {tuple(r["batch"]["seeds"]): r["batch"]["wall_s"] for r in runs if r.get("batch")}
+    alone = [r["wall_s"] for r in runs if not r.get("batch")]
+    return (sum(batches.values()) + sum(alone)) / len(runs)
+
+
 def by_cell(records) -> dict:
     cells: dict = {}
     for r in records:
@@ -64,12 +72,13 @@ def by_cell(records) -> dict:
 def task_rows(task: str, cells: dict) -> list[str]:
     """The table of one task: algorithm x (N, solved/N, median frames to solve, median wall s, ...)."""
     rows = ["| algorithm | N | solved / N | median frames to solve (solved runs) | median wall s | mean wall s "
-            "| median final greedy | solved at | budget | errors |", "|---|---|---|---|---|---|---|---|---|---|"]
+            "| wall per run s | median final greedy | solved at | budget | errors |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for algo in ALGOS:
         runs = cells.get(algo, [])
         if not runs:
             reason = NOT_APPLICABLE.get((task, algo))
-            rows.append(f"| {algo} | 0 | {'not applicable' if reason else 'not run'} | - | - | - | - | - | - | - |")
+            rows.append(f"| {algo} | 0 | {'not applicable' if reason else 'not run'} | - | - | - | - | - | - | - | - |")
             continue
         solved = [r["frames_to_solve"] for r in runs if r["solved"]]
         walls = [r["wall_s"] for r in runs]
@@ -78,7 +87,8 @@ def task_rows(task: str, cells: dict) -> list[str]:
         thresholds = ", ".join(f"{t:,g}" for t in sorted({r["threshold"] for r in runs}))
         tag = "" if len(runs) >= FULL_SCALE else " (smoke)"
         rows.append(f"| {algo} | {len(runs)}{tag} | {len(solved)}/{len(runs)} | {_median(solved)} | "
-                    f"{_median(walls, '{:.1f}')} | {statistics.mean(walls):.1f} | {_median(finals, '{:.2f}')} | "
+                    f"{_median(walls, '{:.1f}')} | {statistics.mean(walls):.1f} | {run_wall(runs):.1f} | "
+                    f"{_median(finals, '{:.2f}')} | "
                     f"{thresholds} | {', '.join(f'{b:,}' for b in budgets)} | {sum(bool(r.get('error')) for r in runs)} |")
     return rows
 
@@ -165,13 +175,13 @@ def targets(records) -> list[dict]:
         if not (ours and sb3):
             continue
         rate_o, rate_s = (sum(r["solved"] for r in rs) / len(rs) for rs in (ours, sb3))
-        wall_o, wall_s = (statistics.mean(r["wall_s"] for r in rs) for rs in (ours, sb3))
+        wall_o, wall_s = run_wall(ours), run_wall(sb3)
         ratio = wall_o / wall_s if wall_s > 0 else math.inf
         short = min(r["budget"] for r in sb3) < ZOO_DQN[task]["n_timesteps"]
         out.append(dict(target=f"{task}: rnql-robust success >= sb3-dqn's at <= 1/3 of its wall time",
                         algo="rnql-robust vs sb3-dqn",
                         result=f"success {rate_o:.0%} (N={len(ours)}) vs {rate_s:.0%} (N={len(sb3)}); "
-                               f"mean wall {wall_o:.1f} s vs {wall_s:.1f} s",
+                               f"wall per run {wall_o:.1f} s vs {wall_s:.1f} s",
                         status=_scaled("met" if rate_o >= rate_s and ratio <= 1 / 3 else "missed",
                                        min(len(ours), len(sb3)))
                         + (f" (sb3-dqn below its zoo budget of {ZOO_DQN[task]['n_timesteps']:,})" if short else ""),
@@ -201,9 +211,11 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "SGD 0.05; Boltzmann T0 = 1, decay 0.999, T_min 0.02 for all three, untuned); a learner's wall time is "
              "the batch's until it was solved. Records made before the batched runner (per-seed `Collector` runs) "
              "say so by lacking `options.batched`.",
-             "- **rnql-robust**: one seed after another (its `FittedQUpdater` has no batched version), a TorchRL "
-             "`Collector` (`--frames_per_batch`, default 50) whose batches go to `learner.updater.step`. Options are "
-             "in each record's `options`.",
+             "- **rnql-robust**: the robust preset (docs/robust.md) with the seeds as one batch of learners "
+             "(`make_batched_robust_learner`: `BatchedFittedQUpdater`, `BatchedEGreedy`, the task's input scale) in "
+             "the same loop as rnql/bpql/dqn on the gym tasks, and through `train_batch` (`preset=\"robust\"`, the "
+             "protocol's gamma 0.9) on the robot tasks. Options are in each record's `options`; records whose "
+             "options lack `batched` are per-seed `Collector` runs of `make_learner(..., preset=\"robust\")`.",
              "- **sb3-dqn**: Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters "
              "([hyperparams/dqn.yml](https://github.com/DLR-RM/rl-baselines3-zoo/blob/"
              "019107eb14187e85dd4cc72076390376662609b4/hyperparams/dqn.yml)); budgets "
@@ -216,7 +228,10 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "a batched learner's wall time is the batch's until that learner converged.",
              "- **Columns**: *solved at* is the run's threshold (gym: the greedy mean; avoidance: the stop rule's "
              "collision-free steps; goal seeking and navigation: the fraction of starts reaching the goal, 1 = all); "
-             "*median final greedy* is the last evaluation in the same unit; wall times are training only.", "",
+             "*median final greedy* is the last evaluation in the same unit; wall times are training only; "
+             "*wall per run* counts a batch's training wall time once and divides by the runs (what a seed costs "
+             "when the seeds run as one batch; for runs made alone it is the mean wall). The SB3 target compares "
+             "wall per run.", "",
              "## Runs", "", "Commands:", ""]
     lines += [f"    {c}" for c in sorted({m.get("command", "?") for m in metas})]
     lines += ["", "Machines: " + "; ".join(sorted({m.get("machine", "?") for m in metas})) + ".",

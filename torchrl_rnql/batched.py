@@ -23,7 +23,7 @@ from torch import Tensor, nn
 
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from torchrl_rnql.batched_common import check_transitions, exploration_seed, read_transitions
+from torchrl_rnql.batched_common import UniformStreams, check_transitions, exploration_seed, read_transitions
 from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
@@ -100,7 +100,7 @@ def _per_learner(value, n: int, name: str) -> Tensor:
     return t.expand(n).clone()
 
 
-class BatchedBoltzmann(KeepBufferDtypes, TensorDictModuleBase):
+class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
     """Boltzmann exploration (eq. 19-20) for ``N`` learners, each with its own schedule and generator.
 
     Learner ``i`` samples from ``softmax(Q_i / T_i)`` with ``T_i = max(T_min_i, T0_i decay_i^t_i)``,
@@ -150,27 +150,15 @@ class BatchedBoltzmann(KeepBufferDtypes, TensorDictModuleBase):
         self.num_learners, self.seeds, self.block_size = n, seeds, int(block_size)
         self.in_keys, self.out_keys = [action_value_key], [action_key]
         self.action_value_key, self.action_key = action_value_key, action_key
-        self.generators = [torch.Generator().manual_seed(exploration_seed(s)) for s in seeds]
         for name, value in (("temperature_init", t0), ("temperature_min", tmin), ("decay", dec), ("_temperature", t0)):
             self.register_buffer(name, value.clone().to(device))
         self.register_buffer("frames", torch.zeros(n, dtype=torch.int64, device=device))
-        self.register_buffer("_uniforms", torch.zeros(n, self.block_size, dtype=torch.float64, device=device))
-        self._used = self.block_size  # uniforms of the current block already used (host side): draw first
+        self._init_streams(device)
 
     @property
     def temperature(self) -> Tensor:
         """The current temperatures ``T_i``, ``(N,)`` float64."""
         return self._temperature
-
-    def get_extra_state(self) -> dict:
-        return {"generators": [g.get_state() for g in self.generators], "used": self._used}
-
-    def set_extra_state(self, state: dict) -> None:
-        if len(state["generators"]) != self.num_learners:
-            raise ValueError(f"checkpoint has {len(state['generators'])} generators, this module {self.num_learners}")
-        for g, s in zip(self.generators, state["generators"]):
-            g.set_state(s)
-        self._used = int(state["used"])
 
     def step(self, frames: int = 1, active: Optional[Tensor] = None) -> None:
         """Advance the schedule of every learner (or of those with ``active[i]``) by ``frames`` frames."""
@@ -180,19 +168,6 @@ class BatchedBoltzmann(KeepBufferDtypes, TensorDictModuleBase):
             self.frames.add_(active.to(self.frames.device), alpha=int(frames))
         decayed = per_learner(torch.pow, self.decay, self.frames.to(torch.float64))
         self._temperature.copy_(torch.maximum(self.temperature_min, self.temperature_init * decayed))
-
-    def uniforms(self, k: int) -> Tensor:
-        """The next ``k`` uniforms of every learner's stream, ``(N, k)`` float64."""
-        out, k = [], int(k)
-        while k > 0:
-            if self._used == self.block_size:  # the next block of every generator
-                self._uniforms.copy_(torch.stack([torch.rand(self.block_size, generator=g, dtype=torch.float64)
-                                                  for g in self.generators]))
-                self._used = 0
-            take = min(k, self.block_size - self._used)
-            out.append(self._uniforms[:, self._used:self._used + take].clone())  # the next block overwrites it
-            self._used, k = self._used + take, k - take
-        return out[0] if len(out) == 1 else torch.cat(out, 1)
 
     def probabilities(self, action_value: Tensor) -> Tensor:
         """``softmax(Q_i / T_i)`` per learner (eq. 19), float64, the shape of ``action_value``."""

@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-__all__ = ["check_transitions", "exploration_seed", "read_transitions", "replay_seed"]
+__all__ = ["UniformStreams", "check_transitions", "exploration_seed", "read_transitions", "replay_seed"]
 
 _M64 = (1 << 64) - 1
 
@@ -76,3 +76,41 @@ def check_transitions(N: int, d: int, A: int, device, observation, action, rewar
         raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
                          f"or inf, or an action is outside [0, {A}).")
     return observation, next_observation, action, reward, terminated, active
+
+
+class UniformStreams:
+    """Mixin of the batched explorations: one CPU ``torch.Generator`` per learner, seeded with
+    :func:`exploration_seed` of its seed, drawn ``block_size`` uniforms at a time
+    (``torch.rand(block_size, dtype=float64)``) and used in order, so a learner's numbers do not
+    depend on ``N``. The generators' states and the unused uniforms are in the state_dict. The host
+    class sets ``num_learners``, ``seeds`` and ``block_size`` and calls :meth:`_init_streams`.
+    """
+
+    def _init_streams(self, device) -> None:
+        self.generators = [torch.Generator().manual_seed(exploration_seed(s)) for s in self.seeds]
+        self.register_buffer("_uniforms", torch.zeros(self.num_learners, self.block_size, dtype=torch.float64,
+                                                      device=device))
+        self._used = self.block_size  # uniforms of the current block already used (host side): draw first
+
+    def get_extra_state(self) -> dict:
+        return {"generators": [g.get_state() for g in self.generators], "used": self._used}
+
+    def set_extra_state(self, state: dict) -> None:
+        if len(state["generators"]) != self.num_learners:
+            raise ValueError(f"checkpoint has {len(state['generators'])} generators, this module {self.num_learners}")
+        for g, s in zip(self.generators, state["generators"]):
+            g.set_state(s)
+        self._used = int(state["used"])
+
+    def uniforms(self, k: int) -> Tensor:
+        """The next ``k`` uniforms of every learner's stream, ``(N, k)`` float64."""
+        out, k = [], int(k)
+        while k > 0:
+            if self._used == self.block_size:  # the next block of every generator
+                self._uniforms.copy_(torch.stack([torch.rand(self.block_size, generator=g, dtype=torch.float64)
+                                                  for g in self.generators]))
+                self._used = 0
+            take = min(k, self.block_size - self._used)
+            out.append(self._uniforms[:, self._used:self._used + take].clone())  # the next block overwrites it
+            self._used, k = self._used + take, k - take
+        return out[0] if len(out) == 1 else torch.cat(out, 1)

@@ -33,7 +33,8 @@ from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.updaters import _find_oselm_net
 
-__all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES"]
+__all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES",
+           "check_refit_options", "fitted_q_sweeps", "refit_due"]
 
 #: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
 #: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
@@ -61,6 +62,7 @@ class RobustPreset:
     gamma: float = 0.99
     ridge: float = 1.0
     refit_every: int = 100
+    refit_fraction: float = 0.0
     sweeps: int = 3
     rls_between: bool = False
     capacity: int = 100_000
@@ -72,6 +74,50 @@ class RobustPreset:
 ROBUST = RobustPreset()
 """The robust preset: L = 256 sigmoid nodes, U[-4, 4] hidden weights, ridge 1, refit every 100
 frames with 3 frozen-target sweeps, gamma 0.99, epsilon-greedy 1 -> 0.05 over 10k frames."""
+
+
+def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False) -> None:
+    """Raise :class:`ValueError` naming the first invalid refit option (``deferred_gram``: the Gram
+    matrices take a refit's new rows at the refit, so no more than a ring may wait)."""
+    if not (ridge > 0 and math.isfinite(ridge)):
+        raise ValueError(f"ridge must be a positive finite number, got {ridge!r}.")
+    for name, value in (("refit_every", refit_every), ("sweeps", sweeps), ("capacity", capacity)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+    if not 0 <= refit_fraction <= 1:
+        raise ValueError(f"refit_fraction must be in [0, 1], got {refit_fraction!r}.")
+    if deferred_gram and refit_every > capacity:
+        raise ValueError(f"refit_every ({refit_every}) must not exceed capacity ({capacity}).")
+
+
+def refit_due(since, size, refit_every: int, refit_fraction: float):
+    """Whether a refit is due: ``since >= max(refit_every, ceil(refit_fraction * size))`` (tensors or ints).
+
+    With ``refit_fraction > 0`` the refits thin out as the replay grows, so their total cost grows
+    with the replay size rather than with its square (docs/robust.md).
+    """
+    if isinstance(size, torch.Tensor):
+        return since >= torch.ceil(size.to(torch.float64) * refit_fraction).to(since.dtype).clamp_min(refit_every)
+    return since >= max(refit_every, math.ceil(size * refit_fraction))
+
+
+def fitted_q_sweeps(H, Hn, action, reward, cont, gram, ridge: float, beta, sweeps: int):
+    """``sweeps`` fitted-Q sweeps over a replay; returns the new beta ``(L, A)`` (float64).
+
+    ``H``, ``Hn``: the features of s and s' ``(n, L)``; ``cont``: ``gamma (1 - terminated)`` ``(n,)``;
+    ``gram``: the per-action ``H_a^T H_a`` ``(A, L, L)``; ``beta``: the previous beta. Each sweep
+    freezes the targets ``y = r + cont max_a' h(s') beta`` and solves ``beta_a = (G_a + ridge I)^-1
+    H_a^T y_a`` by Cholesky (Ernst et al. 2005).
+    """
+    A, L = gram.shape[0], gram.shape[-1]
+    eye = torch.eye(L, dtype=torch.float64, device=H.device)
+    chol = torch.linalg.cholesky(gram + ridge * eye)                 # A x L x L; SPD for ridge > 0
+    onehot = torch.nn.functional.one_hot(action, A).to(torch.float64)
+    for _ in range(sweeps):
+        y = reward + cont * (Hn @ beta).max(-1).values              # frozen: from the previous beta
+        rhs = torch.einsum("nl,na->al", H, onehot * y.unsqueeze(-1)).unsqueeze(-1)  # H_a^T y_a
+        beta = torch.cholesky_solve(rhs, chol).squeeze(-1).T        # L x A
+    return beta, chol
 
 
 def robust_exploration(spec: TensorSpec, preset: RobustPreset = ROBUST, **kwargs):
@@ -123,7 +169,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     store those transitions twice). Each stored row adds h(s) h(s)^T to the Gram matrix G_a of its
     action (a row pushed out of a full ring subtracts its own), in float64.
 
-    Every ``refit_every`` frames, ``sweeps`` fitted-Q sweeps (Ernst et al. 2005): the TD(0) targets
+    When the frames since the last refit reach ``max(refit_every, ceil(refit_fraction * replay size))``
+    (``refit_fraction = 0``: every ``refit_every`` frames), ``sweeps`` fitted-Q sweeps (Ernst et al. 2005): the TD(0) targets
     ``y = r + gamma (1 - terminated) max_a' h(s') beta_prev`` from the previous beta (frozen for the
     sweep), then per action the ridge solution ``beta_a = (G_a + ridge I)^-1 H_a^T y_a`` by Cholesky
     (G_a + ridge I is SPD for ridge > 0). Old targets are recomputed at every refit, which plain RLS
@@ -144,6 +191,7 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     Keyword Args:
         ridge (float): the ridge lambda > 0. refit_every (int): frames between refits.
         sweeps (int): fitted-Q sweeps per refit. capacity (int): replay size (a ring).
+        refit_fraction (float): in [0, 1]; refits at least this fraction of the replay apart.
         rls_between (bool): recursive least-squares steps between refits.
 
     Metrics of :meth:`step` (0-d float64): ``td_loss`` and ``q_values`` of the batch before it is
@@ -153,18 +201,16 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "P")
 
     def __init__(self, loss: RNQLLoss, *, ridge: float = 1.0, refit_every: int = 500, sweeps: int = 3,
-                 capacity: int = 100_000, rls_between: bool = False) -> None:
+                 capacity: int = 100_000, rls_between: bool = False, refit_fraction: float = 0.0) -> None:
         nn.Module.__init__(self)
         if not isinstance(loss, RNQLLoss):
             raise TypeError(f"FittedQUpdater needs an RNQLLoss, got {type(loss).__name__}.")
-        if not (ridge > 0 and math.isfinite(ridge)):
-            raise ValueError(f"ridge must be a positive finite number, got {ridge!r}.")
-        for name, value in (("refit_every", refit_every), ("sweeps", sweeps), ("capacity", capacity)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
+                            capacity=capacity)
         object.__setattr__(self, "loss", loss)
         self.net, self.observation_key = _find_oselm_net(loss.value_network)
         self.ridge, self.refit_every, self.sweeps = float(ridge), int(refit_every), int(sweeps)
+        self.refit_fraction = float(refit_fraction)
         self.capacity, self.rls_between = int(capacity), bool(rls_between)
         L, A = self.net.beta.shape
         d, device = self.net.in_features, self.net.beta.device
@@ -255,7 +301,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
             q = (H @ beta).gather(-1, act.unsqueeze(-1)).squeeze(-1)
             y = reward + gamma * (~term) * (Hn @ beta).max(-1).values
             td_loss, q_mean = (y - q).pow(2).mean(), q.mean()
-            refit = int(self.counters[1]) + n >= self.refit_every
+            refit = bool(refit_due(int(self.counters[1]) + n, min(int(self.counters[0]) + n, self.capacity),
+                                   self.refit_every, self.refit_fraction))
             guard = all_or_nothing(self, *self._betas(weights)) if refit or self.rls_between else _nothing()
             with guard:
                 self._store(obs, next_obs, reward, term, act, H, weights)
@@ -311,18 +358,11 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
 
     def _refit(self, weights, gamma: float) -> None:
         """``sweeps`` fitted-Q sweeps of per-action ridge regression over the whole replay."""
-        size, (L, A) = self.replay_size, self.net.beta.shape
+        size = self.replay_size
         H, Hn = self._features(self.obs[:size], weights), self._features(self.next_obs[:size], weights)
-        act, reward = self.action[:size], self.reward[:size]
         cont = gamma * (~self.terminated[:size]).to(torch.float64)
-        eye = torch.eye(L, dtype=torch.float64, device=H.device)
-        chol = torch.linalg.cholesky(self.gram + self.ridge * eye)   # A x L x L; SPD for ridge > 0
-        onehot = torch.nn.functional.one_hot(act, A).to(torch.float64)
-        beta = weights[0].detach().to(torch.float64)
-        for _ in range(self.sweeps):
-            y = reward + cont * (Hn @ beta).max(-1).values          # frozen: from the previous beta
-            rhs = torch.einsum("nl,na->al", H, onehot * y.unsqueeze(-1)).unsqueeze(-1)  # H_a^T y_a
-            beta = torch.cholesky_solve(rhs, chol).squeeze(-1).T    # L x A
+        beta, chol = fitted_q_sweeps(H, Hn, self.action[:size], self.reward[:size], cont, self.gram, self.ridge,
+                                     weights[0].detach().to(torch.float64), self.sweeps)
         if not bool(torch.isfinite(beta).all()):
             raise ValueError("FittedQUpdater: the refit produced a non-finite beta; nothing was changed.")
         if self.rls_between:
@@ -345,7 +385,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
         super()._load_from_state_dict(state_dict, prefix, *args)
 
     def extra_repr(self) -> str:
-        return (f"ridge={self.ridge}, refit_every={self.refit_every}, sweeps={self.sweeps}, "
+        return (f"ridge={self.ridge}, refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, "
+                f"sweeps={self.sweeps}, "
                 f"capacity={self.capacity}, rls_between={self.rls_between}")
 
 

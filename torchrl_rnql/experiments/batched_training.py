@@ -26,6 +26,7 @@ from tensordict.nn import TensorDictSequential
 from tqdm.auto import tqdm
 
 from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
+from torchrl_rnql.batched_robust import make_batched_robust_learner
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
 from torchrl_rnql.experiments.checkpoints import save_module
@@ -59,6 +60,19 @@ def check_batchable(cfgs: Sequence[TrainConfig]) -> None:
         raise ConfigError(f"forgetting: must be in (0, 1], got {cfgs[0].forgetting}")
 
 
+def _learner(cfg: TrainConfig, n_obs: int, n_actions: int, seeds):
+    """The batched rnql/bpql/dqn learner of ``cfg`` and its Boltzmann exploration."""
+    learner = make_batched_learner(cfg.algo, n_obs, n_actions, seeds, num_hidden=cfg.num_hidden,
+                                   activation=cfg.activation, hidden_scale=cfg.hidden_scale, gamma=cfg.gamma,
+                                   init=cfg.init, init_samples=cfg.init_samples, alpha=cfg.alpha, eta=cfg.eta,
+                                   covariance=cfg.covariance, forgetting=cfg.forgetting, lr=cfg.lr,
+                                   dqn_cells=(cfg.dqn_cells,) * 2,
+                                   replay_size=cfg.replay_size, batch_size=cfg.batch_size,
+                                   target_update=cfg.target_update)
+    return learner, BatchedBoltzmann(seeds, temperature=cfg.temperature, temperature_min=cfg.temperature_min,
+                                     decay=cfg.temperature_decay)
+
+
 def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optional[BehaviourTask] = None,
                 env_kwargs: Optional[dict] = None) -> list[TrainResult]:
     """Train the seeds of one configuration as ``N = len(cfgs)`` learners; one result per learner.
@@ -79,15 +93,10 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                           start=task.train_start, **env_kwargs)
     n_obs = env.observation_spec["observation"].shape[-1]
     n_actions = int(env.action_spec.space.n)
-    learner = make_batched_learner(cfg.algo, n_obs, n_actions, seeds, num_hidden=cfg.num_hidden,
-                                   activation=cfg.activation, hidden_scale=cfg.hidden_scale, gamma=cfg.gamma,
-                                   init=cfg.init, init_samples=cfg.init_samples, alpha=cfg.alpha, eta=cfg.eta,
-                                   covariance=cfg.covariance, forgetting=cfg.forgetting, lr=cfg.lr,
-                                   dqn_cells=(cfg.dqn_cells,) * 2,
-                                   replay_size=cfg.replay_size, batch_size=cfg.batch_size,
-                                   target_update=cfg.target_update)
-    exploration = BatchedBoltzmann(seeds, temperature=cfg.temperature, temperature_min=cfg.temperature_min,
-                                   decay=cfg.temperature_decay)
+    if cfg.preset == "robust":  # docs/robust.md: the preset's learner and epsilon-greedy, the task's gamma
+        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds, gamma=cfg.gamma)
+    else:
+        learner, exploration = _learner(cfg, n_obs, n_actions, seeds)
     policy = TensorDictSequential(learner.actor, exploration)
     updater = learner.updater
     writers = []
@@ -130,11 +139,12 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                 writers[i].add_scalar("charts/episodic_return", float(episode_return[i]), int(steps[i]))
             episode_return[i] = 0.0
         if writers and step % 100 == 0:
-            temps = exploration.temperature.tolist()
+            boltzmann = hasattr(exploration, "temperature")  # else the robust preset's epsilon-greedy
+            temps = (exploration.temperature if boltzmann else exploration.eps).tolist()
             for i in active.nonzero().flatten().tolist():
                 writers[i].add_scalar("losses/td_loss", float(metrics["td_error"][i]) ** 2, int(steps[i]))
                 writers[i].add_scalar("losses/q_values", float(metrics["q_value"][i]), int(steps[i]))
-                writers[i].add_scalar("charts/temperature", temps[i], int(steps[i]))
+                writers[i].add_scalar("charts/temperature" if boltzmann else "charts/epsilon", temps[i], int(steps[i]))
                 writers[i].add_scalar("charts/collisions", int(collisions[i]), int(steps[i]))
         if step % cfg.check_every == 0:
             ready = active if cfg.algo == "bpql" else active & updater.initialized.reshape(n).cpu()
@@ -165,7 +175,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             writers[i].close()
         path = save_module(out / f"{c.run_name}.pt", net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
                            train_steps=int(steps[i]), converged=converged[i])
-        lam = float(updater.rls.lam[i]) if cfg.algo == "rnql" else 0.0
+        lam = float(updater.rls.lam[i]) if hasattr(updater, "rls") else 0.0
         results.append(TrainResult(
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,
             check_time_s=check_time, checks=checks[i], collisions=int(collisions[i]), episodes=int(episodes[i]),

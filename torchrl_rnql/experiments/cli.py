@@ -150,8 +150,8 @@ def _train_parser() -> ArgumentParser:
 def _train(ns) -> None:
     values = _config_values(ns, TrainConfig)
     out = ns.out
-    if values.get("algo") == "dqn" and ns.resume is not None:
-        raise ConfigError("--resume: algo dqn trains through train_batch, which writes no resumable state "
+    if (values.get("algo") == "dqn" or values.get("preset", "none") != "none") and ns.resume is not None:
+        raise ConfigError("--resume: algo dqn and the presets train through train_batch, which writes no resumable state "
                           "(--checkpoint_every does not apply to it); start the run again without --resume")
     if ns.resume is not None:
         from torchrl_rnql.experiments.run_state import load_run_state
@@ -172,7 +172,7 @@ def _train(ns) -> None:
     _set_threads()
     from torchrl_rnql.experiments.training import report, train
 
-    if cfg.algo == "dqn":  # the batched DQN with one learner (docs/batched.md, "Batched DQN")
+    if cfg.algo == "dqn" or cfg.preset != "none":  # batched, one learner (docs/batched.md, docs/robust.md)
         from torchrl_rnql.experiments.batched_training import train_batch
 
         report(train_batch([cfg], out)[0])

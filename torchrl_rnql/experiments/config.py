@@ -27,6 +27,8 @@ class TrainConfig:
     """the behaviour to learn: avoidance (no goal, terminal on collision) or goal_seeking (no obstacles)"""
     algo: Literal["rnql", "bpql", "dqn"] = "rnql"
     """rnql (OS-ELM output weights in closed form), bpql (every weight by backpropagation) or dqn (TorchRL's DQN: MLP, replay, target network, Adam; trained by train_batch)"""
+    preset: Literal["none", "robust"] = "none"
+    """rnql only: robust = the robust preset (docs/robust.md): fitted-Q refits of beta over a replay (L = 256, hidden scale 4, ridge 1, epsilon-greedy 1 -> 0.05 over 10k steps), trained by train_batch; of the learner's options only gamma applies"""
     init: Literal["lsqi", "original"] = "lsqi"
     """RNQL start: lsqi (least squares with ||beta|| <= alpha, eq. 13) or original (OS-ELM's pseudo-inverse)"""
     seed: int = 0
@@ -88,7 +90,9 @@ class TrainConfig:
 
     @property
     def run_name(self) -> str:
-        """``<task>_<algo>[_<init>]_seed<seed>``: the RNQL start appears only for RNQL."""
+        """``<task>_<algo>[_<init>]_seed<seed>``: the RNQL start appears only for RNQL (``<algo>-<preset>`` with a preset)."""
+        if self.preset != "none":
+            return f"{self.task}_{self.algo}-{self.preset}_seed{self.seed}"
         init = f"_{self.init}" if self.algo == "rnql" else ""
         return f"{self.task}_{self.algo}{init}_seed{self.seed}"
 
@@ -165,6 +169,8 @@ def make_config(**values: Any) -> TrainConfig:
     for name in ("eta", "forgetting", "temperature_decay"):
         if not 0 < getattr(cfg, name) <= 1:
             raise ConfigError(f"{name}: must be in (0, 1], got {getattr(cfg, name)}")
+    if cfg.preset != "none" and cfg.algo != "rnql":
+        raise ConfigError(f"preset: {cfg.preset!r} is a preset of rnql; use algo rnql (got {cfg.algo!r})")
     if cfg.forward_reward < 0:
         raise ConfigError(f"forward_reward: must be >= 0, got {cfg.forward_reward}")
     if cfg.replay_size < cfg.batch_size:

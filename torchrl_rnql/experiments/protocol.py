@@ -50,6 +50,7 @@ ALGORITHMS = {
                           "RNQL (per-action P, no forward reward term)"),
     "bpql": (dict(algo="bpql"), "BPQL"),
     "dqn": (dict(algo="dqn"), "DQN (TorchRL; an extra reference)"),
+    "rnql-robust": (dict(algo="rnql", preset="robust"), "RNQL, robust preset (docs/robust.md; not in the paper)"),
 }
 """The compared algorithms: their :class:`~torchrl_rnql.experiments.config.TrainConfig` overrides and labels."""
 DEFAULTS = {"dqn": dict(lr=1e-3)}

@@ -112,9 +112,9 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     ``cfg.task`` (for custom tasks). ``algo="dqn"`` trains through
     :func:`~torchrl_rnql.experiments.batched_training.train_batch` (one learner), not here.
     """
-    if cfg.algo == "dqn":
-        raise ConfigError("algo dqn: train() runs rnql and bpql; DQN trains through train_batch([cfg], out) "
-                          "(rnql-train --algo dqn does that; docs/batched.md)")
+    if cfg.algo == "dqn" or cfg.preset != "none":
+        raise ConfigError(f"{'algo dqn' if cfg.algo == 'dqn' else 'preset ' + cfg.preset}: train() runs rnql and "
+                          "bpql; it trains through train_batch([cfg], out) (rnql-train does that; docs/batched.md)")
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
     state = None
@@ -283,6 +283,7 @@ def report(result: TrainResult, out=None) -> None:
     out = sys.stdout if out is None else out
     cfg = result.config
     algo = f"{cfg.algo}/{cfg.init}" if cfg.algo == "rnql" else cfg.algo
+    algo = f"{cfg.algo} (preset {cfg.preset})" if cfg.preset != "none" else algo
     status = "converged" if result.converged else "did NOT converge"
     print(f"{cfg.task} {algo} seed {cfg.seed}: {status} after {result.train_steps} learning steps, "
           f"{result.train_time_s:.1f} s of training (+{result.check_time_s:.1f} s in {result.checks} greedy "

@@ -1,0 +1,283 @@
+"""The robust RNQL preset for ``N`` learners at once (docs/robust.md, docs/batched.md).
+
+- :class:`BatchedFittedQUpdater`: :class:`~torchrl_rnql.robust.FittedQUpdater` for the learners of a
+  :class:`~torchrl_rnql.batched.BatchedOSELMQNet`: a replay ring and per-action Gram matrices per
+  learner, one transition per learner and step, and each learner's refits on its own schedule.
+- :class:`BatchedEGreedy`: the preset's epsilon-greedy schedule per learner, from its own generator.
+- :func:`make_batched_robust_learner`: the preset's network (input scale folded into the hidden
+  weights), updater and exploration for a list of seeds.
+
+A learner of the batch computes what :class:`~torchrl_rnql.robust.FittedQUpdater` computes when it is
+given the same transitions one at a time, within rounding (``tests/test_batched_robust.py``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdater, _per_learner
+from torchrl_rnql.batched_common import UniformStreams
+from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+from torchrl_rnql.oselm.hidden import hidden_features
+from torchrl_rnql.robust import ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, refit_due
+
+__all__ = ["BatchedEGreedy", "BatchedFittedQUpdater", "make_batched_robust_learner"]
+
+
+class BatchedEGreedy(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
+    """Epsilon-greedy exploration for ``N`` learners, each with its own schedule and generator.
+
+    Learner ``i`` takes a uniformly random action with probability ``eps_i`` and the greedy one (the
+    first maximum) otherwise; ``eps_i`` falls linearly from ``eps_init`` to ``eps_end`` over
+    ``eps_frames`` of its own frames (:meth:`step`), as TorchRL's ``EGreedyModule`` anneals. Each
+    call takes two uniforms per learner (and row) from its stream (:class:`UniformStreams`): the
+    coin, then the random action ``floor(u A)``. In a mode other than ``RANDOM`` (or unset) it writes
+    the greedy action and draws nothing.
+
+    Args:
+        seeds: one seed per learner.
+
+    Keyword Args:
+        eps_init, eps_end: each one number or ``N`` numbers in [0, 1], ``eps_end <= eps_init``.
+        eps_frames (int): the frames of the linear schedule.
+        block_size, action_value_key, action_key, device: as :class:`~torchrl_rnql.batched.BatchedBoltzmann`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_rnql.batched_robust import BatchedEGreedy
+        >>> explore = BatchedEGreedy([0, 1], eps_frames=100)
+        >>> explore.step(50, active=torch.tensor([True, False]))
+        >>> explore.eps.tolist()
+        [0.525, 1.0]
+    """
+
+    _keep_dtype_buffers = ("eps_init", "eps_end", "eps", "_uniforms")
+
+    def __init__(self, seeds: Sequence[int], *, eps_init=1.0, eps_end=0.05, eps_frames: int = 10_000,
+                 block_size: int = 256, action_value_key: NestedKey = "action_value",
+                 action_key: NestedKey = "action", device=None) -> None:
+        super().__init__()
+        seeds, n = [int(s) for s in seeds], len(seeds)
+        e0, e1 = _per_learner(eps_init, n, "eps_init"), _per_learner(eps_end, n, "eps_end")
+        if n < 1 or int(block_size) < 1 or isinstance(eps_frames, bool) or int(eps_frames) != eps_frames \
+                or eps_frames < 1:
+            raise ValueError(f"need at least one seed, block_size >= 1 and eps_frames a positive integer, got "
+                             f"{n} seeds, block_size={block_size}, eps_frames={eps_frames!r}")
+        if not bool(((e1 >= 0) & (e1 <= e0) & (e0 <= 1)).all()):
+            raise ValueError("epsilons must satisfy 0 <= eps_end <= eps_init <= 1")
+        self.num_learners, self.seeds, self.block_size = n, seeds, int(block_size)
+        self.eps_frames = int(eps_frames)
+        self.in_keys, self.out_keys = [action_value_key], [action_key]
+        self.action_value_key, self.action_key = action_value_key, action_key
+        for name, value in (("eps_init", e0), ("eps_end", e1), ("eps", e0)):
+            self.register_buffer(name, value.clone().to(device))
+        self.register_buffer("frames", torch.zeros(n, dtype=torch.int64, device=device))
+        self._init_streams(device)
+
+    def step(self, frames: int = 1, active: Optional[Tensor] = None) -> None:
+        """Advance the schedule of every learner (or of those with ``active[i]``) by ``frames`` frames."""
+        if active is None:
+            self.frames.add_(int(frames))
+        else:
+            self.frames.add_(active.to(self.frames.device), alpha=int(frames))
+        left = (1.0 - self.frames.to(torch.float64) / self.eps_frames).clamp_min(0.0)
+        self.eps.copy_(self.eps_end + (self.eps_init - self.eps_end) * left)
+
+    def sample(self, action_value: Tensor) -> Tensor:
+        """An action per learner (and row): random with probability ``eps_i``, else the greedy one."""
+        if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
+            raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
+        A, rows = action_value.shape[-1], action_value[0].numel() // action_value.shape[-1]
+        u = self.uniforms(2 * rows).to(action_value.device).reshape(self.num_learners, rows, 2)
+        u = u.reshape(*action_value.shape[:-1], 2)
+        eps = self.eps.to(action_value.device).view(-1, *([1] * (action_value.ndim - 2)))
+        random = (u[..., 1] * A).long().clamp_max(A - 1)
+        return torch.where(u[..., 0] < eps, random, action_value.argmax(-1))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        q = tensordict.get(self.action_value_key)
+        explore = exploration_type() in (ExplorationType.RANDOM, None)
+        return tensordict.set(self.action_key, self.sample(q) if explore else q.argmax(-1))
+
+
+class BatchedFittedQUpdater(_BatchedUpdater):
+    """:class:`~torchrl_rnql.robust.FittedQUpdater` for ``N`` learners, one transition per learner and step.
+
+    Each learner keeps its own replay ring of ``capacity`` transitions (observations, float64) and
+    its per-action Gram matrices ``G_a = H_a^T H_a`` (float64, ``(N, A, L, L)``). A learner's stored
+    frames count since its last refit; when they reach
+    ``max(refit_every, ceil(refit_fraction * replay size))`` it refits: ``sweeps`` fitted-Q sweeps
+    over its whole replay, each with the TD(0) targets of the previous beta frozen, then
+    ``beta_a = (G_a + ridge I)^-1 H_a^T y_a`` per action by Cholesky. The rows stored since the last
+    refit join the Gram matrices then (a row pushed out of a full ring leaves them when it is
+    overwritten), so a step that does not refit costs a few indexed writes. Inactive learners
+    (``active[i]`` False: frozen, converged) store nothing and do not refit: their state stays
+    unchanged bit for bit.
+
+    Args:
+        net (BatchedOSELMQNet): the learners' network (fixed hidden layers, sigmoid or tanh nodes).
+
+    Keyword Args:
+        gamma, ridge, refit_every, refit_fraction, sweeps, capacity: as :class:`~torchrl_rnql.robust.FittedQUpdater`
+            (``gamma`` is rounded to float32, as that updater reads it from TorchRL's TD(0) estimator).
+        observation_key: the observation entry of a batch.
+
+    :meth:`step` returns ``td_error`` (the TD error of the transition before it is stored), ``q_value``,
+    ``initialized`` (refitted at least once) and ``refit`` (refitted at this step), each ``(N,)``.
+    """
+
+    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram")
+
+    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = ROBUST.gamma, ridge: float = ROBUST.ridge,
+                 refit_every: int = ROBUST.refit_every, refit_fraction: float = ROBUST.refit_fraction,
+                 sweeps: int = ROBUST.sweeps, capacity: int = ROBUST.capacity,
+                 observation_key: NestedKey = "observation") -> None:
+        super().__init__(net, gamma, observation_key)
+        if net.trainable_hidden:
+            raise ValueError("robust RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
+        check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
+                            capacity=capacity, deferred_gram=True)
+        # gamma as FittedQUpdater reads it from TorchRL's TD(0) estimator, which holds it in float32
+        self.gamma = float(torch.tensor(self.gamma, dtype=torch.float32))
+        self.ridge, self.refit_every, self.refit_fraction = float(ridge), int(refit_every), float(refit_fraction)
+        self.sweeps, self.capacity = int(sweeps), int(capacity)
+        N, L, A, d, dev = net.num_learners, net.num_hidden, net.num_actions, net.in_features, net.beta.device
+        f64 = dict(dtype=torch.float64, device=dev)
+        self.register_buffer("obs", torch.zeros(N, self.capacity, d, **f64))
+        self.register_buffer("next_obs", torch.zeros(N, self.capacity, d, **f64))
+        self.register_buffer("reward", torch.zeros(N, self.capacity, **f64))
+        self.register_buffer("action", torch.zeros(N, self.capacity, dtype=torch.int64, device=dev))
+        self.register_buffer("terminated", torch.zeros(N, self.capacity, dtype=torch.bool, device=dev))
+        self.register_buffer("gram", torch.zeros(N, A, L, L, **f64))
+        # per learner: frames stored (all time), frames whose rows are in the Gram matrices, frames since
+        # the last refit, refits done
+        self.register_buffer("counters", torch.zeros(N, 4, dtype=torch.int64, device=dev))
+
+    @property
+    def initialized(self) -> Tensor:
+        """Whether each learner has refitted at least once, ``(N,)`` bool (before that beta is zero)."""
+        return self.counters[:, 3] > 0
+
+    @property
+    def num_refits(self) -> Tensor:
+        return self.counters[:, 3].clone()
+
+    def replay_size(self, i: int) -> int:
+        return min(int(self.counters[i, 0]), self.capacity)
+
+    def _features(self, i: int, x: Tensor) -> Tensor:
+        h = self.net.hidden
+        return hidden_features(x, h.weight[i].detach(), h.bias[i].detach(), h.activation).to(torch.float64)
+
+    def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
+        N = self.net.num_learners
+        _, Q, Qn = self._forward_both(obs, nxt)
+        q, delta = self._td(Q, Qn, a, r, term)
+        learners = torch.arange(N, device=obs.device) if active is None else active.nonzero().flatten()
+        refit = torch.zeros(N, dtype=torch.bool)
+        if learners.numel():
+            stored = self.counters[learners, 0]
+            slots = stored % self.capacity
+            for i, slot in zip(learners[stored >= self.capacity].tolist(), slots[stored >= self.capacity].tolist()):
+                old = self._features(i, self.obs[i, slot])            # pushed out of the full ring
+                self.gram[i, int(self.action[i, slot])].sub_(torch.outer(old, old))
+            self.obs[learners, slots] = obs[learners].to(torch.float64)
+            self.next_obs[learners, slots] = nxt[learners].to(torch.float64)
+            self.reward[learners, slots], self.action[learners, slots] = r[learners], a[learners]
+            self.terminated[learners, slots] = term[learners]
+            self.counters[learners, 0] += 1
+            self.counters[learners, 2] += 1
+            sizes = self.counters[learners, 0].clamp_max(self.capacity)
+            due = refit_due(self.counters[learners, 2], sizes, self.refit_every, self.refit_fraction)
+            for i in learners[due].tolist():
+                self._refit(i)
+                refit[i] = True
+        return TensorDict(td_error=delta, q_value=q, initialized=self.initialized.clone(), refit=refit,
+                          batch_size=[N])
+
+    def _flush(self, i: int) -> None:
+        """Add the rows stored since the last refit to learner ``i``'s Gram matrices."""
+        stored, in_gram = int(self.counters[i, 0]), int(self.counters[i, 1])
+        slots = torch.arange(in_gram, stored, device=self.gram.device) % self.capacity
+        H, act = self._features(i, self.obs[i, slots]), self.action[i, slots]
+        for a in act.unique().tolist():
+            rows = H[act == a]
+            self.gram[i, a].addmm_(rows.T, rows)
+        self.counters[i, 1] = stored
+
+    def _refit(self, i: int) -> None:
+        """Learner ``i``'s fitted-Q sweeps over its replay; beta is written only when all is finite."""
+        self._flush(i)
+        size = self.replay_size(i)
+        H, Hn = self._features(i, self.obs[i, :size]), self._features(i, self.next_obs[i, :size])
+        cont = self.gamma * (~self.terminated[i, :size]).to(torch.float64)
+        beta, _ = fitted_q_sweeps(H, Hn, self.action[i, :size], self.reward[i, :size], cont, self.gram[i],
+                                  self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps)
+        if not bool(torch.isfinite(beta).all()):
+            raise ValueError(f"BatchedFittedQUpdater: learner {i}'s refit produced a non-finite beta; "
+                             "its beta was left as it was.")
+        self.net.beta.data[i] = beta.to(self.net.beta.dtype)
+        self.counters[i, 2] = 0
+        self.counters[i, 3] += 1
+
+    def refit(self, learners: Optional[Sequence[int]] = None) -> None:
+        """Refit now (``learners``, default all with a non-empty replay), over their replays as they are."""
+        for i in range(self.net.num_learners) if learners is None else learners:
+            if self.replay_size(i):
+                with torch.no_grad():
+                    self._refit(int(i))
+
+    def extra_repr(self) -> str:
+        return (f"ridge={self.ridge}, refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, "
+                f"sweeps={self.sweeps}, capacity={self.capacity}")
+
+
+def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: Sequence[int], *,
+                                preset: RobustPreset = ROBUST, in_key: str = "observation",
+                                device=None, **options) -> tuple[BatchedLearner, BatchedEGreedy]:
+    """``N = len(seeds)`` learners of the robust preset and their epsilon-greedy exploration.
+
+    ``options`` override fields of ``preset`` (as ``make_learner``'s ``preset_options``; an unknown
+    name raises :class:`ValueError`). The net is a :class:`BatchedOSELMQNet` whose hidden weights
+    are divided by ``input_scale`` (as :class:`~torchrl_rnql.robust.ScaledOSELMQNet` folds it), so
+    ``net.learner(i)`` computes learner ``i``'s features from raw observations.
+
+    Examples:
+        >>> from torchrl_rnql.batched_robust import make_batched_robust_learner
+        >>> learner, explore = make_batched_robust_learner(4, 2, seeds=[0, 1], input_scale=(2.4, 3, 0.21, 3))
+        >>> type(learner.updater).__name__, learner.net.num_hidden, explore.eps_frames
+        ('BatchedFittedQUpdater', 256, 10000)
+    """
+    fields = {f.name for f in dataclasses.fields(preset)}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(f"unknown robust-preset fields {unknown}; the preset has {sorted(fields)}")
+    p = dataclasses.replace(preset, **options)
+    if p.rls_between:
+        raise ValueError("rls_between is not batched: use FittedQUpdater (make_learner) for it")
+    if p.activation == "rbf":
+        raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
+    net = BatchedOSELMQNet(observation_size, num_actions, p.num_hidden, seeds, activation=p.activation,
+                           hidden_scale=p.hidden_scale, device=device)
+    if p.input_scale is not None:
+        scale = torch.as_tensor(p.input_scale, dtype=torch.float64).flatten()
+        if scale.shape != (observation_size,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):
+            raise ValueError(f"input_scale must be {observation_size} positive finite numbers, got {p.input_scale!r}.")
+        with torch.no_grad():
+            net.hidden.weight.div_(scale.to(net.hidden.weight))
+    updater = BatchedFittedQUpdater(net, gamma=p.gamma, ridge=p.ridge, refit_every=p.refit_every,
+                                    refit_fraction=p.refit_fraction, sweeps=p.sweeps, capacity=p.capacity,
+                                    observation_key=in_key)
+    explore = BatchedEGreedy(seeds, eps_init=p.eps_init, eps_end=p.eps_end, eps_frames=p.eps_frames, device=device)
+    actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])
+    return BatchedLearner(algo="rnql-robust", net=net, actor=actor, updater=updater), explore
+
