@@ -480,6 +480,9 @@ def _robust_fields(pairs) -> dict:
     """``FIELD=VALUE`` pairs as preset overrides (values parsed as JSON: numbers, lists, true/false)."""
     import dataclasses
 
+    if not pairs:
+        return {}
+
     from torchrl_rnql.robust import ROBUST
 
     known, out = {f.name for f in dataclasses.fields(ROBUST)}, {}
@@ -492,6 +495,14 @@ def _robust_fields(pairs) -> dict:
         except json.JSONDecodeError:
             raise UsageError(f"--robust {name}: {value!r} is not a number, list or true/false") from None
         out[name] = tuple(parsed) if isinstance(parsed, list) else parsed
+    from torchrl_rnql.robust import check_refit_options
+
+    p = dataclasses.replace(ROBUST, **out)
+    try:
+        check_refit_options(ridge=p.ridge, refit_every=p.refit_every, refit_fraction=p.refit_fraction, sweeps=p.sweeps,
+                            capacity=p.capacity, deferred_gram=True)
+    except (ValueError, TypeError) as err:
+        raise UsageError(f"--robust: {err}") from None
     return out
 
 

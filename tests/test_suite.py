@@ -44,6 +44,7 @@ def test_a_run_writes_one_record_of_the_schema_and_a_second_call_skips_it(suite,
         raise AssertionError("a finished run was run again")
 
     monkeypatch.setattr(suite, "run_gym", no_run)
+    monkeypatch.setattr(suite, "run_gym_batch", no_run)
     capsys.readouterr()
     assert _smoke(suite, path) == 0
     assert "already in" in capsys.readouterr().out
@@ -55,7 +56,7 @@ def test_the_same_seed_gives_the_same_run(suite, tmp_path):
     assert a["curve"] == b["curve"] and a["solved"] == b["solved"]
 
 
-@pytest.mark.parametrize("algo", ["rnql", "bpql", "dqn"])
+@pytest.mark.parametrize("algo", ["rnql", "rnql-robust", "bpql", "dqn"])
 def test_gym_seeds_run_as_a_batch_and_each_learner_is_its_run_alone(suite, algo):
     batch = suite.run_gym_batch("CartPole-v1", algo, [3, 4], 300, 100, progress=False)
     assert [r["seed"] for r in batch] == [3, 4] and all(SCHEMA <= set(r) for r in batch)
@@ -84,6 +85,9 @@ def test_merge_adds_pieces_without_duplicates(suite, tmp_path):
     (["--tasks", "CartPole-v1", "--algos", "ppo", "--seeds", "0"], "--algos: unknown ['ppo']"),
     (["--tasks", "CartPole-v1", "--algos", "rnql"], "needs --tasks, --algos and --seeds"),
     (["--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "0", "--eval_every", "70"], "multiple of"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweps=3"], "--robust: expected"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweeps=three"],
+     "--robust sweeps: 'three' is not"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "suite.py"), *argv, "--json",

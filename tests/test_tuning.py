@@ -16,8 +16,9 @@ def test_every_algorithm_gets_the_same_budget_on_seeds_it_does_not_report():
         T.tune(["bpql"], seeds=[3, 1000], path="unused.json")
     with pytest.raises(ValueError, match="no search space"):
         T.tune(["sarsa"])
-    for algo in P.ALGORITHMS:  # every algorithm is tuned itself or through the one it varies
-        assert T.TUNED_FROM.get(algo, algo) in T.SPACES
+    for algo in P.ALGORITHMS:  # every algorithm is tuned itself or through the one it varies, or says why not
+        assert (T.TUNED_FROM.get(algo, algo) in T.SPACES) != (algo in T.UNTUNED)
+    assert T.tuned_overrides("rnql-robust") == {}
 
 
 def _cell(point, seed, converged, steps, outcomes):

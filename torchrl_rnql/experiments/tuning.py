@@ -27,7 +27,7 @@ import math
 import pathlib
 from typing import Any, Callable, Optional
 
-__all__ = ["BUDGET_CONFIGS", "SPACES", "TUNED_FROM", "TUNING_PATH", "TUNING_SEEDS", "choose", "compact_cell", "load_tuning",
+__all__ = ["BUDGET_CONFIGS", "SPACES", "TUNED_FROM", "TUNING_PATH", "TUNING_SEEDS", "UNTUNED", "choose", "compact_cell", "load_tuning",
            "score_points", "tune", "tuned_overrides"]
 
 TUNING_SEEDS = list(range(1000, 1005))
@@ -47,6 +47,9 @@ SPACES: dict[str, dict[str, list[Any]]] = {
 
 TUNED_FROM = {"rnql-pa-original": "rnql-pa", "rnql-pa-noforward": "rnql-pa"}
 """Ablation variants use the configuration tuned for the algorithm they vary (their own overrides win)."""
+UNTUNED = {"rnql-robust": "a preset: its values are fixed (docs/robust.md) and were not tuned on the robot "
+                          "tasks (0 configurations here, against BUDGET_CONFIGS for the others)"}
+"""Algorithms of the protocol that this study does not tune, and why."""
 
 TUNING_PATH = pathlib.Path(__file__).parent / "shipped" / "tuning.json"
 """Where :func:`tune` writes the choice and :func:`tuned_overrides` reads it."""
