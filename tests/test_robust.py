@@ -180,3 +180,23 @@ def test_preset_learns_cartpole_in_a_plain_torchrl_loop():
                 obs, r, term, trunc, _ = genv.step(int(lr.net(torch.as_tensor(obs, dtype=torch.float64)).argmax()))
                 total, done = total + r, term or trunc
     assert total / 10 >= 475
+
+
+def test_next_features_copies_the_next_rows_and_computes_the_rest():
+    from torchrl_rnql.oselm.hidden import hidden_features
+    from torchrl_rnql.robust import next_features
+
+    g = torch.Generator().manual_seed(0)
+    W, b = torch.randn(8, 3, generator=g, dtype=torch.float64), torch.randn(8, generator=g, dtype=torch.float64)
+    obs = torch.randn(50, 3, generator=g, dtype=torch.float64)
+    nxt = torch.cat([obs[1:], torch.randn(1, 3, generator=g, dtype=torch.float64)])
+    nxt[[9, 30]] = torch.randn(2, 3, generator=g, dtype=torch.float64)  # two episode ends
+    calls = []
+
+    def features(x):
+        calls.append(x.shape[0])
+        return hidden_features(x, W, b, "sigmoid")
+
+    Hn = next_features(features(obs), obs, nxt, features)
+    assert calls == [50, 3]  # the two episode ends and the last row
+    torch.testing.assert_close(Hn, hidden_features(nxt, W, b, "sigmoid"), rtol=0, atol=1e-15)

@@ -27,7 +27,8 @@ from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdat
 from torchrl_rnql.batched_common import UniformStreams
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
-from torchrl_rnql.robust import ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, refit_due
+from torchrl_rnql.robust import (ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, next_features,
+                                 refit_due)
 
 __all__ = ["BatchedEGreedy", "BatchedFittedQUpdater", "make_batched_robust_learner"]
 
@@ -218,7 +219,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         """Learner ``i``'s fitted-Q sweeps over its replay; beta is written only when all is finite."""
         self._flush(i)
         size = self.replay_size(i)
-        H, Hn = self._features(i, self.obs[i, :size]), self._features(i, self.next_obs[i, :size])
+        obs, nxt = self.obs[i, :size], self.next_obs[i, :size]
+        H = self._features(i, obs)
+        Hn = next_features(H, obs, nxt, lambda x: self._features(i, x))
         cont = self.gamma * (~self.terminated[i, :size]).to(torch.float64)
         beta, _ = fitted_q_sweeps(H, Hn, self.action[i, :size], self.reward[i, :size], cont, self.gram[i],
                                   self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps)

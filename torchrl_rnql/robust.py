@@ -34,7 +34,7 @@ from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.updaters import _find_oselm_net
 
 __all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES",
-           "check_refit_options", "fitted_q_sweeps", "refit_due"]
+           "check_refit_options", "fitted_q_sweeps", "next_features", "refit_due"]
 
 #: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
 #: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
@@ -99,6 +99,22 @@ def refit_due(since, size, refit_every: int, refit_fraction: float):
     if isinstance(size, torch.Tensor):
         return since >= torch.ceil(size.to(torch.float64) * refit_fraction).to(since.dtype).clamp_min(refit_every)
     return since >= max(refit_every, math.ceil(size * refit_fraction))
+
+
+def next_features(H, obs, next_obs, features):
+    """The features of the replay's next observations, ``(n, L)``, from ``H = features(obs)``.
+
+    A transition's next observation is most often the next row's observation (the same episode): those
+    rows copy ``H`` of the next row, and only the others (an episode's end, the ring's seam) are
+    computed, which saves about half of a refit's feature work.
+    """
+    follows = torch.zeros(H.shape[0], dtype=torch.bool, device=H.device)
+    follows[:-1] = (next_obs[:-1] == obs[1:]).all(-1)
+    Hn = torch.empty_like(H)
+    Hn[:-1][follows[:-1]] = H[1:][follows[:-1]]
+    if bool((~follows).any()):
+        Hn[~follows] = features(next_obs[~follows])
+    return Hn
 
 
 def fitted_q_sweeps(H, Hn, action, reward, cont, gram, ridge: float, beta, sweeps: int):
@@ -359,7 +375,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     def _refit(self, weights, gamma: float) -> None:
         """``sweeps`` fitted-Q sweeps of per-action ridge regression over the whole replay."""
         size = self.replay_size
-        H, Hn = self._features(self.obs[:size], weights), self._features(self.next_obs[:size], weights)
+        H = self._features(self.obs[:size], weights)
+        Hn = next_features(H, self.obs[:size], self.next_obs[:size], lambda x: self._features(x, weights))
         cont = gamma * (~self.terminated[:size]).to(torch.float64)
         beta, chol = fitted_q_sweeps(H, Hn, self.action[:size], self.reward[:size], cont, self.gram, self.ridge,
                                      weights[0].detach().to(torch.float64), self.sweeps)
