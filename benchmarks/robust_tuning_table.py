@@ -1,0 +1,59 @@
+"""The tuning tables of docs/robust.md from the suite's records of tuning runs (seeds 1000 and up).
+
+    python benchmarks/robust_tuning_table.py benchmarks/results/robust_tune/*.json
+
+One row per (task, configuration): the preset fields a run changed (``options.changed``), the
+seeds, solved/N, the median frames to solve, the batch's training wall time (the seeds of a cell
+ran as one batch: the longest learner's), and each seed's last greedy evaluation. Every number is
+read from the records.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import statistics
+import sys
+
+
+def rows(records: list[dict]) -> list[str]:
+    cells: dict = {}
+    for r in records:
+        opts = r.get("options", {})
+        changed = ", ".join(f"{k}={opts[k]}" for k in opts.get("changed", [])) or "preset"
+        cells.setdefault((r["task"], changed), []).append(r)
+    out = ["| task | configuration | seeds | solved | median frames to solve | batch wall s | final greedy per seed |",
+           "|---|---|---|---|---|---|---|"]
+    for (task, changed), runs in cells.items():
+        runs.sort(key=lambda r: r["seed"])
+        solved = [r["frames_to_solve"] for r in runs if r["solved"]]
+        seeds = [r["seed"] for r in runs]
+        wall = max(r["wall_s"] for r in runs)  # the cell's seeds were one batch: its wall time
+        best = ", ".join(f"{r['final_greedy_return']:g}" for r in runs)
+        span = f"{min(seeds)}-{max(seeds)}" if seeds == list(range(min(seeds), max(seeds) + 1)) else str(seeds)
+        out.append(f"| {task} | {changed} | {span} | {len(solved)}/{len(runs)} | "
+                   f"{statistics.median(solved):,.0f} | {wall:.0f} | {best} |" if solved else
+                   f"| {task} | {changed} | {span} | 0/{len(runs)} | - | {wall:.0f} | {best} |")
+    return out
+
+
+def main(argv=None) -> int:
+    paths = sys.argv[1:] if argv is None else list(argv)
+    if not paths:
+        print("robust_tuning_table.py: error: give the tuning record files", file=sys.stderr)
+        return 2
+    records = []
+    for p in paths:
+        try:
+            records += json.loads(pathlib.Path(p).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            print(f"robust_tuning_table.py: error: {p}: {err}", file=sys.stderr)
+            return 2
+    if any(r["seed"] < 1000 for r in records):
+        print("robust_tuning_table.py: error: a record has a reported seed (< 1000)", file=sys.stderr)
+        return 2
+    print("\n".join(rows(records)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
