@@ -14,6 +14,7 @@ Algorithms: rnql (the paper's), rnql-robust (the robust preset as a batch of lea
         --json benchmarks/results/suite.json --report docs/benchmarks.md
     python benchmarks/suite.py --json benchmarks/results/suite.json --report docs/benchmarks.md  # report only
     python benchmarks/suite.py --merge piece1.json piece2.json --json suite.json       # merge pieces
+    python benchmarks/suite.py --drop rnql-robust --json suite.json                    # forget an algorithm's runs
 
 A second call skips the runs already in ``--json`` (a run is one task, algo, seed), so the suite can
 be run in pieces (one task or algorithm per call, even in parallel processes: writes are locked).
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import pathlib
 import sys
 import time
@@ -113,6 +115,18 @@ def save_records(path, new: list[dict]) -> list[dict]:
             if key(r) not in seen:
                 seen.add(key(r))
                 records.append(r)
+        atomic_write_bytes(path, lambda f: f.write(json.dumps(records, indent=1).encode()))
+    return records
+
+
+def drop_records(path, algos) -> list[dict]:
+    """Remove every record of ``algos`` from ``path`` (under the lock, atomically): a changed algorithm
+    is run again rather than mixed with its old records (they stay in the repository's history)."""
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    path = pathlib.Path(path)
+    with _locked(path):
+        records = [r for r in load_records(path) if r["algo"] not in algos]
         atomic_write_bytes(path, lambda f: f.write(json.dumps(records, indent=1).encode()))
     return records
 
@@ -448,6 +462,8 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--report", default=None, help="write the report (figures in <its folder>/figures/benchmarks/)")
     p.add_argument("--merge", nargs="+", default=[], help="add the records of these files to --json (no runs)")
     p.add_argument("--no_progress", action="store_true")
+    p.add_argument("--drop", nargs="+", default=[], metavar="ALGO",
+                   help="first remove every record of these algorithms from --json (to run a changed one again)")
     p.add_argument("--robust", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="rnql-robust: override fields of the preset (tuning runs; recorded in the options)")
     p.add_argument("--per_seed", action="store_true",
@@ -471,7 +487,10 @@ def parse(argv) -> argparse.Namespace:
     for path in ns.merge:
         if not pathlib.Path(path).is_file():
             raise UsageError(f"--merge: no file {path}")
-    if not (ns.tasks or ns.merge or ns.report):
+    unknown = [a for a in ns.drop if a not in ALGOS]
+    if unknown:
+        raise UsageError(f"--drop: unknown {unknown}; choose from {list(ALGOS)}")
+    if not (ns.tasks or ns.merge or ns.report or ns.drop):
         raise UsageError("nothing to do: give --tasks/--algos/--seeds, --merge or --report")
     return ns
 
@@ -526,7 +545,7 @@ def run(ns) -> list[dict]:
     def keep(new):
         nonlocal records
         for r in new:
-            r["meta"] = m
+            r["meta"] = dict(m, load_avg=[round(x, 2) for x in os.getloadavg()])  # the machine's load at the end
             _say(r)
         records = save_records(path, new)
 
@@ -571,6 +590,9 @@ def main(argv=None) -> int:
     try:
         ns = parse(sys.argv[1:] if argv is None else list(argv))
         records = load_records(ns.json)
+        if ns.drop:
+            records = drop_records(ns.json, ns.drop)
+            print(f"{ns.json}: {len(records)} records after dropping {ns.drop}")
         if ns.merge:
             records = save_records(ns.json, [r for p in ns.merge for r in load_records(p)])
             print(f"{ns.json}: {len(records)} records")

@@ -8,7 +8,7 @@ from torchrl.modules import EGreedyModule
 
 from torchrl_rnql import make_learner
 from torchrl_rnql.batched_robust import BatchedEGreedy, BatchedFittedQUpdater, make_batched_robust_learner
-from torchrl_rnql.robust import refit_due
+from torchrl_rnql.robust import ROBUST, refit_due
 
 D, A = 4, 3
 SCALE = (2.0, 1.0, 0.5, 3.0)
@@ -36,7 +36,7 @@ def test_batched_equals_single_bit_for_bit_when_the_single_takes_the_same_chunks
     """2,000 transitions per learner, a refit every 50: the single FittedQUpdater fed the same 50-row
     chunks computes the same Gram matrices and beta, bit for bit."""
     seeds, K = [0, 5, 9], 50
-    batched, singles = pair(seeds, refit_every=K, capacity=5000, sweeps=2)
+    batched, singles = pair(seeds, refit_every=K, refit_fraction=0.0, capacity=5000, sweeps=2)
     for i, s in enumerate(singles):
         assert torch.equal(s.net.hidden.weight, batched.net.hidden.weight[i])
     chunk = []
@@ -171,7 +171,7 @@ def test_train_batch_trains_the_robust_preset_and_the_config_names_it(tmp_path):
     for r in results:
         assert 100 <= r.train_steps <= 300 and r.checks >= 1
         net, meta = load_module(r.checkpoint, task="avoidance")
-        assert net.num_hidden == 256 and torch.equal(net.beta, r.net.beta)
+        assert net.num_hidden == ROBUST.num_hidden and torch.equal(net.beta, r.net.beta)
     assert (tmp_path / "tensorboard" / "avoidance_rnql-robust_seed0").is_dir()
     with pytest.raises(ConfigError, match="preset"):
         make_config(algo="bpql", preset="robust")

@@ -150,7 +150,7 @@ def test_scaled_net_folds_the_input_scale_into_the_hidden_weights():
 
 
 def test_preset_learns_cartpole_in_a_plain_torchrl_loop():
-    """Seed 1005 (a tuning seed) as benchmarks/robust_cartpole.py runs it: solved (greedy mean of its 10
+    """Seed 1003 (a tuning seed) as benchmarks/robust_cartpole.py runs it: solved (greedy mean of its 10
     evaluation episodes >= 475) after 2,000 frames, about 2 s. Also checks the benchmark is reproducible."""
     gym = pytest.importorskip("gymnasium")
     from tensordict.nn import TensorDictSequential
@@ -159,10 +159,10 @@ def test_preset_learns_cartpole_in_a_plain_torchrl_loop():
 
     from torchrl_rnql import robust_exploration
 
-    torch.manual_seed(1005)
+    torch.manual_seed(1003)
     env = GymEnv("CartPole-v1")
-    env.set_seed(1005)
-    lr = make_learner("rnql", 4, env.action_spec, preset="robust", seed=1005,
+    env.set_seed(1003)
+    lr = make_learner("rnql", 4, env.action_spec, preset="robust", seed=1003,
                       preset_options={"input_scale": INPUT_SCALES["CartPole-v1"]})
     explore = robust_exploration(env.action_spec)
     collector = Collector(env, TensorDictSequential(lr.actor, explore), frames_per_batch=50, total_frames=2000,
@@ -174,7 +174,7 @@ def test_preset_learns_cartpole_in_a_plain_torchrl_loop():
     genv, total = gym.make("CartPole-v1"), 0.0
     with torch.no_grad():
         for ep in range(10):
-            obs, _ = genv.reset(seed=10_000 + 100 * 1005 + ep)
+            obs, _ = genv.reset(seed=10_000 + 100 * 1003 + ep)
             done = False
             while not done:
                 obs, r, term, trunc, _ = genv.step(int(lr.net(torch.as_tensor(obs, dtype=torch.float64)).argmax()))

@@ -258,7 +258,7 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
         >>> from torchrl_rnql.batched_robust import make_batched_robust_learner
         >>> learner, explore = make_batched_robust_learner(4, 2, seeds=[0, 1], input_scale=(2.4, 3, 0.21, 3))
         >>> type(learner.updater).__name__, learner.net.num_hidden, explore.eps_frames
-        ('BatchedFittedQUpdater', 256, 10000)
+        ('BatchedFittedQUpdater', 512, 10000)
     """
     fields = {f.name for f in dataclasses.fields(preset)}
     unknown = sorted(set(options) - fields)

@@ -85,8 +85,8 @@ def make_learner(
     ``preset="robust"`` (``"rnql"`` only) builds the robust RNQL of docs/robust.md instead: a
     :class:`~torchrl_rnql.robust.ScaledOSELMQNet` and the closed-form fitted-Q
     :class:`~torchrl_rnql.robust.FittedQUpdater`, with the values of
-    :data:`~torchrl_rnql.robust.ROBUST` (L = 256, hidden scale 4, ridge 1, a refit
-    with 3 sweeps every 100 frames, gamma 0.99); ``preset_options`` overrides fields of the preset (e.g.
+    :data:`~torchrl_rnql.robust.ROBUST` (L = 512, hidden scale 4, ridge 1, a refit
+    with 3 sweeps every max(100 frames, 5% of the replay), gamma 0.99); ``preset_options`` overrides fields of the preset (e.g.
     ``{"input_scale": INPUT_SCALES["CartPole-v1"]}``), and ``num_hidden``, ``hidden_scale`` and
     ``gamma`` override it when given. Explore with :func:`~torchrl_rnql.robust.robust_exploration`.
     ``preset=None`` (the default) is the paper's RNQL, with L = 50, hidden scale 1 and gamma 0.9

@@ -55,14 +55,14 @@ class RobustPreset:
     ``INPUT_SCALES["CartPole-v1"]``) through ``preset_options``.
     """
 
-    num_hidden: int = 256
+    num_hidden: int = 512
     hidden_scale: float = 4.0
     activation: str = "sigmoid"
     input_scale: tuple[float, ...] | None = None
     gamma: float = 0.99
     ridge: float = 1.0
     refit_every: int = 100
-    refit_fraction: float = 0.0
+    refit_fraction: float = 0.05
     sweeps: int = 3
     rls_between: bool = False
     capacity: int = 100_000
@@ -72,8 +72,9 @@ class RobustPreset:
 
 
 ROBUST = RobustPreset()
-"""The robust preset: L = 256 sigmoid nodes, U[-4, 4] hidden weights, ridge 1, refit every 100
-frames with 3 frozen-target sweeps, gamma 0.99, epsilon-greedy 1 -> 0.05 over 10k frames."""
+"""The robust preset: L = 512 sigmoid nodes, U[-4, 4] hidden weights, ridge 1, refits with 3
+frozen-target sweeps every max(100 frames, 5% of the replay), gamma 0.99, epsilon-greedy 1 -> 0.05
+over 10k frames (docs/robust.md)."""
 
 
 def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False) -> None:

@@ -28,7 +28,7 @@ class TrainConfig:
     algo: Literal["rnql", "bpql", "dqn"] = "rnql"
     """rnql (OS-ELM output weights in closed form), bpql (every weight by backpropagation) or dqn (TorchRL's DQN: MLP, replay, target network, Adam; trained by train_batch)"""
     preset: Literal["none", "robust"] = "none"
-    """rnql only: robust = the robust preset (docs/robust.md): fitted-Q refits of beta over a replay (L = 256, hidden scale 4, ridge 1, epsilon-greedy 1 -> 0.05 over 10k steps), trained by train_batch; of the learner's options only gamma applies"""
+    """rnql only: robust = the robust preset (docs/robust.md): fitted-Q refits of beta over a replay (L = 512, hidden scale 4, ridge 1, refits every max(100, 5% of the replay) steps, epsilon-greedy 1 -> 0.05 over 10k steps), trained by train_batch; of the learner's options only gamma applies"""
     init: Literal["lsqi", "original"] = "lsqi"
     """RNQL start: lsqi (least squares with ||beta|| <= alpha, eq. 13) or original (OS-ELM's pseudo-inverse)"""
     seed: int = 0
