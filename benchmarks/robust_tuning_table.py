@@ -2,7 +2,8 @@
 
     python benchmarks/robust_tuning_table.py benchmarks/results/robust_tune/*.json
 
-One row per (task, configuration): the preset fields a run changed (``options.changed``), the
+One row per (task, configuration): the record file (named for what it tried; the preset's defaults
+are those of the commit in each record's ``meta``) and the preset fields a run changed (``options.changed``), the
 seeds, solved/N, the median frames to solve, the batch's training wall time (the seeds of a cell
 ran as one batch: the longest learner's), and each seed's last greedy evaluation. Every number is
 read from the records.
@@ -18,9 +19,10 @@ import sys
 def rows(records: list[dict]) -> list[str]:
     cells: dict = {}
     for r in records:
-        opts = r.get("options", {})
-        changed = ", ".join(f"{k}={opts[k]}" for k in opts.get("changed", [])) or "preset"
-        cells.setdefault((r["task"], changed), []).append(r)
+        opts = r.get("options") or {}
+        changed = ", ".join(f"{k}={opts[k]}" for k in opts.get("changed", []))
+        name = f"`{r['file']}`" + (f": {changed}" if changed else "")
+        cells.setdefault((r["task"], name), []).append(r)
     out = ["| task | configuration | seeds | solved | median frames to solve | batch wall s | final greedy per seed |",
            "|---|---|---|---|---|---|---|"]
     for (task, changed), runs in cells.items():
@@ -44,7 +46,7 @@ def main(argv=None) -> int:
     records = []
     for p in paths:
         try:
-            records += json.loads(pathlib.Path(p).read_text())
+            records += [dict(r, file=pathlib.Path(p).stem) for r in json.loads(pathlib.Path(p).read_text())]
         except (OSError, json.JSONDecodeError) as err:
             print(f"robust_tuning_table.py: error: {p}: {err}", file=sys.stderr)
             return 2

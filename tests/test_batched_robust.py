@@ -177,3 +177,25 @@ def test_train_batch_trains_the_robust_preset_and_the_config_names_it(tmp_path):
         make_config(algo="bpql", preset="robust")
     with pytest.raises(ConfigError, match="preset"):
         make_config(preset="sturdy")
+
+
+def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
+    batched, _ = make_batched_robust_learner(D, A, [0, 1], input_scale=SCALE, num_hidden=16, refit_every=10,
+                                             capacity=12)
+    up = batched.updater
+    gen = transitions(2, 40)
+    for _ in range(19):  # the ring (12) is full: the next step evicts, and learner 1's refit is due
+        up.step(next(gen))
+    before = {k: v.clone() for k, v in up.state_dict().items()}
+    beta = batched.net.beta.detach().clone()
+    import torchrl_rnql.batched_robust as module
+
+    def broken(*args, **kwargs):
+        out, chol = real(*args, **kwargs)
+        return out * float("nan"), chol
+    real = module.fitted_q_sweeps
+    monkeypatch.setattr(module, "fitted_q_sweeps", broken)
+    with pytest.raises(ValueError, match="non-finite beta"):
+        up.step(next(gen))
+    assert all(torch.equal(v, before[k]) for k, v in up.state_dict().items())
+    assert torch.equal(batched.net.beta, beta)

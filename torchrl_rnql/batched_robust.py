@@ -122,7 +122,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
     refit join the Gram matrices then (a row pushed out of a full ring leaves them when it is
     overwritten), so a step that does not refit costs a few indexed writes. Inactive learners
     (``active[i]`` False: frozen, converged) store nothing and do not refit: their state stays
-    unchanged bit for bit.
+    unchanged bit for bit. A batch is checked whole before anything is written (shapes, dtypes,
+    devices, NaN/inf, actions out of range: :class:`ValueError` naming the learners), and a step
+    that refits or evicts is applied whole or not at all.
 
     Args:
         net (BatchedOSELMQNet): the learners' network (fixed hidden layers, sigmoid or tanh nodes).
@@ -187,23 +189,48 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         refit = torch.zeros(N, dtype=torch.bool)
         if learners.numel():
             stored = self.counters[learners, 0]
-            slots = stored % self.capacity
-            for i, slot in zip(learners[stored >= self.capacity].tolist(), slots[stored >= self.capacity].tolist()):
-                old = self._features(i, self.obs[i, slot])            # pushed out of the full ring
-                self.gram[i, int(self.action[i, slot])].sub_(torch.outer(old, old))
-            self.obs[learners, slots] = obs[learners].to(torch.float64)
-            self.next_obs[learners, slots] = nxt[learners].to(torch.float64)
-            self.reward[learners, slots], self.action[learners, slots] = r[learners], a[learners]
-            self.terminated[learners, slots] = term[learners]
-            self.counters[learners, 0] += 1
-            self.counters[learners, 2] += 1
-            sizes = self.counters[learners, 0].clamp_max(self.capacity)
-            due = refit_due(self.counters[learners, 2], sizes, self.refit_every, self.refit_fraction)
-            for i in learners[due].tolist():
-                self._refit(i)
-                refit[i] = True
+            slots, full = stored % self.capacity, stored >= self.capacity
+            due = refit_due(self.counters[learners, 2] + 1, (stored + 1).clamp_max(self.capacity), self.refit_every,
+                            self.refit_fraction)
+            touched = learners[due | full].tolist()
+            # a step that evicts or refits is applied whole or not at all (a refit can fail on a non-finite beta)
+            undo = self._snapshot(touched, learners, slots) if touched else None
+            try:
+                for i, slot in zip(learners[full].tolist(), slots[full].tolist()):
+                    old = self._features(i, self.obs[i, slot])            # pushed out of the full ring
+                    self.gram[i, int(self.action[i, slot])].sub_(torch.outer(old, old))
+                self.obs[learners, slots] = obs[learners].to(torch.float64)
+                self.next_obs[learners, slots] = nxt[learners].to(torch.float64)
+                self.reward[learners, slots], self.action[learners, slots] = r[learners], a[learners]
+                self.terminated[learners, slots] = term[learners]
+                self.counters[learners, 0] += 1
+                self.counters[learners, 2] += 1
+                for i in learners[due].tolist():
+                    self._refit(i)
+                    refit[i] = True
+            except Exception:
+                if undo is not None:
+                    undo()
+                raise
         return TensorDict(td_error=delta, q_value=q, initialized=self.initialized.clone(), refit=refit,
                           batch_size=[N])
+
+    def _snapshot(self, touched, learners, slots):
+        """What a step may change for learners ``touched`` (Gram, beta) and all ``learners`` (their slot
+        rows, counters), and a function that puts it back."""
+        grams = {i: self.gram[i].clone() for i in touched}
+        beta, counters = self.net.beta.data[touched].clone(), self.counters.clone()
+        rows = [(t, t[learners, slots].clone()) for t in (self.obs, self.next_obs, self.reward, self.action,
+                                                           self.terminated)]
+
+        def undo() -> None:
+            for i, g in grams.items():
+                self.gram[i].copy_(g)
+            self.net.beta.data[touched] = beta
+            self.counters.copy_(counters)
+            for t, old in rows:
+                t[learners, slots] = old
+        return undo
 
     def _flush(self, i: int) -> None:
         """Add the rows stored since the last refit to learner ``i``'s Gram matrices."""
