@@ -239,7 +239,16 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
     lines += ["## Targets (from the issue)", "", "| target | algorithm | result | status | by how much |",
               "|---|---|---|---|---|"]
     lines += [f"| {t['target']} | {t['algo']} | {t['result']} | {t['status']} | {t['margin']} |" for t in targets(records)]
-    lines += ["", "*open*: too few runs to tell. A target without a row has no records yet.", ""]
+    lines += ["", "*open*: too few runs to tell. A target without a row has no records yet.", "",
+              "What was tried where rnql-robust misses a target: [robust.md](robust.md) (the first preset's "
+              "remedies on CartPole-v1; the second round on Acrobot-v1: L = 256, 512 and 1024, 10 sweeps per "
+              "refit, the refit schedule; on the robot tasks L = 256 against 512), all on seeds 1000 and up. "
+              "rnql, bpql and dqn run untuned on the gym tasks (the options above) and with the protocol's "
+              "tuned options on the robot tasks; their misses were not pursued. The tuning budgets are not "
+              "equal: rnql-robust was tuned on CartPole-v1, Acrobot-v1 and the robot tasks (its two rounds), "
+              "sb3-dqn takes rl-baselines3-zoo's tuned hyperparameters, and rnql, bpql and dqn got none on "
+              "the gym tasks (24 configurations each on the robot tasks, rnql-robust 2 there: "
+              "docs/experiments.md, \"Tuning\").", ""]
     for task in TASKS:
         if task not in cells:
             continue

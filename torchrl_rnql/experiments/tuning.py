@@ -47,8 +47,8 @@ SPACES: dict[str, dict[str, list[Any]]] = {
 
 TUNED_FROM = {"rnql-pa-original": "rnql-pa", "rnql-pa-noforward": "rnql-pa"}
 """Ablation variants use the configuration tuned for the algorithm they vary (their own overrides win)."""
-UNTUNED = {"rnql-robust": "a preset: its values are fixed (docs/robust.md) and were not tuned on the robot "
-                          "tasks (0 configurations here, against BUDGET_CONFIGS for the others)"}
+UNTUNED = {"rnql-robust": "a preset: its values are fixed (docs/robust.md); on the robot tasks it compared 2 "
+                          "configurations on the tuning seeds, not this grid of BUDGET_CONFIGS"}
 """Algorithms of the protocol that this study does not tune, and why."""
 
 TUNING_PATH = pathlib.Path(__file__).parent / "shipped" / "tuning.json"
