@@ -230,8 +230,8 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "collision-free steps; goal seeking and navigation: the fraction of starts reaching the goal, 1 = all); "
              "*median final greedy* is the last evaluation in the same unit; wall times are training only; "
              "*wall per run* counts a batch's training wall time once and divides by the runs (what a seed costs "
-             "when the seeds run as one batch; for runs made alone it is the mean wall). The SB3 target compares "
-             "wall per run.", "",
+             "when the seeds run as one batch; for runs made alone, and for the robot tasks' records, which do not "
+             "record their batch, it is the mean wall, an upper bound). The SB3 target compares wall per run.", "",
              "## Runs", "", "Commands:", ""]
     lines += [f"    {c}" for c in sorted({m.get("command", "?") for m in metas})]
     lines += ["", "Machines: " + "; ".join(sorted({m.get("machine", "?") for m in metas})) + ".",
