@@ -199,3 +199,16 @@ def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
         up.step(next(gen))
     assert all(torch.equal(v, before[k]) for k, v in up.state_dict().items())
     assert torch.equal(batched.net.beta, beta)
+
+
+def test_rnql_train_preset_robust_refuses_resume(tmp_path, capsys):
+    from torchrl_rnql.experiments.cli import train_main
+
+    from torchrl_rnql.experiments.config import ConfigError, make_config
+    from torchrl_rnql.experiments.training import train
+
+    with pytest.raises(SystemExit):
+        train_main(["--preset", "robust", "--resume", str(tmp_path / "x.state.pt")])
+    assert "preset robust trains through train_batch" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="train_batch"):
+        train(make_config(preset="robust"), tmp_path)

@@ -150,8 +150,9 @@ def _train_parser() -> ArgumentParser:
 def _train(ns) -> None:
     values = _config_values(ns, TrainConfig)
     out = ns.out
-    if (values.get("algo") == "dqn" or values.get("preset", "none") != "none") and ns.resume is not None:
-        raise ConfigError("--resume: algo dqn and the presets train through train_batch, which writes no resumable state "
+    batched = "algo dqn" if values.get("algo") == "dqn" else f"preset {values.get('preset', 'none')}"
+    if batched != "preset none" and ns.resume is not None:
+        raise ConfigError(f"--resume: {batched} trains through train_batch, which writes no resumable state "
                           "(--checkpoint_every does not apply to it); start the run again without --resume")
     if ns.resume is not None:
         from torchrl_rnql.experiments.run_state import load_run_state
