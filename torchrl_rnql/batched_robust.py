@@ -124,7 +124,7 @@ class BatchedFittedQUpdater(_BatchedUpdater):
     (``active[i]`` False: frozen, converged) store nothing and do not refit: their state stays
     unchanged bit for bit. A batch is checked whole before anything is written (shapes, dtypes,
     devices, NaN/inf, actions out of range: :class:`ValueError` naming the learners), and a step
-    that refits or evicts is applied whole or not at all.
+    that refits is applied whole or not at all.
 
     Args:
         net (BatchedOSELMQNet): the learners' network (fixed hidden layers, sigmoid or tanh nodes).
@@ -192,9 +192,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
             slots, full = stored % self.capacity, stored >= self.capacity
             due = refit_due(self.counters[learners, 2] + 1, (stored + 1).clamp_max(self.capacity), self.refit_every,
                             self.refit_fraction)
-            touched = learners[due | full].tolist()
-            # a step that evicts or refits is applied whole or not at all (a refit can fail on a non-finite beta)
-            undo = self._snapshot(touched, learners, slots) if touched else None
+            # a step that refits is applied whole or not at all (a refit can fail on a non-finite beta; the
+            # other writes of a step cannot fail, so a step without a refit needs no snapshot)
+            undo = self._snapshot(learners[due | full].tolist(), learners, slots) if bool(due.any()) else None
             try:
                 for i, slot in zip(learners[full].tolist(), slots[full].tolist()):
                     old = self._features(i, self.obs[i, slot])            # pushed out of the full ring
