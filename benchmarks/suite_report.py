@@ -30,11 +30,11 @@ _J = "--seeds $(seq 0 19) --json benchmarks/results/suite.json"
 SCALE_COMMANDS = [
     f"python benchmarks/suite.py --tasks CartPole-v1 --algos rnql-robust rnql bpql dqn {_J}",
     f"python benchmarks/suite.py --tasks CartPole-v1 --algos sb3-dqn {_J}",
-    f"python benchmarks/suite.py --tasks Acrobot-v1 --algos rnql-robust rnql bpql dqn sb3-dqn {_J}",
-    f"python benchmarks/suite.py --tasks MountainCar-v0 --algos rnql-robust rnql bpql dqn sb3-dqn {_J}",
-    f"python benchmarks/suite.py --tasks RNQL/Avoidance-v0 RNQL/GoalSeeking-v0 --algos rnql bpql dqn {_J}",
+    f"python benchmarks/suite.py --tasks Acrobot-v1 --algos rnql-robust rnql bpql dqn sb3-dqn --eval_every 2000 {_J}",
+    f"python benchmarks/suite.py --tasks MountainCar-v0 --algos rnql-robust rnql bpql dqn sb3-dqn --eval_every 2000 {_J}",
+    f"python benchmarks/suite.py --tasks RNQL/Avoidance-v0 RNQL/GoalSeeking-v0 --algos rnql-robust rnql bpql dqn {_J}",
     "python benchmarks/suite.py --tasks RNQL/Navigation-v0:simple RNQL/Navigation-v0:complex "
-    f"RNQL/Navigation-v0:maze --algos rnql bpql dqn {_J}",
+    f"RNQL/Navigation-v0:maze --algos rnql-robust rnql bpql dqn {_J}",
     "python benchmarks/suite.py --json benchmarks/results/suite.json --report docs/benchmarks.md",
 ]
 Y_LABEL = {"RNQL/Avoidance-v0": "greedy collision-free steps (worst start)",
