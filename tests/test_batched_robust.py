@@ -84,14 +84,18 @@ def test_refits_thin_out_with_refit_fraction():
     assert t.tolist() == [True, False, True]
 
 
+def warmed(total, steps, **opts):
+    """Two learners after ``steps`` of ``total`` transitions, the rest of the stream, and a copy of their state."""
+    batched, _ = make_batched_robust_learner(D, A, [0, 1], input_scale=SCALE, num_hidden=16, refit_every=10, **opts)
+    gen = transitions(2, total)
+    for _ in range(steps):
+        batched.updater.step(next(gen))
+    before = {k: v.clone() for k, v in batched.updater.state_dict().items()}
+    return batched, batched.updater, gen, before, batched.net.beta.detach().clone()
+
+
 def test_an_inactive_learner_stays_unchanged_bit_for_bit():
-    batched, _ = make_batched_robust_learner(D, A, [0, 1], input_scale=SCALE, num_hidden=16, refit_every=10)
-    up = batched.updater
-    gen = transitions(2, 60)
-    for _ in range(30):
-        up.step(next(gen))
-    before = {k: v.clone() for k, v in up.state_dict().items()}
-    beta = batched.net.beta.detach().clone()
+    batched, up, gen, before, beta = warmed(60, 30)
     active = torch.tensor([True, False])
     for _ in range(30):
         up.step(next(gen), active)
@@ -108,13 +112,7 @@ def test_an_inactive_learner_stays_unchanged_bit_for_bit():
     (lambda td: td.set(("next", "reward"), torch.full((2, 1), float("inf"), dtype=torch.float64)), "inf"),
 ])
 def test_bad_input_raises_and_changes_nothing(change, message):
-    batched, _ = make_batched_robust_learner(D, A, [0, 1], input_scale=SCALE, num_hidden=16, refit_every=10)
-    up = batched.updater
-    gen = transitions(2, 20)
-    for _ in range(19):
-        up.step(next(gen))
-    before = {k: v.clone() for k, v in up.state_dict().items()}
-    beta = batched.net.beta.detach().clone()
+    batched, up, gen, before, beta = warmed(20, 19)
     td = next(gen)
     change(td)
     with pytest.raises(ValueError, match=message):
@@ -180,14 +178,8 @@ def test_train_batch_trains_the_robust_preset_and_the_config_names_it(tmp_path):
 
 
 def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
-    batched, _ = make_batched_robust_learner(D, A, [0, 1], input_scale=SCALE, num_hidden=16, refit_every=10,
-                                             capacity=12)
-    up = batched.updater
-    gen = transitions(2, 40)
-    for _ in range(19):  # the ring (12) is full: the next step evicts, and learner 1's refit is due
-        up.step(next(gen))
-    before = {k: v.clone() for k, v in up.state_dict().items()}
-    beta = batched.net.beta.detach().clone()
+    # after 19 steps the ring (12) is full: the next step evicts, and the learners' refit is due
+    batched, up, gen, before, beta = warmed(40, 19, capacity=12)
     import torchrl_rnql.batched_robust as module
 
     def broken(*args, **kwargs):

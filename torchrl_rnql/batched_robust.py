@@ -12,7 +12,6 @@ given the same transitions one at a time, within rounding (``tests/test_batched_
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import Optional, Sequence
 
 import torch
@@ -27,8 +26,8 @@ from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdat
 from torchrl_rnql.batched_common import UniformStreams
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
-from torchrl_rnql.robust import (ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, next_features,
-                                 refit_due)
+from torchrl_rnql.robust import (ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, input_scale_tensor,
+                                 next_features, preset_with, refit_due)
 
 __all__ = ["BatchedEGreedy", "BatchedFittedQUpdater", "make_batched_robust_learner"]
 
@@ -287,21 +286,13 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
         >>> type(learner.updater).__name__, learner.net.num_hidden, explore.eps_frames
         ('BatchedFittedQUpdater', 512, 10000)
     """
-    fields = {f.name for f in dataclasses.fields(preset)}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"unknown robust-preset fields {unknown}; the preset has {sorted(fields)}")
-    p = dataclasses.replace(preset, **options)
+    p = preset_with(options, preset)
     if p.rls_between:
         raise ValueError("rls_between is not batched: use FittedQUpdater (make_learner) for it")
-    if p.activation == "rbf":
-        raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
+    scale = input_scale_tensor(p.input_scale, observation_size, p.activation)
     net = BatchedOSELMQNet(observation_size, num_actions, p.num_hidden, seeds, activation=p.activation,
                            hidden_scale=p.hidden_scale, device=device)
     if p.input_scale is not None:
-        scale = torch.as_tensor(p.input_scale, dtype=torch.float64).flatten()
-        if scale.shape != (observation_size,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):
-            raise ValueError(f"input_scale must be {observation_size} positive finite numbers, got {p.input_scale!r}.")
         with torch.no_grad():
             net.hidden.weight.div_(scale.to(net.hidden.weight))
     updater = BatchedFittedQUpdater(net, gamma=p.gamma, ridge=p.ridge, refit_every=p.refit_every,

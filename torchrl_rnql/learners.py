@@ -140,16 +140,13 @@ def make_learner(
 def _robust_learner(observation_size: int, action_spec: TensorSpec, options: dict, *, activation: str, seed,
                     delay_value: bool, in_key: str, device, **given) -> Learner:
     """The ``preset="robust"`` learner of :func:`make_learner` (docs/robust.md)."""
-    from torchrl_rnql.robust import ROBUST, FittedQUpdater, ScaledOSELMQNet
+    from torchrl_rnql.robust import FittedQUpdater, ScaledOSELMQNet, preset_with
 
-    fields = {f.name for f in dataclasses.fields(ROBUST)}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"preset_options: unknown fields {unknown}; the preset has {sorted(fields)}")
+    preset_with(options, what="preset_options")  # the user's names checked before the overrides join them
     options.update({k: v for k, v in given.items() if v is not None})
     if activation != "sigmoid":
         options.setdefault("activation", activation)
-    p = dataclasses.replace(ROBUST, **options)
+    p = preset_with(options)
     net = ScaledOSELMQNet(observation_size, int(action_spec.space.n), p.num_hidden, activation=p.activation,
                           seed=seed, hidden_scale=p.hidden_scale, input_scale=p.input_scale, device=device)
     actor = QValueActor(net, spec=action_spec, in_keys=[in_key])

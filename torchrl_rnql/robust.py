@@ -34,7 +34,8 @@ from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.updaters import _find_oselm_net
 
 __all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES",
-           "check_refit_options", "fitted_q_sweeps", "next_features", "refit_due"]
+           "check_refit_options", "fitted_q_sweeps", "input_scale_tensor", "next_features", "preset_with",
+           "refit_due"]
 
 #: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
 #: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
@@ -75,6 +76,27 @@ ROBUST = RobustPreset()
 """The robust preset: L = 512 sigmoid nodes, U[-4, 4] hidden weights, ridge 1, refits with 3
 frozen-target sweeps every max(100 frames, 5% of the replay), gamma 0.99, epsilon-greedy 1 -> 0.05
 over 10k frames (docs/robust.md)."""
+
+
+def preset_with(options, preset: "RobustPreset" = ROBUST, *, what: str = "robust-preset") -> "RobustPreset":
+    """``preset`` with the fields in ``options`` replaced; an unknown name raises :class:`ValueError`."""
+    fields = {f.name for f in dataclasses.fields(preset)}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(f"unknown {what} fields {unknown}; the preset has {sorted(fields)}")
+    return dataclasses.replace(preset, **options)
+
+
+def input_scale_tensor(input_scale, in_features: int, activation: str) -> torch.Tensor:
+    """``input_scale`` as ``in_features`` float64 numbers (ones for ``None``), checked: positive and
+    finite, and only for additive nodes, into whose weights it is folded."""
+    if activation == "rbf":
+        raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
+    scale = torch.ones(in_features, dtype=torch.float64) if input_scale is None else \
+        torch.as_tensor(input_scale, dtype=torch.float64).flatten()
+    if scale.shape != (in_features,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):
+        raise ValueError(f"input_scale must be {in_features} positive finite numbers, got {input_scale!r}.")
+    return scale
 
 
 def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False) -> None:
@@ -158,12 +180,7 @@ class ScaledOSELMQNet(OSELMQNet):
     def __init__(self, in_features: int, num_actions: int, num_hidden: int, *,
                  input_scale: Sequence[float] | torch.Tensor | None = None, **kwargs: Any) -> None:
         super().__init__(in_features, num_actions, num_hidden, **kwargs)
-        if kwargs.get("activation", "sigmoid") == "rbf":
-            raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
-        scale = torch.ones(in_features, dtype=torch.float64) if input_scale is None else \
-            torch.as_tensor(input_scale, dtype=torch.float64).flatten()
-        if scale.shape != (in_features,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):
-            raise ValueError(f"input_scale must be {in_features} positive finite numbers, got {input_scale!r}.")
+        scale = input_scale_tensor(input_scale, in_features, kwargs.get("activation", "sigmoid"))
         self.register_buffer("input_scale", scale.to(self.beta.device))
         self._fold()
 
