@@ -88,6 +88,7 @@ def test_merge_adds_pieces_without_duplicates(suite, tmp_path):
     (["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweps=3"], "--robust: expected"),
     (["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweeps=three"],
      "--robust sweeps: 'three' is not"),
+    (["--drop", "ppo"], "--drop: unknown ['ppo']"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "suite.py"), *argv, "--json",

@@ -129,14 +129,14 @@ def next_features(H, obs, next_obs, features):
 
     A transition's next observation is most often the next row's observation (the same episode): those
     rows copy ``H`` of the next row, and only the others (an episode's end, the ring's seam) are
-    computed, which saves about half of a refit's feature work.
+    computed: a contiguous copy instead of a second feature pass (benchmarks/refit_cost.py).
     """
     follows = torch.zeros(H.shape[0], dtype=torch.bool, device=H.device)
     follows[:-1] = (next_obs[:-1] == obs[1:]).all(-1)
     Hn = torch.empty_like(H)
-    Hn[:-1][follows[:-1]] = H[1:][follows[:-1]]
-    if bool((~follows).any()):
-        Hn[~follows] = features(next_obs[~follows])
+    Hn[:-1] = H[1:]  # one contiguous copy; the rows that do not follow are overwritten
+    rest = (~follows).nonzero().flatten()
+    Hn[rest] = features(next_obs[rest])
     return Hn
 
 
