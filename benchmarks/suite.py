@@ -40,10 +40,8 @@ ALGOS = ("rnql", "rnql-robust", "bpql", "dqn", "sb3-dqn")
 THRESHOLDS = {"CartPole-v1": 475.0, "Acrobot-v1": -100.0, "MountainCar-v0": -110.0}
 """gymnasium's ``reward_threshold`` of each task's registration (checked against the registry at run time)."""
 
-NOT_APPLICABLE = {
-    **{(t, "sb3-dqn"): "optional in the issue and not wired: the robot tasks' stop rule runs inside train_batch"
-       for t in (*ROBOT_KINDS, *NAV_TASKS)},
-}
+NOT_APPLICABLE: dict = {}
+"""(task, algo) pairs the suite cannot run, with the reason (none at present)."""
 
 # rl-baselines3-zoo, hyperparams/dqn.yml (DLR-RM/rl-baselines3-zoo @ 019107eb14187e85dd4cc72076390376662609b4)
 ZOO_DQN = {
@@ -64,12 +62,22 @@ OUR_FRAMES = {"CartPole-v1": 25_000, "Acrobot-v1": 100_000, "MountainCar-v0": 12
 EVAL_EPISODES = 10
 
 
+def _sibling(name: str):
+    """A module of benchmarks/ beside this file (importable however this file was loaded)."""
+    import importlib
+
+    here = str(pathlib.Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    return importlib.import_module(name)
+
+
 class UsageError(Exception):
     """Bad input: one line on stderr, exit 2."""
 
 
 def default_frames(task: str, algo: str) -> int:
-    if algo == "sb3-dqn":
+    if algo == "sb3-dqn" and task in ZOO_DQN:
         return ZOO_DQN[task]["n_timesteps"]
     return OUR_FRAMES.get(task, 0)
 
@@ -276,7 +284,38 @@ def _robust_batch(task, n_obs, n_act, seeds, robust: dict):
     return learner, explore, options
 
 
-def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None) -> list[dict]:
+BATCHED_FIELDS = {
+    "rnql": ("num_hidden", "activation", "hidden_scale", "gamma", "init", "init_samples", "alpha", "eta",
+             "covariance", "forgetting", "max_trace"),
+    "bpql": ("num_hidden", "activation", "hidden_scale", "gamma", "lr"),
+    "dqn": ("gamma", "lr", "dqn_cells", "replay_size", "batch_size", "target_update", "max_grad_norm"),
+}
+"""The ``make_batched_learner`` options of each algorithm that ``--set`` may change (with :data:`BOLTZMANN`'s)."""
+
+
+def batched_options(task, algo, overrides=None, tuned=False) -> tuple[dict, dict, dict]:
+    """``(learner options, Boltzmann options, recorded options)`` of rnql/bpql/dqn on a gym task: the
+    untuned :data:`BATCHED_GYM` defaults, with ``tuned`` the configuration benchmarks/gym_tuning.py
+    chose from the tuning records (on tasks it tuned), then ``overrides`` (``--set``)."""
+    overrides, chosen = dict(overrides or {}), None
+    if tuned:
+        gym_tuning = _sibling("gym_tuning")
+        if task in gym_tuning.TASKS:
+            try:
+                chosen, tuned_over = gym_tuning.choose(task, algo)
+            except gym_tuning.TuningError as err:
+                raise UsageError(f"--tuned: {err}") from None
+            overrides = {**tuned_over, **overrides}
+    learner = dict(BATCHED_GYM[algo]["learner"], **{k: v for k, v in overrides.items() if k not in BOLTZMANN})
+    boltzmann = dict(BOLTZMANN, **{k: v for k, v in overrides.items() if k in BOLTZMANN})
+    options = dict(learner, boltzmann=boltzmann, updates_per_frame=1, batched=True, changed=sorted(overrides))
+    if tuned:
+        options["tuned"] = chosen  # None: this task was not tuned (the defaults)
+    return learner, boltzmann, options
+
+
+def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None, overrides=None,
+                  tuned=False) -> list[dict]:
     """The seeds of rnql/rnql-robust/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
 
     ``SeededVectorEnv`` (copy i reset first with seed i) -> ``make_batched_learner`` + ``BatchedBoltzmann``
@@ -301,9 +340,9 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
     if algo == "rnql-robust":  # the preset (and the task's input scale), epsilon-greedy per learner
         learner, explore, options = _robust_batch(task, n_obs, n_act, seeds, robust or {})
     else:
-        options = dict(BATCHED_GYM[algo]["learner"], boltzmann=BOLTZMANN, updates_per_frame=1, batched=True)
-        learner = make_batched_learner(algo, n_obs, n_act, seeds, **BATCHED_GYM[algo]["learner"])
-        explore = BatchedBoltzmann(seeds, **BOLTZMANN)
+        fields, boltzmann, options = batched_options(task, algo, overrides, tuned)
+        learner = make_batched_learner(algo, n_obs, n_act, seeds, **fields)
+        explore = BatchedBoltzmann(seeds, **boltzmann)
     policy = TensorDictSequential(learner.actor, explore)
     threshold, active = THRESHOLDS[task], torch.ones(n, dtype=torch.bool)
     curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
@@ -397,8 +436,12 @@ def run_robot(task, algo, seeds, budget, success_steps, modules) -> list[dict]:
     from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
 
     kind, proto = ROBOT_KINDS[task], _protocol(budget, success_steps)
+    if algo == "sb3-dqn":  # one seed at a time (benchmarks/sb3_robot.py), then tested as the others
+        trials = [_sibling("sb3_robot").train_sb3(kind, s, proto, str(modules)) for s in seeds]
+    else:
+        trials = train_trial_batch(kind, algo, seeds, proto, str(modules))
     out = []
-    for trial in train_trial_batch(kind, algo, seeds, proto, str(modules)):
+    for trial in trials:
         wall = trial["train_time_s"] if trial["train_time_s"] == trial["train_time_s"] else 0.0
         curve = trial["learning_curve"]
         common = dict(wall_s=wall, curve=curve, budget=budget, module=trial["checkpoint"],
@@ -466,10 +509,16 @@ def parse(argv) -> argparse.Namespace:
                    help="first remove every record of these algorithms from --json (to run a changed one again)")
     p.add_argument("--robust", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="rnql-robust: override fields of the preset (tuning runs; recorded in the options)")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", dest="overrides",
+                   help="rnql/bpql/dqn on the gym tasks: change an option (tuning runs; recorded in the options)")
+    p.add_argument("--tuned", action="store_true",
+                   help="rnql/bpql/dqn on the gym tasks: the configuration benchmarks/gym_tuning.py chose "
+                        "from the tuning seeds' records")
     p.add_argument("--per_seed", action="store_true",
                    help="rnql-robust on a gym task: one Collector run per seed (make_learner) instead of a batch")
     ns = p.parse_args(argv)
     ns.robust = _robust_fields(ns.robust)
+    ns.overrides = _batched_fields(ns.overrides, [a for a in ns.algos if a in BATCHED_FIELDS])
     for name, given, known in (("--tasks", ns.tasks, TASKS), ("--algos", ns.algos, ALGOS)):
         unknown = [x for x in given if x not in known]
         if unknown:
@@ -490,6 +539,12 @@ def parse(argv) -> argparse.Namespace:
     unknown = [a for a in ns.drop if a not in ALGOS]
     if unknown:
         raise UsageError(f"--drop: unknown {unknown}; choose from {list(ALGOS)}")
+    if ns.overrides and any(t not in GYM_TASKS for t in ns.tasks):
+        raise UsageError("--set applies to the gym tasks (the robot tasks run the protocol's tuned options)")
+    if ns.tuned and ns.overrides:
+        raise UsageError("--tuned and --set: a tuning run (--set) starts from the untuned defaults")
+    if ns.tuned and any(s >= 1000 for s in ns.seeds):
+        raise UsageError("--tuned: seeds >= 1000 are the tuning seeds the choice was made on; report others")
     if not (ns.tasks or ns.merge or ns.report or ns.drop):
         raise UsageError("nothing to do: give --tasks/--algos/--seeds, --merge or --report")
     return ns
@@ -525,6 +580,36 @@ def _robust_fields(pairs) -> dict:
     return out
 
 
+def _batched_fields(pairs, algos) -> dict:
+    """``FIELD=VALUE`` pairs (values parsed as JSON) as options of every algorithm in ``algos``."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        known = set(BOLTZMANN).union(*(BATCHED_FIELDS[a] for a in algos)) if algos else set()
+        if not algos:
+            raise UsageError(f"--set applies to {sorted(BATCHED_FIELDS)} on the gym tasks; --algos has none")
+        if not sep or name not in known:
+            raise UsageError(f"--set: expected FIELD=VALUE with FIELD one of {sorted(known)}, got {pair!r}")
+        missing = [a for a in algos if name not in BOLTZMANN and name not in BATCHED_FIELDS[a]]
+        if missing:
+            raise UsageError(f"--set {name}: not an option of {missing}")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:  # a bare word: a string option (covariance=per_action)
+            parsed = value
+        out[name] = tuple(parsed) if isinstance(parsed, list) else parsed
+    if out:  # build each algorithm's learner once, tiny, so a bad value is a usage error now, not mid-run
+        from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
+
+        for algo in algos:
+            try:
+                make_batched_learner(algo, 2, 2, [0], **{k: v for k, v in out.items() if k not in BOLTZMANN})
+                BatchedBoltzmann([0], **{**BOLTZMANN, **{k: v for k, v in out.items() if k in BOLTZMANN}})
+            except (ValueError, TypeError) as err:
+                raise UsageError(f"--set ({algo}): {err}") from None
+    return out
+
+
 def _say(r: dict) -> None:
     solved = f"solved at {r['frames_to_solve']}" if r["solved"] else "not solved"
     print(f"{r['task']} {r['algo']} seed {r['seed']}: {solved}, final {r['final_greedy_return']}, "
@@ -552,7 +637,7 @@ def run(ns) -> list[dict]:
     def robot(task, algo, seeds):
         todo = [s for s in seeds if not done(task, algo, s)]
         if todo:
-            keep(run_robot(task, algo, todo, ns.frames or OUR_FRAMES[task], ns.success_steps, modules))
+            keep(run_robot(task, algo, todo, ns.frames or default_frames(task, algo), ns.success_steps, modules))
 
     for task in ns.tasks:
         for algo in ns.algos:
@@ -570,7 +655,8 @@ def run(ns) -> list[dict]:
                     raise UsageError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
                 budget = ns.frames or default_frames(task, algo)
                 if (algo in BATCHED_GYM or algo == "rnql-robust" and not ns.per_seed) and todo:  # one batch
-                    keep(run_gym_batch(task, algo, todo, budget, ns.eval_every, progress, ns.robust))
+                    keep(run_gym_batch(task, algo, todo, budget, ns.eval_every, progress, ns.robust,
+                                       ns.overrides, ns.tuned))
                     continue
                 for s in todo:
                     keep([run_sb3(task, s, budget, ns.eval_every, progress) if algo == "sb3-dqn" else
@@ -599,10 +685,7 @@ def main(argv=None) -> int:
         if ns.tasks:
             records = run(ns)
         if ns.report:
-            sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-            from suite_report import write_report
-
-            print(f"wrote {write_report(records, ns.report, source=ns.json)}")
+            print(f"wrote {_sibling('suite_report').write_report(records, ns.report, source=ns.json)}")
     except UsageError as err:
         print(f"suite.py: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

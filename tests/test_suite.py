@@ -89,6 +89,14 @@ def test_merge_adds_pieces_without_duplicates(suite, tmp_path):
     (["--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweeps=three"],
      "--robust sweeps: 'three' is not"),
     (["--drop", "ppo"], "--drop: unknown ['ppo']"),
+    (["--tasks", "CartPole-v1", "--algos", "dqn", "--seeds", "0", "--set", "covariance=shared"], "--set: expected"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql", "dqn", "--seeds", "0", "--set", "lr=0.1"],
+     "--set lr: not an option of ['rnql']"),
+    (["--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "0", "--set", "covariance=full"], "--set (rnql): "),
+    (["--tasks", "CartPole-v1", "--algos", "dqn", "--seeds", "0", "--set", "decay=1.5"], "--set (dqn): "),
+    (["--tasks", "RNQL/Avoidance-v0", "--algos", "dqn", "--seeds", "0", "--set", "lr=0.1"], "applies to the gym tasks"),
+    (["--tasks", "CartPole-v1", "--algos", "dqn", "--seeds", "1000", "--tuned"], "tuning seeds"),
+    (["--tasks", "CartPole-v1", "--algos", "dqn", "--seeds", "0", "--tuned", "--set", "lr=0.1"], "--tuned and --set"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "suite.py"), *argv, "--json",
@@ -166,3 +174,96 @@ def test_a_bad_preset_is_one_line(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and message in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_set_changes_an_option_and_the_record_says_which(suite):
+    (rec,) = suite.run_gym_batch("CartPole-v1", "dqn", [3], 200, 100, progress=False, overrides={"lr": 3e-4, "decay": 0.9995})
+    assert rec["options"]["lr"] == 3e-4 and rec["options"]["boltzmann"]["decay"] == 0.9995
+    assert rec["options"]["changed"] == ["decay", "lr"]
+    (base,) = suite.run_gym_batch("CartPole-v1", "dqn", [3], 200, 100, progress=False)
+    assert base["options"]["lr"] == 1e-3 and base["options"]["changed"] == []
+
+
+@pytest.fixture
+def tuning(monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import gym_tuning
+
+    return gym_tuning
+
+
+def _cells(tuning, root, algo, outcomes):
+    """Write a cell per configuration: outcomes[name] = list of frames_to_solve (None: unsolved) per seed."""
+    for name, frames in outcomes.items():
+        over = tuning.GRIDS[algo][name]
+        opts = dict(lr=1e-3, boltzmann=dict(decay=0.999), changed=sorted(over))
+        for k, v in over.items():
+            (opts["boltzmann"] if k == "decay" else opts)[k] = v
+        recs = [dict(task="CartPole-v1", algo=algo, seed=s, solved=f is not None, frames_to_solve=f,
+                     final_greedy_return=500.0 if f else 100.0, wall_s=1.0, options=opts)
+                for s, f in zip(tuning.TUNING_SEEDS, frames)]
+        tuning.cell_path("CartPole-v1", algo, name, root).write_text(json.dumps(recs))
+
+
+def test_tuning_chooses_by_solved_then_frames_and_the_defaults_win_a_tie(tuning, tmp_path):
+    n = [None] * 5
+    _cells(tuning, tmp_path, "dqn", {"default": [1000, None, None, None, None], "lr3e-4": [9000, 9000, None, None, None],
+                                     "decay0.9995": [5000, 5000, None, None, None], "lr3e-4_decay0.9995": n})
+    assert tuning.choose("CartPole-v1", "dqn", tmp_path) == ("decay0.9995", {"decay": 0.9995})
+    _cells(tuning, tmp_path, "dqn", {"decay0.9995": [1000, None, None, None, None]})
+    assert tuning.choose("CartPole-v1", "dqn", tmp_path)[0] == "lr3e-4"  # 2 solved beat 1
+    _cells(tuning, tmp_path, "dqn", {"default": n, "lr3e-4": n, "decay0.9995": n})
+    assert tuning.choose("CartPole-v1", "dqn", tmp_path)[0] == "default"  # a full tie: the defaults
+    assert "**chosen**" in tuning.table(tmp_path)
+
+
+def test_tuning_refuses_incomplete_or_mislabelled_cells(tuning, tmp_path):
+    _cells(tuning, tmp_path, "dqn", {"default": [None] * 5, "lr3e-4": [None] * 5, "decay0.9995": [None] * 5})
+    with pytest.raises(tuning.TuningError, match="no records"):
+        tuning.choose("CartPole-v1", "dqn", tmp_path)
+    _cells(tuning, tmp_path, "dqn", {"lr3e-4_decay0.9995": [None] * 4})
+    with pytest.raises(tuning.TuningError, match="expected the tuning seeds"):
+        tuning.choose("CartPole-v1", "dqn", tmp_path)
+    path = tuning.cell_path("CartPole-v1", "dqn", "lr3e-4", tmp_path)
+    recs = json.loads(path.read_text())
+    recs[0]["options"]["lr"] = 1e-3  # the file says lr3e-4, the run did not
+    path.write_text(json.dumps(recs))
+    _cells(tuning, tmp_path, "dqn", {"lr3e-4_decay0.9995": [None] * 5})
+    with pytest.raises(tuning.TuningError, match="expected CartPole-v1 dqn with"):
+        tuning.choose("CartPole-v1", "dqn", tmp_path)
+
+
+def test_sb3_on_the_robot_tasks_saves_a_module_that_acts_as_sb3(suite, tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import sb3_robot
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.experiments.checkpoints import load_module
+
+    proto = suite._protocol(300, 200)
+    trial = sb3_robot.train_sb3("avoidance", 0, proto, tmp_path)
+    assert trial["train_steps"] <= 300 and [s for s, _ in trial["learning_curve"]] == [250][:len(trial["learning_curve"])]
+    net, ckpt = load_module(tmp_path / trial["checkpoint"], task="avoidance")
+    assert ckpt["source"] == "stable-baselines3" and ckpt["algo"] == "dqn"
+    obs = torch.rand(64, net.in_features) * 100
+    policy = GreedyQPolicy(net)
+    assert (policy.actions(obs.numpy()) == net(obs).argmax(-1).numpy()).mean() > 0.95
+    from stable_baselines3 import DQN
+
+    import rnql_envs  # noqa: F401  (registers the tasks)
+    import gymnasium as gym
+
+    model = DQN("MlpPolicy", gym.make("RNQL/Avoidance-v0"), seed=1, device="cpu",
+                **sb3_options_of(sb3_robot, suite, proto))
+    with torch.no_grad():
+        assert torch.equal(sb3_robot.to_mlp(model)(obs), model.q_net(obs))  # SB3's Q-values, exactly
+    again = sb3_robot.train_sb3("avoidance", 0, proto, tmp_path / "again")
+    assert again["learning_curve"] == trial["learning_curve"]  # the same seed, the same run
+
+
+def sb3_options_of(sb3_robot, suite, proto):
+    from torchrl_rnql.experiments.protocol import _train_config
+
+    return sb3_robot.sb3_options(_train_config("avoidance", "dqn", 0, proto))
