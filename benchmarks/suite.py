@@ -430,7 +430,7 @@ def _protocol(budget: int, success_steps: int):
     return Protocol(avoidance_steps=budget, goal_steps=budget, success_steps=success_steps)
 
 
-def run_robot(task, algo, seeds, budget, success_steps, modules) -> list[dict]:
+def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) -> list[dict]:
     """The seeds of ``(task, algo)`` as one batch of learners (the protocol's train_batch units and
     configuration, stop rule check_starts="all"); goal seeking then tests the train and test starts."""
     from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
@@ -439,13 +439,18 @@ def run_robot(task, algo, seeds, budget, success_steps, modules) -> list[dict]:
     if algo == "sb3-dqn":  # one seed at a time (benchmarks/sb3_robot.py), then tested as the others
         trials = [_sibling("sb3_robot").train_sb3(kind, s, proto, str(modules)) for s in seeds]
     else:
-        trials = train_trial_batch(kind, algo, seeds, proto, str(modules))
+        trials = train_trial_batch(kind, algo, seeds, proto, str(modules),
+                                   preset_options=(robust or None) if algo == "rnql-robust" else None)
     out = []
     for trial in trials:
         wall = trial["train_time_s"] if trial["train_time_s"] == trial["train_time_s"] else 0.0
         curve = trial["learning_curve"]
         common = dict(wall_s=wall, curve=curve, budget=budget, module=trial["checkpoint"],
                       error=trial.get("error") or None, frames=trial["train_steps"])
+        if algo == "rnql-robust" and robust:
+            common["options"] = dict(changed=sorted(robust), **robust)
+        if algo == "sb3-dqn":
+            common["options"] = dict(trial["sb3_options"], net_arch=trial["net_arch"], activation="tanh")
         if kind == "avoidance":
             out.append(record(task, algo, trial["seed"], solved=trial["converged"],
                               frames_to_solve=trial["train_steps"] if trial["converged"] else None,
@@ -637,7 +642,8 @@ def run(ns) -> list[dict]:
     def robot(task, algo, seeds):
         todo = [s for s in seeds if not done(task, algo, s)]
         if todo:
-            keep(run_robot(task, algo, todo, ns.frames or default_frames(task, algo), ns.success_steps, modules))
+            keep(run_robot(task, algo, todo, ns.frames or default_frames(task, algo), ns.success_steps, modules,
+                           ns.robust))
 
     for task in ns.tasks:
         for algo in ns.algos:

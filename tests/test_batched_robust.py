@@ -177,6 +177,24 @@ def test_train_batch_trains_the_robust_preset_and_the_config_names_it(tmp_path):
         make_config(preset="sturdy")
 
 
+def test_train_batch_preset_options_change_the_preset_and_are_saved(tmp_path):
+    from torchrl_rnql.experiments.batched_training import train_batch
+    from torchrl_rnql.experiments.checkpoints import load_module
+    from torchrl_rnql.experiments.config import make_config
+
+    cfg = make_config(task="avoidance", algo="rnql", preset="robust", seed=0, max_train_steps=200, check_every=100,
+                      success_steps=100, tensorboard=False, progress=False)
+    (r,) = train_batch([cfg], tmp_path, preset_options={"num_hidden": 24, "gamma": 0.99})
+    net, meta = load_module(r.checkpoint, task="avoidance")
+    assert net.num_hidden == 24 and meta["preset_options"] == {"num_hidden": 24, "gamma": 0.99}
+    with pytest.raises(ValueError, match="unknown robust-preset fields"):
+        train_batch([cfg], tmp_path / "bad", preset_options={"num_hiden": 24})
+    with pytest.raises(ValueError, match="apply to preset='robust'"):
+        train_batch([make_config(task="avoidance", seed=0, progress=False)], tmp_path / "x",
+                    preset_options={"num_hidden": 24})
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "x").exists()
+
+
 def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
     # after 19 steps the ring (12) is full: the next step evicts, and the learners' refit is due
     batched, up, gen, before, beta = warmed(40, 19, capacity=12)

@@ -32,6 +32,7 @@ from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
 from torchrl_rnql.experiments.checkpoints import save_module
 from torchrl_rnql.experiments.config import ConfigError, TrainConfig
 from torchrl_rnql.experiments.training import TrainResult
+from torchrl_rnql.robust import preset_with
 from torchrl_rnql.vector_env import SeededVectorEnv
 
 __all__ = ["check_batchable", "train_batch"]
@@ -74,14 +75,21 @@ def _learner(cfg: TrainConfig, n_obs: int, n_actions: int, seeds):
 
 
 def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optional[BehaviourTask] = None,
-                env_kwargs: Optional[dict] = None) -> list[TrainResult]:
+                env_kwargs: Optional[dict] = None, preset_options: Optional[dict] = None) -> list[TrainResult]:
     """Train the seeds of one configuration as ``N = len(cfgs)`` learners; one result per learner.
+
+    ``preset_options`` (with ``preset="robust"`` only) override fields of the preset (a tuning run;
+    ``gamma`` among them replaces the task's); they are saved in each module's checkpoint.
 
     Writes ``<out>/<run_name>.pt`` per learner and, with ``tensorboard``, one TensorBoard run per
     learner under ``<out>/tensorboard/``.
     """
     check_batchable(cfgs)
     cfg = cfgs[0]
+    if preset_options and cfg.preset != "robust":
+        raise ValueError(f"preset_options apply to preset='robust', got preset={cfg.preset!r}")
+    preset_options = dict(preset_options or {})
+    preset_with(preset_options)  # an unknown field raises before anything is built
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
     seeds = [c.seed for c in cfgs]
@@ -94,7 +102,8 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     n_obs = env.observation_spec["observation"].shape[-1]
     n_actions = int(env.action_spec.space.n)
     if cfg.preset == "robust":  # docs/robust.md: the preset's learner and epsilon-greedy, the task's gamma
-        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds, gamma=cfg.gamma)
+        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds,
+                                                           **{"gamma": cfg.gamma, **preset_options})
     else:
         learner, exploration = _learner(cfg, n_obs, n_actions, seeds)
     policy = TensorDictSequential(learner.actor, exploration)
@@ -174,7 +183,8 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             writers[i].add_scalar("charts/converged", float(converged[i]), int(steps[i]))
             writers[i].close()
         path = save_module(out / f"{c.run_name}.pt", net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
-                           train_steps=int(steps[i]), converged=converged[i])
+                           train_steps=int(steps[i]), converged=converged[i],
+                           **({"preset_options": preset_options} if preset_options else {}))
         lam = float(updater.rls.lam[i]) if hasattr(updater, "rls") else 0.0
         results.append(TrainResult(
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,

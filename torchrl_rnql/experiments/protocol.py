@@ -246,7 +246,7 @@ def _failed_learners(message: str) -> list[int]:
 
 
 def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
-                      overrides: Optional[dict] = None) -> list[dict]:
+                      overrides: Optional[dict] = None, preset_options: Optional[dict] = None) -> list[dict]:
     """Train trials ``(kind, algo, seed)`` for every seed in ``seeds`` as one batch of learners
     (:func:`~torchrl_rnql.experiments.batched_training.train_batch`); their records, in the order of
     ``seeds``, with ``tests`` still empty for the trained ones (:func:`evaluate_trial` fills them).
@@ -255,7 +255,8 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
     update) stops the batch: it is recorded as failed, as :func:`run_trial` records it, and the other
     seeds are trained again as a batch. Each learner of a batch computes what it computes alone, so
     the others' results do not depend on the failed one. ``overrides`` replace options of every
-    trial's configuration (a sensitivity study; validated by ``make_config``).
+    trial's configuration (a sensitivity study; validated by ``make_config``); ``preset_options``
+    override fields of the robust preset (``train_batch``'s).
     """
     import torch
 
@@ -268,7 +269,7 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
     while pending:
         cfgs = [_with(_train_config(kind, algo, s, proto), overrides) for s in pending]
         try:
-            results = train_batch(cfgs, out)
+            results = train_batch(cfgs, out, preset_options=preset_options)
         except ValueError as err:
             message = str(err)
             failure = _failure_kind(message)
@@ -282,7 +283,7 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
                     # the error names no learner: find the failing ones one batch of one at a time
                     for s in pending:
                         records.update((r["seed"], r) for r in train_trial_batch(kind, algo, [s], proto, root,
-                                                                                 overrides))
+                                                                                 overrides, preset_options))
                     break
             detail = _ONE_LEARNER.sub("", message)  # the message train() gives for this seed alone
             for i in failed:
