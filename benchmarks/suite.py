@@ -127,14 +127,15 @@ def save_records(path, new: list[dict]) -> list[dict]:
     return records
 
 
-def drop_records(path, algos) -> list[dict]:
-    """Remove every record of ``algos`` from ``path`` (under the lock, atomically): a changed algorithm
-    is run again rather than mixed with its old records (they stay in the repository's history)."""
+def drop_records(path, algos, tasks=None) -> list[dict]:
+    """Remove every record of ``algos`` (on ``tasks`` only, if given) from ``path`` (under the lock,
+    atomically): a changed algorithm is run again rather than mixed with its old records (they stay
+    in the repository's history)."""
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
     path = pathlib.Path(path)
     with _locked(path):
-        records = [r for r in load_records(path) if r["algo"] not in algos]
+        records = [r for r in load_records(path) if r["algo"] not in algos or (tasks and r["task"] not in tasks)]
         atomic_write_bytes(path, lambda f: f.write(json.dumps(records, indent=1).encode()))
     return records
 
@@ -511,7 +512,8 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--merge", nargs="+", default=[], help="add the records of these files to --json (no runs)")
     p.add_argument("--no_progress", action="store_true")
     p.add_argument("--drop", nargs="+", default=[], metavar="ALGO",
-                   help="first remove every record of these algorithms from --json (to run a changed one again)")
+                   help="first remove every record of these algorithms (on --tasks, if given) from --json "
+                        "(to run a changed one again)")
     p.add_argument("--robust", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="rnql-robust: override fields of the preset (tuning runs; recorded in the options)")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", dest="overrides",
@@ -683,8 +685,9 @@ def main(argv=None) -> int:
         ns = parse(sys.argv[1:] if argv is None else list(argv))
         records = load_records(ns.json)
         if ns.drop:
-            records = drop_records(ns.json, ns.drop)
-            print(f"{ns.json}: {len(records)} records after dropping {ns.drop}")
+            records = drop_records(ns.json, ns.drop, ns.tasks)
+            print(f"{ns.json}: {len(records)} records after dropping {ns.drop}"
+                  + (f" on {ns.tasks}" if ns.tasks else ""))
         if ns.merge:
             records = save_records(ns.json, [r for p in ns.merge for r in load_records(p)])
             print(f"{ns.json}: {len(records)} records")

@@ -28,13 +28,14 @@ NAV_TARGET = 0.95
 PAPER_SUCCESS_STEPS = 50_000
 _J = "--seeds $(seq 0 19) --json benchmarks/results/suite.json"
 SCALE_COMMANDS = [
-    f"python benchmarks/suite.py --tasks CartPole-v1 --algos rnql-robust rnql bpql dqn {_J}",
+    "python benchmarks/gym_tuning.py run",
+    f"python benchmarks/suite.py --tasks CartPole-v1 --algos rnql-robust rnql bpql dqn --tuned {_J}",
     f"python benchmarks/suite.py --tasks CartPole-v1 --algos sb3-dqn {_J}",
-    f"python benchmarks/suite.py --tasks Acrobot-v1 --algos rnql-robust rnql bpql dqn sb3-dqn --eval_every 2000 {_J}",
+    f"python benchmarks/suite.py --tasks Acrobot-v1 --algos rnql-robust rnql bpql dqn sb3-dqn --tuned --eval_every 2000 {_J}",
     f"python benchmarks/suite.py --tasks MountainCar-v0 --algos rnql-robust rnql bpql dqn sb3-dqn --eval_every 2000 {_J}",
-    f"python benchmarks/suite.py --tasks RNQL/Avoidance-v0 RNQL/GoalSeeking-v0 --algos rnql-robust rnql bpql dqn {_J}",
+    f"python benchmarks/suite.py --tasks RNQL/Avoidance-v0 RNQL/GoalSeeking-v0 --algos rnql-robust rnql bpql dqn sb3-dqn {_J}",
     "python benchmarks/suite.py --tasks RNQL/Navigation-v0:simple RNQL/Navigation-v0:complex "
-    f"RNQL/Navigation-v0:maze --algos rnql-robust rnql bpql dqn {_J}",
+    f"RNQL/Navigation-v0:maze --algos rnql-robust rnql bpql dqn sb3-dqn {_J}",
     "python benchmarks/suite.py --json benchmarks/results/suite.json --report docs/benchmarks.md",
 ]
 Y_LABEL = {"RNQL/Avoidance-v0": "greedy collision-free steps (worst start)",
@@ -170,14 +171,14 @@ def targets(records) -> list[dict]:
                         result=f"{sum(reached)}/{len(reached)} = {frac:.1%}",
                         status=_scaled("met" if frac >= NAV_TARGET else "missed", len(nav_seeds[algo])),
                         margin=f"{100 * (frac - NAV_TARGET):+.1f} points"))
-    for task in GYM_TASKS:
+    for task in TASKS:
         ours, sb3 = cells.get(task, {}).get("rnql-robust"), cells.get(task, {}).get("sb3-dqn")
         if not (ours and sb3):
             continue
         rate_o, rate_s = (sum(r["solved"] for r in rs) / len(rs) for rs in (ours, sb3))
         wall_o, wall_s = run_wall(ours), run_wall(sb3)
         ratio = wall_o / wall_s if wall_s > 0 else math.inf
-        short = min(r["budget"] for r in sb3) < ZOO_DQN[task]["n_timesteps"]
+        short = task in ZOO_DQN and min(r["budget"] for r in sb3) < ZOO_DQN[task]["n_timesteps"]
         out.append(dict(target=f"{task}: rnql-robust success >= sb3-dqn's at <= 1/3 of its wall time",
                         algo="rnql-robust vs sb3-dqn",
                         result=f"success {rate_o:.0%} (N={len(ours)}) vs {rate_s:.0%} (N={len(sb3)}); "
@@ -187,6 +188,29 @@ def targets(records) -> list[dict]:
                         + (f" (sb3-dqn below its zoo budget of {ZOO_DQN[task]['n_timesteps']:,})" if short else ""),
                         margin=f"success {100 * (rate_o - rate_s):+.0f} points; wall ratio {ratio:.2f} (needs <= 0.33)"))
     return out
+
+
+def tuning_section(records) -> list[str]:
+    """The tuning budgets and gym_tuning.py's table and choices (read from benchmarks/results/gym_tune)."""
+    import gym_tuning
+
+    tuned = sorted({(r["task"], r["algo"], r["options"]["tuned"]) for r in records
+                    if isinstance(r.get("options"), dict) and r["options"].get("tuned")})
+    used = "; ".join(f"{t} {a}: `{c}`" for t, a, c in tuned) or "none yet"
+    grid = "; ".join(f"{a}: " + ", ".join(f"`{n}`" for n in g) for a, g in gym_tuning.GRIDS.items())
+    return ["## Tuning budgets", "",
+            "Every algorithm is tuned on seeds 1000 and up and reported on seeds 0-19; the choice is made by "
+            "code from the tuning records. On the robot tasks rnql, bpql and dqn take the protocol's tuned "
+            "options (24 configurations x 5 seeds each: docs/experiments.md, \"Tuning\"); rnql-robust's robot "
+            "rounds are in [robust.md](robust.md). On CartPole-v1 and Acrobot-v1, where rnql-robust was tuned "
+            f"(robust.md), rnql, bpql and dqn each get {len(next(iter(gym_tuning.GRIDS.values())))} configurations "
+            f"on the tuning seeds {gym_tuning.TUNING_SEEDS[0]}-{gym_tuning.TUNING_SEEDS[-1]} ({grid}); "
+            "`gym_tuning.choose` takes the most solved, then the fewest median frames to solve, then the best "
+            "mean final greedy return, the defaults winning a tie. MountainCar-v0 was tuned for no algorithm. "
+            "sb3-dqn takes rl-baselines3-zoo's tuned hyperparameters on the gym tasks. Configurations the "
+            f"reported runs used (`options.tuned`): {used}.", "",
+            "    python benchmarks/gym_tuning.py run    # the grid's missing cells", "",
+            gym_tuning.table(), ""]
 
 
 def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) -> str:
@@ -208,7 +232,10 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "(`run_gym_batch`: `SeededVectorEnv`, `make_batched_learner`, `BatchedBoltzmann`, one transition per "
              "learner and frame; dqn: a 50k replay per learner, one minibatch of 64 per frame, hard target update "
              "every 500, Adam 1e-3, 128x128; rnql: the paper's shared P, L = 100, LSQI N0 = 100; bpql: L = 100, "
-             "SGD 0.05; Boltzmann T0 = 1, decay 0.999, T_min 0.02 for all three, untuned); a learner's wall time is "
+             "SGD 0.05; Boltzmann T0 = 1, decay 0.999, T_min 0.02 for all three): these are the untuned defaults. "
+             "With `--tuned` (CartPole-v1 and Acrobot-v1) each algorithm runs the configuration that "
+             "`benchmarks/gym_tuning.py` chose on the tuning seeds (\"Tuning budgets\" below); a record's "
+             "`options.tuned` names it. A learner's wall time is "
              "the batch's until it was solved. Records made before the batched runner (per-seed `Collector` runs) "
              "say so by lacking `options.batched`.",
              "- **rnql-robust**: the robust preset (docs/robust.md) with the seeds as one batch of learners "
@@ -219,7 +246,11 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "- **sb3-dqn**: Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters "
              "([hyperparams/dqn.yml](https://github.com/DLR-RM/rl-baselines3-zoo/blob/"
              "019107eb14187e85dd4cc72076390376662609b4/hyperparams/dqn.yml)); budgets "
-             + ", ".join(f"{t} {ZOO_DQN[t]['n_timesteps']:,}" for t in GYM_TASKS) + " frames (the zoo's n_timesteps).",
+             + ", ".join(f"{t} {ZOO_DQN[t]['n_timesteps']:,}" for t in GYM_TASKS) + " frames (the zoo's n_timesteps). "
+             "The zoo has no entry for the robot tasks: there sb3-dqn takes the protocol's tuned TorchRL DQN "
+             "hyperparameters (two tanh layers of 64, Adam 1e-4, gamma 0.9, replay 10k, batch 32, target "
+             "update 500, clipping 10) and SB3's own epsilon-greedy schedule and Huber loss, one seed at a time "
+             "(`benchmarks/sb3_robot.py`), with the same environment, caps and stop-rule checks as the others.",
              "- **Robot tasks**: the seeds of one algorithm trained as one batch of learners by `train_batch` "
              "(the protocol's configuration, `check_starts=\"all\"`, a stall is a failure). Avoidance is solved "
              "when the stop rule passes; goal seeking when the frozen module reaches the goal from the training "
@@ -242,13 +273,9 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
     lines += ["", "*open*: too few runs to tell. A target without a row has no records yet.", "",
               "What was tried where rnql-robust misses a target: [robust.md](robust.md) (the first preset's "
               "remedies on CartPole-v1; the second round on Acrobot-v1: L = 256, 512 and 1024, 10 sweeps per "
-              "refit, the refit schedule; on the robot tasks L = 256 against 512), all on seeds 1000 and up. "
-              "rnql, bpql and dqn run untuned on the gym tasks (the options above) and with the protocol's "
-              "tuned options on the robot tasks; their misses were not pursued. The tuning budgets are not "
-              "equal: rnql-robust was tuned on CartPole-v1, Acrobot-v1 and the robot tasks (its two rounds), "
-              "sb3-dqn takes rl-baselines3-zoo's tuned hyperparameters, and rnql, bpql and dqn got none on "
-              "the gym tasks (24 configurations each on the robot tasks, rnql-robust 2 there: "
-              "docs/experiments.md, \"Tuning\").", ""]
+              "refit, the refit schedule; on the robot tasks the rounds of its tuning table), all on seeds "
+              "1000 and up.", ""]
+    lines += tuning_section(records)
     for task in TASKS:
         if task not in cells:
             continue

@@ -267,3 +267,14 @@ def sb3_options_of(sb3_robot, suite, proto):
     from torchrl_rnql.experiments.protocol import _train_config
 
     return sb3_robot.sb3_options(_train_config("avoidance", "dqn", 0, proto))
+
+
+def test_drop_removes_an_algorithms_records_on_the_given_tasks_only(suite, tmp_path):
+    path = tmp_path / "runs.json"
+    recs = [dict(task=t, algo=a, seed=0) for t in ("CartPole-v1", "Acrobot-v1") for a in ("dqn", "rnql")]
+    path.write_text(json.dumps(recs))
+    left = suite.drop_records(path, ["dqn"], ["CartPole-v1"])
+    assert [(r["task"], r["algo"]) for r in left] == [("CartPole-v1", "rnql"), ("Acrobot-v1", "dqn"),
+                                                      ("Acrobot-v1", "rnql")]
+    assert json.loads(path.read_text()) == left
+    assert [r["algo"] for r in suite.drop_records(path, ["dqn"])] == ["rnql", "rnql"]
