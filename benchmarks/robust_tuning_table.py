@@ -6,7 +6,8 @@ One row per (task, configuration): the record file (named for what it tried; the
 are those of the commit in each record's ``meta``) and the preset fields a run changed (``options.changed``), the
 seeds, solved/N, the median frames to solve, the batch's training wall time (the seeds of a cell
 ran as one batch: the longest learner's), and each seed's last greedy evaluation. Every number is
-read from the records.
+read from the records. For the robot tasks a second table sums each configuration up: avoidance and goal
+seeking solved, and the navigation runs of the three worlds by how they ended.
 """
 from __future__ import annotations
 
@@ -38,6 +39,29 @@ def rows(records: list[dict]) -> list[str]:
     return out
 
 
+def robot_rows(records: list[dict]) -> list[str]:
+    """Per robot configuration (a record file): avoidance and goal seeking solved, and the navigation
+    runs of all three worlds by how they ended (reached, collision, cap)."""
+    files: dict = {}
+    for r in records:
+        if r["task"].startswith("RNQL/"):
+            files.setdefault(r["file"], []).append(r)
+    if not files:
+        return []
+    out = ["| configuration | avoidance solved | goal seeking solved | navigation runs reached | collisions | caps |",
+           "|---|---|---|---|---|---|"]
+    for name, runs in files.items():
+        def solved(task):
+            xs = [r["solved"] for r in runs if r["task"] == task]
+            return f"{sum(xs)}/{len(xs)}" if xs else "-"
+        nav = [x for r in runs if r["task"].startswith("RNQL/Navigation") for x in r.get("runs", [])]
+        reached = sum(x["reached"] for x in nav)
+        collided = sum(x["collision"] and not x["reached"] for x in nav)
+        out.append(f"| `{name}` | {solved('RNQL/Avoidance-v0')} | {solved('RNQL/GoalSeeking-v0')} | "
+                   f"{reached}/{len(nav)} | {collided} | {len(nav) - reached - collided} |")
+    return out
+
+
 def main(argv=None) -> int:
     paths = sys.argv[1:] if argv is None else list(argv)
     if not paths:
@@ -54,6 +78,9 @@ def main(argv=None) -> int:
         print("robust_tuning_table.py: error: a record has a reported seed (< 1000)", file=sys.stderr)
         return 2
     print("\n".join(rows(records)))
+    robot = robot_rows(records)
+    if robot:
+        print("\n" + "\n".join(robot))
     return 0
 
 

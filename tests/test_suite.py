@@ -278,3 +278,15 @@ def test_drop_removes_an_algorithms_records_on_the_given_tasks_only(suite, tmp_p
                                                       ("Acrobot-v1", "rnql")]
     assert json.loads(path.read_text()) == left
     assert [r["algo"] for r in suite.drop_records(path, ["dqn"])] == ["rnql", "rnql"]
+
+
+def test_robust_tuning_table_sums_up_a_robot_configuration(monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import robust_tuning_table as rtt
+
+    nav = [dict(reached=True, collision=False), dict(reached=False, collision=True), dict(reached=False, collision=False)]
+    recs = [dict(file="robot_x", task="RNQL/Avoidance-v0", solved=s) for s in (True, False)]
+    recs += [dict(file="robot_x", task="RNQL/GoalSeeking-v0", solved=True),
+             dict(file="robot_x", task="RNQL/Navigation-v0:maze", solved=False, runs=nav)]
+    assert rtt.robot_rows(recs)[-1] == "| `robot_x` | 1/2 | 1/1 | 1/3 | 1 | 1 |"
+    assert rtt.robot_rows([dict(file="c", task="CartPole-v1", solved=True)]) == []
