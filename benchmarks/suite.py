@@ -442,12 +442,14 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
     else:
         trials = train_trial_batch(kind, algo, seeds, proto, str(modules),
                                    preset_options=(robust or None) if algo == "rnql-robust" else None)
+    walls = [t["train_time_s"] if t["train_time_s"] == t["train_time_s"] else 0.0 for t in trials]
+    # the batch's training wall time: its longest learner's (checks excluded, as in each learner's)
+    batch = None if algo == "sb3-dqn" else dict(seeds=[int(s) for s in seeds], wall_s=round(max(walls), 3))
     out = []
-    for trial in trials:
-        wall = trial["train_time_s"] if trial["train_time_s"] == trial["train_time_s"] else 0.0
+    for trial, wall in zip(trials, walls):
         curve = trial["learning_curve"]
         common = dict(wall_s=wall, curve=curve, budget=budget, module=trial["checkpoint"],
-                      error=trial.get("error") or None, frames=trial["train_steps"])
+                      error=trial.get("error") or None, frames=trial["train_steps"], **({"batch": batch} if batch else {}))
         if algo == "rnql-robust" and robust:
             common["options"] = dict(changed=sorted(robust), **robust)
         if algo == "sb3-dqn":
@@ -483,11 +485,14 @@ def run_navigation(task, algo, seed, avoid, goal, modules, nav_steps=2000) -> di
                 runs.append(dict(world=world, goal=goal_name or "goal", start=start, reached=reached,
                                  collision=bool(r.info["collision"]), steps=r.steps))
     frames = avoid["frames"] + goal["frames"]
+    batch = {}  # both modules trained in batches: the two batches' wall times (the seeds of the avoidance one)
+    if avoid.get("batch") and goal.get("batch"):
+        batch = dict(batch=dict(seeds=avoid["batch"]["seeds"], wall_s=avoid["batch"]["wall_s"] + goal["batch"]["wall_s"]))
     frac = sum(r["reached"] for r in runs) / len(runs) if runs else 0.0
     return record(task, algo, seed, solved=bool(runs) and frac == 1.0, frames_to_solve=frames if frac == 1.0 else None,
                   final=frac, threshold=1.0, wall_s=avoid["wall_s"] + goal["wall_s"], curve=[(frames, frac)],
                   budget=avoid["budget"] + goal["budget"], runs=runs, frames=frames,
-                  error=None if runs else "a module failed to start")
+                  error=None if runs else "a module failed to start", **batch)
 
 
 # ---------------------------------------------------------------------------------------- the CLI

@@ -252,6 +252,7 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "update 500, clipping 10) and SB3's own epsilon-greedy schedule and Huber loss, one seed at a time "
              "(`benchmarks/sb3_robot.py`), with the same environment, caps and stop-rule checks as the others.",
              "- **Robot tasks**: the seeds of one algorithm trained as one batch of learners by `train_batch` "
+             "(sb3-dqn: one seed at a time, as above) "
              "(the protocol's configuration, `check_starts=\"all\"`, a stall is a failure). Avoidance is solved "
              "when the stop rule passes; goal seeking when the frozen module reaches the goal from the training "
              "start and the four test starts; navigation (per world) when the two modules of the seed, switched "
@@ -261,8 +262,9 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str) 
              "collision-free steps; goal seeking and navigation: the fraction of starts reaching the goal, 1 = all); "
              "*median final greedy* is the last evaluation in the same unit; wall times are training only; "
              "*wall per run* counts a batch's training wall time once and divides by the runs (what a seed costs "
-             "when the seeds run as one batch; for runs made alone, and for the robot tasks' records, which do not "
-             "record their batch, it is the mean wall, an upper bound). The SB3 target compares wall per run.", "",
+             "when the seeds run as one batch: on the robot tasks the batch's longest learner, checks excluded; "
+             "for runs made alone, and for robot records made before batches were recorded, it is the mean wall, "
+             "an upper bound). The SB3 target compares wall per run.", "",
              "## Runs", "", "Commands:", ""]
     lines += [f"    {c}" for c in sorted({m.get("command", "?") for m in metas})]
     lines += ["", "Machines: " + "; ".join(sorted({m.get("machine", "?") for m in metas})) + ".",

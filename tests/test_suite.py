@@ -290,3 +290,15 @@ def test_robust_tuning_table_sums_up_a_robot_configuration(monkeypatch):
              dict(file="robot_x", task="RNQL/Navigation-v0:maze", solved=False, runs=nav)]
     assert rtt.robot_rows(recs)[-1] == "| `robot_x` | 1/2 | 1/1 | 1/3 | 1 | 1 |"
     assert rtt.robot_rows([dict(file="c", task="CartPole-v1", solved=True)]) == []
+
+
+def test_robot_records_carry_their_batch_and_navigation_sums_both(suite, tmp_path):
+    path = tmp_path / "runs.json"
+    assert suite.main(["--tasks", "RNQL/Navigation-v0:simple", "--algos", "rnql", "--seeds", "0", "1", "--frames",
+                       "300", "--success_steps", "100", "--json", str(path), "--no_progress"]) == 0
+    by = {(r["task"], r["seed"]): r for r in json.loads(path.read_text())}
+    avoid, goal = by[("RNQL/Avoidance-v0", 1)], by[("RNQL/GoalSeeking-v0", 1)]
+    assert avoid["batch"]["seeds"] == [0, 1]
+    assert avoid["batch"]["wall_s"] == max(by[("RNQL/Avoidance-v0", s)]["wall_s"] for s in (0, 1))
+    nav = by[("RNQL/Navigation-v0:simple", 0)]
+    assert nav["batch"]["wall_s"] == pytest.approx(avoid["batch"]["wall_s"] + goal["batch"]["wall_s"])
