@@ -1,9 +1,9 @@
 """Equal tuning budgets on the gym tasks: rnql, bpql and dqn get the grid below on the tuning seeds.
 
-rnql-robust was tuned on CartPole-v1 and Acrobot-v1 (docs/robust.md: four configurations on five
-tuning seeds for Acrobot, more for CartPole). Each of rnql, bpql and dqn gets, per task, the four
-configurations of :data:`GRIDS` (its untuned defaults, ``suite.BATCHED_GYM``, and three changes) on
-the tuning seeds 1000-1004, as one batch of learners per configuration. ``suite.py --tuned`` then runs
+rnql-robust was tuned on CartPole-v1 and Acrobot-v1 (docs/robust.md: 74 runs over 17 configurations
+on CartPole, 4 configurations x 5 seeds on Acrobot). Each of rnql, bpql and dqn gets the
+configurations of :data:`GRIDS` (its untuned defaults, ``suite.BATCHED_GYM``, and changes of them):
+15 on CartPole-v1 and 4 on Acrobot-v1, each on the tuning seeds 1000-1004 as one batch of learners. ``suite.py --tuned`` then runs
 each algorithm with the configuration :func:`choose` picks from these records; nobody picks by hand.
 MountainCar-v0 is tuned for no algorithm (rnql-robust was not tuned there either).
 
@@ -25,7 +25,7 @@ TUNE_DIR = ROOT / "results" / "gym_tune"
 TUNING_SEEDS = tuple(range(1000, 1005))
 TASKS = ("CartPole-v1", "Acrobot-v1")
 EVAL_EVERY = {"CartPole-v1": 1000, "Acrobot-v1": 2000}
-GRIDS = {
+BASE = {
     # the paper's RLS: one P or one per action, and more random features
     "rnql": {"default": {}, "per_action": {"covariance": "per_action"}, "L256": {"num_hidden": 256},
              "per_action_L256": {"covariance": "per_action", "num_hidden": 256}},
@@ -36,7 +36,33 @@ GRIDS = {
     "dqn": {"default": {}, "lr3e-4": {"lr": 3e-4}, "decay0.9995": {"decay": 0.9995},
             "lr3e-4_decay0.9995": {"lr": 3e-4, "decay": 0.9995}},
 }
-"""The configurations of each algorithm, as ``suite.py --set`` overrides of its untuned options."""
+_D = {"decay": 0.9995}
+CARTPOLE_MORE = {
+    # a second round: rnql-robust had 74 CartPole tuning runs (17 configurations, docs/robust.md), so each
+    # algorithm gets 11 more here, 15 x 5 = 75 runs; set before any of them ran, around the first round's best
+    "rnql": {"L512": {"num_hidden": 512}, "alpha0.1": {"alpha": 0.1}, "alpha10": {"alpha": 10.0},
+             "forget0.999": {"forgetting": 0.999}, "forget0.99": {"forgetting": 0.99},
+             "N0_500": {"init_samples": 500}, "decay0.9995": dict(_D), "hscale0.3": {"hidden_scale": 0.3},
+             "hscale3": {"hidden_scale": 3.0}, "tanh": {"activation": "tanh"},
+             "L256_forget0.999": {"num_hidden": 256, "forgetting": 0.999}},
+    "bpql": {"lr0.1": {"lr": 0.1}, "lr0.003": {"lr": 0.003}, "decay0.9995": dict(_D),
+             "hscale0.3": {"hidden_scale": 0.3}, "hscale3": {"hidden_scale": 3.0}, "tanh": {"activation": "tanh"},
+             "lr0.003_L256": {"lr": 0.003, "num_hidden": 256},
+             "lr0.01_L256_decay0.9995": {"lr": 0.01, "num_hidden": 256, **_D},
+             "lr0.01_L256_tanh": {"lr": 0.01, "num_hidden": 256, "activation": "tanh"},
+             "lr0.01_L512": {"lr": 0.01, "num_hidden": 512},
+             "lr0.01_L256_hscale0.3": {"lr": 0.01, "num_hidden": 256, "hidden_scale": 0.3}},
+    "dqn": {"decay0.9998": {"decay": 0.9998}, "decay0.9995_tu100": {**_D, "target_update": 100},
+            "decay0.9995_tu2000": {**_D, "target_update": 2000}, "decay0.9995_bs128": {**_D, "batch_size": 128},
+            "decay0.9995_cells64": {**_D, "dqn_cells": [64, 64]},
+            "decay0.9995_cells256": {**_D, "dqn_cells": [256, 256]}, "decay0.9995_lr3e-3": {**_D, "lr": 3e-3},
+            "decay0.9995_replay10k": {**_D, "replay_size": 10_000},
+            "decay0.9995_tmin0.05": {**_D, "temperature_min": 0.05},
+            "decay0.9995_tmin0.005": {**_D, "temperature_min": 0.005},
+            "decay0.9995_tu100_bs128": {**_D, "target_update": 100, "batch_size": 128}},
+}
+GRIDS = {"CartPole-v1": {a: {**BASE[a], **CARTPOLE_MORE[a]} for a in BASE}, "Acrobot-v1": BASE}
+"""``GRIDS[task][algo]``: the configurations, as ``suite.py --set`` overrides of the untuned options."""
 
 
 class TuningError(Exception):
@@ -67,10 +93,11 @@ def cell(task: str, algo: str, config: str, root=TUNE_DIR) -> list[dict]:
     seeds = sorted(r.get("seed") for r in records)
     if seeds != list(TUNING_SEEDS):
         raise TuningError(f"{path.name}: seeds {seeds}, expected the tuning seeds {list(TUNING_SEEDS)}")
-    want = GRIDS[algo][config]
+    want = GRIDS[task][algo][config]
     for r in records:
         opts = r.get("options") or {}
         got = {k: opts.get(k, (opts.get("boltzmann") or {}).get(k)) for k in opts.get("changed", [])}
+        got = {k: list(v) if isinstance(v, tuple) else v for k, v in got.items()}
         if (r.get("task"), r.get("algo")) != (task, algo) or got != want:
             raise TuningError(f"{path.name}: a record of {r.get('task')} {r.get('algo')} with {got}, expected "
                               f"{task} {algo} with {want}")
@@ -89,18 +116,19 @@ def score(records: list[dict]) -> tuple:
 def choose(task: str, algo: str, root=TUNE_DIR) -> tuple[str, dict]:
     """``(config name, overrides)`` of the best configuration of ``GRIDS[algo]`` on ``task`` by
     :func:`score` (the first listed wins a tie, so the defaults win a tie with a change)."""
-    if task not in TASKS or algo not in GRIDS:
-        raise TuningError(f"{task} {algo}: not in the tuning grid ({list(TASKS)} x {list(GRIDS)})")
-    scored = [(score(cell(task, algo, name, root)), -i, name) for i, name in enumerate(GRIDS[algo])]
+    if task not in GRIDS or algo not in GRIDS[task]:
+        raise TuningError(f"{task} {algo}: not in the tuning grid ({list(GRIDS)} x {list(BASE)})")
+    grid = GRIDS[task][algo]
+    scored = [(score(cell(task, algo, name, root)), -i, name) for i, name in enumerate(grid)]
     best = max(scored)[2]
-    return best, dict(GRIDS[algo][best])
+    return best, dict(grid[best])
 
 
 def table(root=TUNE_DIR) -> str:
     out = ["| task | algorithm | configuration | seeds | solved | median frames to solve | batch wall s | "
            "final greedy per seed | chosen |", "|---|---|---|---|---|---|---|---|---|"]
     for task in TASKS:
-        for algo, grid in GRIDS.items():
+        for algo, grid in GRIDS[task].items():
             try:
                 chosen = choose(task, algo, root)[0]
             except TuningError:
@@ -129,7 +157,7 @@ def run(tasks, algos, progress: bool = True) -> None:
 
     for task in tasks:
         for algo in algos:
-            for name, over in GRIDS[algo].items():
+            for name, over in GRIDS[task][algo].items():
                 argv = ["--tasks", task, "--algos", algo, "--seeds", *map(str, TUNING_SEEDS),
                         "--eval_every", str(EVAL_EVERY[task]), "--json", str(cell_path(task, algo, name))]
                 argv += ["--set", *(f"{k}={json.dumps(v)}" for k, v in over.items())] if over else []
@@ -145,7 +173,7 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run")
     r.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
-    r.add_argument("--algos", nargs="+", default=list(GRIDS), choices=list(GRIDS))
+    r.add_argument("--algos", nargs="+", default=list(BASE), choices=list(BASE))
     r.add_argument("--no_progress", action="store_true")
     sub.add_parser("table")
     ns = p.parse_args(argv)

@@ -197,14 +197,15 @@ def tuning_section(records) -> list[str]:
     tuned = sorted({(r["task"], r["algo"], r["options"]["tuned"]) for r in records
                     if isinstance(r.get("options"), dict) and r["options"].get("tuned")})
     used = "; ".join(f"{t} {a}: `{c}`" for t, a, c in tuned) or "none yet"
-    grid = "; ".join(f"{a}: " + ", ".join(f"`{n}`" for n in g) for a, g in gym_tuning.GRIDS.items())
+    sizes = ", ".join(f"{len(next(iter(g.values())))} on {t}" for t, g in gym_tuning.GRIDS.items())
     return ["## Tuning budgets", "",
             "Every algorithm is tuned on seeds 1000 and up and reported on seeds 0-19; the choice is made by "
             "code from the tuning records. On the robot tasks rnql, bpql and dqn take the protocol's tuned "
             "options (24 configurations x 5 seeds each: docs/experiments.md, \"Tuning\"); rnql-robust's robot "
             "rounds are in [robust.md](robust.md). On CartPole-v1 and Acrobot-v1, where rnql-robust was tuned "
-            f"(robust.md), rnql, bpql and dqn each get {len(next(iter(gym_tuning.GRIDS.values())))} configurations "
-            f"on the tuning seeds {gym_tuning.TUNING_SEEDS[0]}-{gym_tuning.TUNING_SEEDS[-1]} ({grid}); "
+            "(robust.md: 74 runs over 17 configurations on CartPole-v1, 4 x 5 runs on Acrobot-v1), rnql, bpql "
+            f"and dqn each get {sizes} configurations on the tuning seeds "
+            f"{gym_tuning.TUNING_SEEDS[0]}-{gym_tuning.TUNING_SEEDS[-1]} (the table below; `gym_tuning.GRIDS`); "
             "`gym_tuning.choose` takes the most solved, then the fewest median frames to solve, then the best "
             "mean final greedy return, the defaults winning a tie. MountainCar-v0 was tuned for no algorithm. "
             "sb3-dqn takes rl-baselines3-zoo's tuned hyperparameters on the gym tasks. Configurations the "

@@ -195,42 +195,42 @@ def tuning(monkeypatch):
 def _cells(tuning, root, algo, outcomes):
     """Write a cell per configuration: outcomes[name] = list of frames_to_solve (None: unsolved) per seed."""
     for name, frames in outcomes.items():
-        over = tuning.GRIDS[algo][name]
+        over = tuning.GRIDS["Acrobot-v1"][algo][name]
         opts = dict(lr=1e-3, boltzmann=dict(decay=0.999), changed=sorted(over))
         for k, v in over.items():
             (opts["boltzmann"] if k == "decay" else opts)[k] = v
-        recs = [dict(task="CartPole-v1", algo=algo, seed=s, solved=f is not None, frames_to_solve=f,
+        recs = [dict(task="Acrobot-v1", algo=algo, seed=s, solved=f is not None, frames_to_solve=f,
                      final_greedy_return=500.0 if f else 100.0, wall_s=1.0, options=opts)
                 for s, f in zip(tuning.TUNING_SEEDS, frames)]
-        tuning.cell_path("CartPole-v1", algo, name, root).write_text(json.dumps(recs))
+        tuning.cell_path("Acrobot-v1", algo, name, root).write_text(json.dumps(recs))
 
 
 def test_tuning_chooses_by_solved_then_frames_and_the_defaults_win_a_tie(tuning, tmp_path):
     n = [None] * 5
     _cells(tuning, tmp_path, "dqn", {"default": [1000, None, None, None, None], "lr3e-4": [9000, 9000, None, None, None],
                                      "decay0.9995": [5000, 5000, None, None, None], "lr3e-4_decay0.9995": n})
-    assert tuning.choose("CartPole-v1", "dqn", tmp_path) == ("decay0.9995", {"decay": 0.9995})
+    assert tuning.choose("Acrobot-v1", "dqn", tmp_path) == ("decay0.9995", {"decay": 0.9995})
     _cells(tuning, tmp_path, "dqn", {"decay0.9995": [1000, None, None, None, None]})
-    assert tuning.choose("CartPole-v1", "dqn", tmp_path)[0] == "lr3e-4"  # 2 solved beat 1
+    assert tuning.choose("Acrobot-v1", "dqn", tmp_path)[0] == "lr3e-4"  # 2 solved beat 1
     _cells(tuning, tmp_path, "dqn", {"default": n, "lr3e-4": n, "decay0.9995": n})
-    assert tuning.choose("CartPole-v1", "dqn", tmp_path)[0] == "default"  # a full tie: the defaults
+    assert tuning.choose("Acrobot-v1", "dqn", tmp_path)[0] == "default"  # a full tie: the defaults
     assert "**chosen**" in tuning.table(tmp_path)
 
 
 def test_tuning_refuses_incomplete_or_mislabelled_cells(tuning, tmp_path):
     _cells(tuning, tmp_path, "dqn", {"default": [None] * 5, "lr3e-4": [None] * 5, "decay0.9995": [None] * 5})
     with pytest.raises(tuning.TuningError, match="no records"):
-        tuning.choose("CartPole-v1", "dqn", tmp_path)
+        tuning.choose("Acrobot-v1", "dqn", tmp_path)
     _cells(tuning, tmp_path, "dqn", {"lr3e-4_decay0.9995": [None] * 4})
     with pytest.raises(tuning.TuningError, match="expected the tuning seeds"):
-        tuning.choose("CartPole-v1", "dqn", tmp_path)
-    path = tuning.cell_path("CartPole-v1", "dqn", "lr3e-4", tmp_path)
+        tuning.choose("Acrobot-v1", "dqn", tmp_path)
+    path = tuning.cell_path("Acrobot-v1", "dqn", "lr3e-4", tmp_path)
     recs = json.loads(path.read_text())
     recs[0]["options"]["lr"] = 1e-3  # the file says lr3e-4, the run did not
     path.write_text(json.dumps(recs))
     _cells(tuning, tmp_path, "dqn", {"lr3e-4_decay0.9995": [None] * 5})
-    with pytest.raises(tuning.TuningError, match="expected CartPole-v1 dqn with"):
-        tuning.choose("CartPole-v1", "dqn", tmp_path)
+    with pytest.raises(tuning.TuningError, match="expected Acrobot-v1 dqn with"):
+        tuning.choose("Acrobot-v1", "dqn", tmp_path)
 
 
 def test_sb3_on_the_robot_tasks_saves_a_module_that_acts_as_sb3(suite, tmp_path):
