@@ -204,7 +204,7 @@ def tuning_section(records) -> list[str]:
             "options (24 configurations x 5 seeds each: docs/experiments.md, \"Tuning\"); rnql-robust's robot "
             "rounds are in [robust.md](robust.md). On CartPole-v1 and Acrobot-v1, where rnql-robust was tuned "
             "(robust.md: 74 runs over 17 configurations on CartPole-v1, 4 x 5 runs on Acrobot-v1), rnql, bpql "
-            f"and dqn each get {sizes} configurations on the tuning seeds "
+            f"and dqn each get configurations of their options ({sizes}) on the tuning seeds "
             f"{gym_tuning.TUNING_SEEDS[0]}-{gym_tuning.TUNING_SEEDS[-1]} (the table below; `gym_tuning.GRIDS`); "
             "`gym_tuning.choose` takes the most solved, then the fewest median frames to solve, then the best "
             "mean final greedy return, the defaults winning a tie. MountainCar-v0 was tuned for no algorithm. "
