@@ -132,6 +132,8 @@ def test_boltzmann_streams_do_not_depend_on_the_batch():
         if t < 20:
             alone.step(1)
         assert batch.temperature[1] == alone.temperature[0]
+    # T_i = max(T_min, T0_i decay^t_i) exactly, with each learner's own frame count (40, 20, 40)
+    assert batch.temperature.tolist() == [max(0.02, t0 * 0.99 ** t) for t0, t in ((2.0, 40), (1.0, 20), (0.5, 40))]
     # one uniform per learner and row, from generator exploration_seed(seed), in order
     gen = torch.Generator().manual_seed(exploration_seed(8))
     ref = torch.cat([torch.rand(7, generator=gen, dtype=F64) for _ in range(7)])[40:45]

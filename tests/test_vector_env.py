@@ -178,6 +178,34 @@ def test_info_keys_follow_the_step_and_reset_info():
             assert bool(data[i, t]["next", "collision"]) == bool(info["collision"]) == term
 
 
+def test_maybe_reset_gives_what_envbase_maybe_reset_gives():
+    """The direct partial reset equals EnvBase's ``_reset`` mask round trip, entry for entry and dtype
+    for dtype, with info keys and the policy's extra entries (which a reset copy gets as 0)."""
+    from torchrl.envs import EnvBase
+
+    def rollout(generic):
+        env = SeededVectorEnv(AVOID, [3, 4, 5, 6], max_episode_steps=LIMIT, info_keys=("pose", "collision"))
+        if generic:
+            env.maybe_reset = EnvBase.maybe_reset.__get__(env)
+        g = torch.Generator().manual_seed(0)
+        td, out = env.reset(), []
+        for _ in range(120):
+            td["action"] = torch.randint(0, 5, (4,), generator=g)
+            td["action_value"] = torch.randn(4, 5, generator=g)
+            step, td = env.step_and_maybe_reset(td)
+            out.append((step.clone(), td.clone()))
+        return out
+
+    resets = 0
+    for (step, td), (step_ref, td_ref) in zip(rollout(False), rollout(True)):
+        resets += int(step["next", "done"].any())
+        for got, want in ((step, step_ref), (td, td_ref)):
+            assert set(got.keys(True, True)) == set(want.keys(True, True))
+            for key in want.keys(True, True):
+                assert got[key].dtype == want[key].dtype and torch.equal(got[key], want[key]), key
+    assert resets >= 5  # collisions and truncations both reset copies
+
+
 def test_collector_autoresets_only_done_copies_and_keeps_each_copy_seeded():
     seeds = [21, 22, 23, 24]
     n, t = len(seeds), 40

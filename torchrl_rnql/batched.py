@@ -13,6 +13,7 @@ learner's state stays unchanged bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional, Sequence
 
 import torch
@@ -28,7 +29,7 @@ from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
-                                        batched_q_values, per_learner, slfn_gradient_step)
+                                        batched_q_values, slfn_gradient_step)
 
 __all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
            "BatchedOSELMQNet", "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
@@ -166,8 +167,12 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
             self.frames.add_(int(frames))
         else:
             self.frames.add_(active.to(self.frames.device), alpha=int(frames))
-        decayed = per_learner(torch.pow, self.decay, self.frames.to(torch.float64))
-        self._temperature.copy_(torch.maximum(self.temperature_min, self.temperature_init * decayed))
+        # T_i on the host, one scalar libm pow per learner: the same whatever N (no SIMD lanes), and
+        # about a tenth of the tensor ops' cost at N = 20 (docs/performance.md, "Batched learners")
+        temps = [max(t_min, t0 * math.pow(dec, float(t))) for t0, t_min, dec, t in
+                 zip(self.temperature_init.tolist(), self.temperature_min.tolist(), self.decay.tolist(),
+                     self.frames.tolist())]
+        self._temperature.copy_(torch.tensor(temps, dtype=torch.float64))
 
     def probabilities(self, action_value: Tensor) -> Tensor:
         """``softmax(Q_i / T_i)`` per learner (eq. 19), float64, the shape of ``action_value``."""
@@ -292,18 +297,19 @@ class BatchedRNQLUpdater(_BatchedUpdater):
         # the batch was validated (check_transitions) and H, q come from it: update_taken's own checks
         # would repeat those (about 30 us a step at N = 20), so the checked entry point takes the rows
         N, ready = self.net.num_learners, self.rls.initialized.clone()
-        learning = ready if active is None else active & ready
-        count = int(learning.sum())
+        all_ready = bool(ready.all())  # once every learner has started (most steps): no masks to combine
+        learning = (None if all_ready else ready) if active is None else (active if all_ready else active & ready)
+        count = N if learning is None else int(learning.sum())
         if count:
             idx = None if count == N else learning.nonzero().flatten()
             self.rls.update_taken_checked(self.net.beta, H, a, q + self.eta * delta, idx)
-        if not bool(ready.all()):
+        if not all_ready:
             storing = ~ready if active is None else active & ~ready
             if bool(storing.any()):
                 self._store(storing.nonzero().flatten(), H, a, r)
             delta = torch.where(ready, delta, r - q)
-        return TensorDict(td_error=delta, q_value=q, initialized=self.rls.initialized.clone(),
-                          batch_size=[self.net.num_learners])
+        return TensorDict._new_unsafe(dict(td_error=delta, q_value=q, initialized=self.rls.initialized.clone()),
+                                      batch_size=torch.Size([N]))
 
     def _store(self, idx: Tensor, H: Tensor, a: Tensor, r: Tensor) -> None:
         """Phase 1 for learners ``idx``: store a row each; start those whose N0-th row it is."""

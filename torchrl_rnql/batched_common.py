@@ -69,10 +69,14 @@ def check_transitions(N: int, d: int, A: int, device, observation, action, rewar
     active = None if active is None else active.reshape(N)
     action, reward = action.reshape(N).to(torch.int64), reward.reshape(N).to(torch.float64)
     terminated = terminated.reshape(N).to(torch.bool)
-    ok = torch.isfinite(observation.sum(-1) + next_observation.sum(-1) + reward) & (action >= 0) & (action < A)
+    total = observation.sum(-1) + next_observation.sum(-1) + reward
+    lo, hi = torch.aminmax(action)
+    if bool(torch.isfinite(total).all()) and int(lo) >= 0 and int(hi) < A:  # all well: no masks to combine
+        return observation, next_observation, action, reward, terminated, active
+    ok = torch.isfinite(total) & (action >= 0) & (action < A)
     if active is not None:
         ok |= ~active
-    if not bool(ok.all()):  # one host synchronisation when all is well
+    if not bool(ok.all()):
         raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
                          f"or inf, or an action is outside [0, {A}).")
     return observation, next_observation, action, reward, terminated, active

@@ -245,6 +245,11 @@ class SeededVectorEnv(EnvBase):
             indices = range(self.batch_size[0])
         else:
             indices = mask.reshape(self.batch_size[0]).nonzero().squeeze(-1).tolist()
+        self._reset_copies(indices, options)
+        return self._output(reset=True)
+
+    def _reset_copies(self, indices, options: Mapping | None = None) -> None:
+        """Reset the copies ``indices``, each with its pending seed (if any), into the buffers."""
         envs, pending, obs, info_bufs = self.envs, self._pending_seeds, self._obs, self._info
         for i in indices:
             seed_i = pending[i]
@@ -258,7 +263,29 @@ class SeededVectorEnv(EnvBase):
                 buf[i] = info[key]
             self._needs_reset[i] = False
             self._elapsed[i] = 0
-        return self._output(reset=True)
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """:meth:`EnvBase.maybe_reset <torchrl.envs.EnvBase.maybe_reset>`, computed directly.
+
+        Resets the copies whose ``done`` is set and writes their reset entries into ``tensordict``
+        (the output of ``step_mdp``); like EnvBase's partial reset it sets every other entry of a
+        reset copy to 0 (``where(..., pad=0)``) and leaves the other copies' entries alone. Same
+        result, entry for entry (``tests/test_vector_env.py``), without the generic ``_reset`` mask
+        round trip: about 60 us a step at N = 20 on the avoidance task (docs/performance.md).
+        """
+        done = tensordict.get("done", None)
+        if done is None or self.run_type_checks:
+            return super().maybe_reset(tensordict)
+        if not bool(done.any()):
+            return tensordict
+        mask = done.reshape(self.batch_size[0])
+        self._reset_copies(mask.nonzero().flatten().tolist())
+        reset = self._output(reset=True)
+        for key in list(tensordict.keys(True, True)):
+            if key not in reset.keys(True, True):
+                value = tensordict.get(key)
+                tensordict.set(key, value.masked_fill(mask.view(-1, *[1] * (value.ndim - 1)), 0))
+        return tensordict.update(reset)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         step_mask = tensordict.get("_step", None)
@@ -277,15 +304,14 @@ class SeededVectorEnv(EnvBase):
         if self._action_start:
             actions = [a + self._action_start for a in actions]
         obs, reward, terminated, truncated = self._obs, self._reward, self._terminated, self._truncated
-        info_items = tuple(self._info.items())
-        for i, env in enumerate(self.envs):
-            o, r, term, trunc, info = env.step(actions[i])
-            obs[i] = o
-            reward[i] = r
-            terminated[i] = term
-            truncated[i] = trunc
-            for key, buf in info_items:
-                buf[i] = info[key]
+        results = [env.step(a) for env, a in zip(self.envs, actions)]
+        # one numpy assignment per buffer (the values the per-copy assignments would write), not four per copy
+        obs[:] = [res[0] for res in results]
+        reward[:, 0] = [res[1] for res in results]
+        terminated[:, 0] = [res[2] for res in results]
+        truncated[:, 0] = [res[3] for res in results]
+        for key, buf in self._info.items():
+            buf[:] = [res[4][key] for res in results]
         if self._use_unwrapped and self.max_episode_steps is not None:
             self._elapsed += 1
             np.logical_or(truncated, self._elapsed >= self.max_episode_steps, out=truncated)

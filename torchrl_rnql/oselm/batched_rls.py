@@ -6,6 +6,8 @@ of :mod:`torchrl_rnql.oselm.batched` (results independent of ``N``). See docs/ba
 """
 from __future__ import annotations
 
+import math
+
 from typing import Optional, Sequence, Tuple, Union
 
 import torch
@@ -232,22 +234,27 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         h, a, y = h.detach().to(dtype), actions, y.detach().to(dtype)
         if not every:
             h, a, y = h.index_select(0, idx), a.index_select(0, idx), y.index_select(0, idx)
-        rows = torch.arange(N, device=h.device) if every else idx
+        # the learners' indices (all: made only where needed, an error message or the forgetting's prior step)
+        rows = idx if not every else (torch.arange(N, device=h.device) if lf != 1.0 else None)
         flat = None
         if self.covariance == "shared":
             P = self.P if every else self.P.index_select(0, idx)
         else:
-            flat = rows * A + a
+            flat = torch.arange(0, N * A, A, device=h.device) + a if every else idx * A + a
             P = self.P.view(-1, L, L).index_select(0, flat)
         Ph = batched_matvec(P, h)
         q = (h * Ph).sum(-1)
         d = lf + q
-        if lf == 1.0:
-            safe = (d > 0) & torch.isfinite(d)
+        if lf == 1.0:  # d > 0 and finite for every row: one reduction (a NaN makes both bounds NaN)
+            lo, hi = torch.aminmax(d)
+            ok = bool(lo > 0) and bool(hi < math.inf)
+            safe = None if ok else (d > 0) & torch.isfinite(d)
         else:  # RecursiveLeastSquares's check: h^T P h >= 0 up to rounding
             safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
-        if not bool(safe.all()):
+            safe = None if bool(safe.all()) else safe
+        if safe is not None:
             what = "1 + h^T P h <= 0" if lf == 1.0 else "h^T P h < 0: P is not positive definite along h"
+            rows = torch.arange(N, device=h.device) if rows is None else rows
             raise ValueError(f"update is numerically unsafe ({what} or not finite) for learners "
                              f"{rows[~safe].tolist()}; nothing changed")
         b = beta.detach()
