@@ -342,3 +342,49 @@ def test_learner_export_is_an_oselm_qnet():
     x = torch.rand(2, 5, dtype=F64)
     single = learner.net.learner(1)
     torch.testing.assert_close(single(x[1]), learner.net(x)[1], rtol=0, atol=1e-14)
+
+
+# -- the features memo: h(s') of the update serves the policy's next call ---------------------------
+def test_remembered_features_are_used_once_and_only_for_the_same_unchanged_tensor():
+    net = BatchedOSELMQNet(5, 3, 16, seeds=[0, 1])
+    net.beta.data.normal_(generator=torch.Generator().manual_seed(0))
+    x = torch.rand(2, 5)
+    H = net.hidden(x)
+    net.remember_features(x, torch.zeros_like(H))  # a sentinel: a hit returns it
+    assert torch.equal(net.features(x), torch.zeros_like(H))
+    assert torch.equal(net.features(x), H)  # used once
+    net.remember_features(x, torch.zeros_like(H))
+    assert torch.equal(net.features(x.clone()), H)  # another tensor: computed
+    assert torch.equal(net.features(x), H)  # and the memo is gone
+    net.remember_features(x, torch.zeros_like(H))
+    x.add_(1.0)  # changed in place: computed from the new values
+    assert torch.equal(net.features(x), net.hidden(x))
+    net.remember_features(x, torch.zeros_like(H))
+    net.load_state_dict(BatchedOSELMQNet(5, 3, 16, seeds=[7, 8]).state_dict())  # new hidden weights
+    assert torch.equal(net(x), BatchedOSELMQNet(5, 3, 16, seeds=[7, 8])(x))
+    bp = BatchedOSELMQNet(5, 3, 16, seeds=[0, 1], trainable_hidden=True)
+    bp.remember_features(x, torch.zeros_like(H))  # BPQL trains its hidden layer: no memo
+    assert torch.equal(bp.features(x), bp.hidden(x))
+
+
+@pytest.mark.parametrize("algo", ["rnql", "bpql"])
+def test_train_batch_learns_the_same_with_and_without_the_memo(tmp_path, monkeypatch, algo):
+    from torchrl_rnql.experiments.batched_training import train_batch
+    from torchrl_rnql.experiments.config import make_config
+
+    cfgs = [make_config(algo=algo, seed=s, num_hidden=16, init_samples=30, max_train_steps=600, check_every=200,
+                        success_steps=150, progress=False, tensorboard=False) for s in (2, 3, 4)]
+    hits = []
+    features = BatchedOSELMQNet.features
+
+    def counting(self, observation):
+        hits.append(self._memo is not None and self._memo[0] is observation)
+        return features(self, observation)
+
+    monkeypatch.setattr(BatchedOSELMQNet, "features", counting)
+    with_memo = train_batch(cfgs, tmp_path / "memo")
+    monkeypatch.setattr(BatchedOSELMQNet, "remember_features", lambda self, observation, H: None)
+    without = train_batch(cfgs, tmp_path / "plain")
+    for a, b in zip(with_memo, without):
+        assert torch.equal(a.net.beta, b.net.beta) and (a.train_steps, a.converged) == (b.train_steps, b.converged)
+    assert (sum(hits[:600]) > 300) == (algo == "rnql")  # RNQL's policy mostly reuses the update's h(s')

@@ -73,13 +73,33 @@ class BatchedOSELMQNet(nn.Module):
         self.num_learners, self.seeds = self.hidden.num_learners, self.hidden.seeds
         self.trainable_hidden = bool(trainable_hidden)
         self.beta = nn.Parameter(torch.zeros(self.num_learners, num_hidden, num_actions, dtype=dtype, device=device))
+        self._memo = None  # (observation, its key, h(observation)): see remember_features
+
+    def _memo_key(self, observation: Tensor) -> tuple:
+        h = self.hidden
+        return id(observation), observation._version, h.weight._version, h.bias._version
+
+    def remember_features(self, observation: Tensor, H: Tensor) -> None:
+        """Keep ``H = h(observation)`` for the next :meth:`features` call, if that call gets this very tensor.
+
+        The batched RNQL updater computes ``h(s')`` of each transition; the policy's next call gets
+        the same tensor as its ``s`` (``step_mdp`` moves it, unless a copy was reset), so the hidden
+        layer runs once per transition, not twice. The memo is used at most once, and only while
+        the tensor and the hidden weights are unchanged (their version counters), so the features
+        are those ``self.hidden`` computes, bit for bit. A trainable hidden layer (BPQL) keeps none.
+        """
+        if not self.trainable_hidden:
+            self._memo = (observation, self._memo_key(observation), H)
 
     def features(self, observation: Tensor) -> Tensor:
         """``H = h(s)`` per learner, ``(N, [B,] L)``, in the network's dtype (eq. 10-11)."""
+        memo, self._memo = self._memo, None
+        if memo is not None and memo[0] is observation and memo[1] == self._memo_key(observation):
+            return memo[2]
         return self.hidden(observation)
 
     def forward(self, observation: Tensor) -> Tensor:
-        q = batched_q_values(self.hidden(observation), self.beta)
+        q = batched_q_values(self.features(observation), self.beta)
         return q.to(observation.dtype if observation.is_floating_point() else torch.get_default_dtype())
 
     @torch.no_grad()
@@ -233,6 +253,7 @@ class _BatchedUpdater(nn.Module):
         H2 = batched_hidden_features(torch.stack([observation, next_observation], 1),
                                      net.hidden.weight.detach(), net.hidden.bias.detach(), net.hidden.activation)
         Q2 = batched_q_values(H2, net.beta.detach())
+        net.remember_features(next_observation, H2[:, 1].contiguous())  # the policy's next s (train_batch)
         return H2[:, 0], Q2[:, 0].to(torch.float64), Q2[:, 1].to(torch.float64)
 
     def _td(self, Q: Tensor, Q_next: Tensor, action: Tensor, reward: Tensor, terminated: Tensor):
