@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
+import subprocess
 import tempfile
 import time
 
@@ -58,6 +60,18 @@ def floor_us(repeats: int = 20_000) -> tuple[float, float]:
     return env_us, rls_us
 
 
+def _commit() -> str:
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=pathlib.Path(__file__).resolve().parent.parent, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results")
+    return git("rev-parse", "HEAD") + ("-dirty" if dirty else "")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=500)
@@ -93,6 +107,8 @@ def main() -> None:
             print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
                   f"{per_learner:.0f} | {per_learner / floor:.1f}x |", flush=True)
     if args.json:
+        for r in records:  # what produced them: the learning steps and the code (results excluded from "-dirty")
+            r.update(steps=args.steps, commit=_commit())
         text = json.dumps(records, indent=1).encode()
         atomic_write_bytes(args.json, lambda f: f.write(text))  # never a half-written file
 
