@@ -28,6 +28,7 @@ from .actions import discrete_action, wheel_action
 from .rewards import repulsive_potential
 from .robot import OBSTACLE_FILTER, DifferentialDrive, RobotBody, ShapeCategory, wrap_angle
 from .sensors import RangeSensor
+from ._validate import _degrees_tuple, _nonnegative, _positive
 from .world import World
 
 __all__ = ["DEFAULT_SENSOR_ANGLES", "DEFAULT_ACTIONS", "RobotEnv"]
@@ -38,35 +39,6 @@ DEFAULT_ACTIONS = (-30.0, -15.0, 0.0, 15.0, 30.0)
 """Heading change per step of each discrete action, degrees (docs/worlds.md, "The robot")."""
 
 _RANDOM = "random"
-
-
-# --------------------------------------------------------------------------------------------------
-# Validation helpers; every message names the option.
-
-
-def _positive(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
-
-
-def _nonnegative(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    return float(value)
-
-
-def _degrees_tuple(name: str, values: Any, *, lo: float, hi: float) -> tuple[float, ...]:
-    try:
-        out = tuple(float(v) for v in values)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a sequence of angles in degrees, got {values!r}") from None
-    if not out:
-        raise ValueError(f"{name} must not be empty")
-    for v in out:
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise ValueError(f"{name} entries must be finite degrees in [{lo}, {hi}], got {values!r}")
-    return out
 
 
 class RobotEnv(gym.Env):
@@ -353,6 +325,14 @@ class RobotEnv(gym.Env):
         that returned ``terminated`` (or ``truncated`` by the env's own ``max_episode_steps``), and
         :class:`~rnql_envs.actions.InvalidActionError` on an invalid action; either changes nothing.
         """
+        *out, collided = self._advance(action)
+        return (*out, self._info(collided))
+
+    def step_without_info(self, action):
+        """:meth:`step` less its ``info`` (about 2 of a step's 12 us): ``(obs, reward, terminated, truncated)``."""
+        return self._advance(action)[:4]
+
+    def _advance(self, action):  # step(), returning ``collided`` in place of the info dict
         if self._reset_needed is not None:
             raise ResetNeeded(f"{type(self).__name__}: cannot call env.step() {self._reset_needed}")
         if self.continuous:
@@ -387,7 +367,7 @@ class RobotEnv(gym.Env):
             self.trajectory.append(self.pose)
             if self.render_mode == "human":
                 self.render()
-        return self._observe(), reward, terminated, truncated, self._info(collided)
+        return self._observe(), reward, terminated, truncated, collided
 
     @property
     def ranges(self) -> list[float]:

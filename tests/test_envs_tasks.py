@@ -372,3 +372,25 @@ def test_stable_baselines3_dqn_runs_unchanged():
     model.learn(total_timesteps=300)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_step_without_info_is_step_less_its_info(env_id):
+    """Two envs with one seed, one stepped with step(), one with step_without_info(): the same
+    observations, rewards, ends, poses and errors."""
+    a, b = gym.make(env_id).unwrapped, gym.make(env_id).unwrapped
+    oa, _ = a.reset(seed=11)
+    ob, _ = b.reset(seed=11)
+    actions = np.random.default_rng(2).integers(0, a.action_space.n, 400)
+    ends = 0
+    for act in actions:
+        oa, ra, ta, ua, _ = a.step(int(act))
+        ob, rb, tb, ub = b.step_without_info(int(act))
+        assert np.array_equal(oa, ob) and oa.dtype == ob.dtype and (ra, ta, ua) == (rb, tb, ub) and a.pose == b.pose
+        if ta or ua:
+            ends += 1
+            with pytest.raises(gym.error.ResetNeeded):
+                b.step_without_info(0)
+            oa, _ = a.reset()
+            ob, _ = b.reset()
+    assert ends >= 1

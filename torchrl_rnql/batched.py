@@ -323,7 +323,7 @@ class BatchedRNQLUpdater(_BatchedUpdater):
         count = N if learning is None else int(learning.sum())
         if count:
             idx = None if count == N else learning.nonzero().flatten()
-            self.rls.update_taken_checked(self.net.beta, H, a, q + self.eta * delta, idx)
+            self.rls.update_taken_checked(self.net.beta, H, a, q + (delta if self.eta == 1.0 else self.eta * delta), idx)
         if not all_ready:
             storing = ~ready if active is None else active & ~ready
             if bool(storing.any()):

@@ -20,7 +20,9 @@ Semantics, per copy ``i`` (``tests/test_vector_env.py`` checks them against ``Gy
 * a ``"_reset"`` mask resets only the marked copies (TorchRL's partial-reset convention, which
   ``Collector`` and ``step_and_maybe_reset`` use); the other copies keep their state;
 * stepping a copy that is done and was not reset raises a ``RuntimeError``, and an action outside
-  ``[0, n)`` a ``ValueError``, both before any copy steps.
+  ``[0, n)`` a ``ValueError``, both before any copy steps;
+* an unwrapped copy with a ``step_without_info(action)`` method (the robot envs have one) is stepped
+  with it when no ``info_keys`` are asked for: the same step, without building ``info``.
 
 Keys, as ``GymEnv``: ``observation`` ``[N, *obs_shape]``, ``reward`` ``[N, 1]`` float32,
 ``done``/``terminated``/``truncated`` ``[N, 1]`` bool, ``action`` ``[N]`` int64 (or one-hot
@@ -159,6 +161,9 @@ class SeededVectorEnv(EnvBase):
         reserved = {"observation", "reward", "done", "terminated", "truncated", "action"} & set(self.info_keys)
         if reserved:
             raise ValueError(f"info_keys must not reuse the env's own keys {sorted(reserved)}")
+        # an env's step_without_info (same step, no info dict), where it has one and no info is read
+        lean = [getattr(e, "step_without_info", None) for e in self.envs]
+        self._steps_without_info = (lean if self._use_unwrapped and not self.info_keys and all(lean) else None)
         self._pending_seeds: list[int | None] = list(seeds)
         self.seeds = list(seeds)
 
@@ -304,7 +309,9 @@ class SeededVectorEnv(EnvBase):
         if self._action_start:
             actions = [a + self._action_start for a in actions]
         obs, reward, terminated, truncated = self._obs, self._reward, self._terminated, self._truncated
-        results = [env.step(a) for env, a in zip(self.envs, actions)]
+        lean = self._steps_without_info
+        results = ([step(a) for step, a in zip(lean, actions)] if lean is not None
+                   else [env.step(a) for env, a in zip(self.envs, actions)])
         # one numpy assignment per buffer (the values the per-copy assignments would write), not four per copy
         obs[:] = [res[0] for res in results]
         reward[:, 0] = [res[1] for res in results]
