@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import subprocess
 import tempfile
 import time
 
@@ -32,6 +31,7 @@ import rnql_envs  # noqa: F401
 from torchrl_rnql.experiments.batched_training import train_batch
 from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 from torchrl_rnql.experiments.config import make_config
+from torchrl_rnql.experiments.report.records import git_state
 from torchrl_rnql.experiments.training import train
 from torchrl_rnql.oselm import RecursiveLeastSquares
 
@@ -58,18 +58,6 @@ def floor_us(repeats: int = 20_000) -> tuple[float, float]:
         rls.update_unchecked(beta, h, y)
     rls_us = (time.perf_counter() - t) / repeats * 1e6
     return env_us, rls_us
-
-
-def _commit() -> str:
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], cwd=pathlib.Path(__file__).resolve().parent.parent, capture_output=True, text=True,
-                                  timeout=10).stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            return ""
-
-    dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results")
-    return git("rev-parse", "HEAD") + ("-dirty" if dirty else "")
 
 
 def main() -> None:
@@ -107,8 +95,9 @@ def main() -> None:
             print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
                   f"{per_learner:.0f} | {per_learner / floor:.1f}x |", flush=True)
     if args.json:
-        for r in records:  # what produced them: the learning steps and the code (results excluded from "-dirty")
-            r.update(steps=args.steps, commit=_commit())
+        commit, dirty = git_state(pathlib.Path(__file__).resolve().parent)
+        for r in records:  # what produced them: the learning steps and the code
+            r.update(steps=args.steps, commit=commit + ("-dirty" if dirty else ""))
         text = json.dumps(records, indent=1).encode()
         atomic_write_bytes(args.json, lambda f: f.write(text))  # never a half-written file
 

@@ -87,7 +87,8 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
             return True
 
     torch.manual_seed(seed)
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **sb3_options(cfg))
+    options = sb3_options(cfg)
+    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **options)
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.max_train_steps, callback=Check())
     wall = time.perf_counter() - t0 - state["check_time"]
@@ -99,6 +100,5 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
     return dict(kind=kind, algo="dqn", seed=seed, init_failed=False, failure="", converged=state["converged"],
                 train_steps=int(model.num_timesteps), train_time_s=wall, check_time_s=state["check_time"],
                 collisions=state["collisions"], lsqi_lambda=float("nan"), checkpoint=str(rel),
-                learning_curve=state["curve"], tests={}, sb3_options={k: v for k, v in sb3_options(cfg).items()
-                                                                      if k != "policy_kwargs"},
+                learning_curve=state["curve"], tests={}, sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
                 net_arch=[int(cfg.dqn_cells)] * 2)

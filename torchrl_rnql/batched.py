@@ -77,7 +77,7 @@ class BatchedOSELMQNet(nn.Module):
 
     def _memo_key(self, observation: Tensor) -> tuple:
         h = self.hidden
-        return id(observation), observation._version, h.weight._version, h.bias._version
+        return observation._version, h.weight._version, h.bias._version
 
     def remember_features(self, observation: Tensor, H: Tensor) -> None:
         """Keep ``H = h(observation)`` for the next :meth:`features` call, if that call gets this very tensor.

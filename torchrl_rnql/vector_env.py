@@ -286,8 +286,9 @@ class SeededVectorEnv(EnvBase):
         mask = done.reshape(self.batch_size[0])
         self._reset_copies(mask.nonzero().flatten().tolist())
         reset = self._output(reset=True)
+        written = set(reset.keys(True, True))
         for key in list(tensordict.keys(True, True)):
-            if key not in reset.keys(True, True):
+            if key not in written:
                 value = tensordict.get(key)
                 tensordict.set(key, value.masked_fill(mask.view(-1, *[1] * (value.ndim - 1)), 0))
         return tensordict.update(reset)

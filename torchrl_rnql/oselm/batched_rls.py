@@ -234,8 +234,6 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         h, a, y = h.detach().to(dtype), actions, y.detach().to(dtype)
         if not every:
             h, a, y = h.index_select(0, idx), a.index_select(0, idx), y.index_select(0, idx)
-        # the learners' indices (all: made only where needed, an error message or the forgetting's prior step)
-        rows = idx if not every else (torch.arange(N, device=h.device) if lf != 1.0 else None)
         flat = None
         if self.covariance == "shared":
             P = self.P if every else self.P.index_select(0, idx)
@@ -254,7 +252,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
             safe = None if bool(safe.all()) else safe
         if safe is not None:
             what = "1 + h^T P h <= 0" if lf == 1.0 else "h^T P h < 0: P is not positive definite along h"
-            rows = torch.arange(N, device=h.device) if rows is None else rows
+            rows = torch.arange(N, device=h.device) if every else idx
             raise ValueError(f"update is numerically unsafe ({what} or not finite) for learners "
                              f"{rows[~safe].tolist()}; nothing changed")
         b = beta.detach()
@@ -268,6 +266,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
             outer = g.unsqueeze(-1) * g.unsqueeze(-2)
             if lf != 1.0:
                 new_col = (col + Ph * (err / d).unsqueeze(-1)).to(b.dtype)
+                rows = torch.arange(N, device=h.device) if every else idx
                 self._forgetting_update(P, outer, b, b_sel, new_col, taken, idx, rows, flat)
                 return
             if every and self.covariance == "shared":
