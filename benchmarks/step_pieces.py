@@ -1,7 +1,7 @@
 """Where a step's time goes: the raw robot env step, the lean greedy forward pass, and the pieces of
 one batched RNQL learning step at N learners (the loop of ``train_batch``, timed piece by piece).
 
-    python benchmarks/step_pieces.py [--n 20] [--steps 1500] [--repeats 3]
+    python benchmarks/step_pieces.py [--n 20] [--steps 1500] [--repeats 3] [--without_memo]
 
 RNQL per-action P, L = 50, RNQL/Avoidance-v0 (simple, random starts), as benchmarks/batched_learners.py;
 the first 500 steps (the initial chunk N0 = 100 and the LSQI starts) are not timed. Each figure is
@@ -80,8 +80,14 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=20)
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--without_memo", action="store_true",
+                        help="the policy computes h(s) itself (no BatchedOSELMQNet.remember_features): for an A/B")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.without_memo:
+        from torchrl_rnql.batched import BatchedOSELMQNet
+
+        BatchedOSELMQNet.remember_features = lambda self, observation, H: None
     lean = [env_and_forward_us() for _ in range(args.repeats)]
     print(f"raw env step (unwrapped, random actions): {statistics.median(e for e, _ in lean):.1f} us; "
           f"GreedyQPolicy forward of one observation (L = 50): {statistics.median(f for _, f in lean):.1f} us\n")

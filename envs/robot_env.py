@@ -329,7 +329,7 @@ class RobotEnv(gym.Env):
         return (*out, self._info(collided))
 
     def step_without_info(self, action):
-        """:meth:`step` less its ``info`` (about 2 of a step's 12 us): ``(obs, reward, terminated, truncated)``."""
+        """:meth:`step` less building its ``info`` dict: ``(obs, reward, terminated, truncated)``."""
         return self._advance(action)[:4]
 
     def _advance(self, action):  # step(), returning ``collided`` in place of the info dict

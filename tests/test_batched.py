@@ -318,6 +318,7 @@ def test_updater_validates_before_writing():
               next_observation=torch.zeros(2, 3), terminated=torch.zeros(2, dtype=torch.bool))
     for change, match in [(dict(observation=torch.full((2, 3), float("nan"))), "NaN or inf"),
                           (dict(action=torch.tensor([0, 2])), r"\[0, 2\)"),
+                          (dict(action=torch.tensor([-1, 0])), r"\[0, 2\)"),
                           (dict(reward=torch.ones(3)), "reward must have shape"),
                           (dict(observation=torch.zeros(2, 4)), "observation must be")]:
         with pytest.raises(ValueError, match=match):
@@ -388,3 +389,39 @@ def test_train_batch_learns_the_same_with_and_without_the_memo(tmp_path, monkeyp
     for a, b in zip(with_memo, without):
         assert torch.equal(a.net.beta, b.net.beta) and (a.train_steps, a.converged) == (b.train_steps, b.converged)
     assert (sum(hits[:600]) > 300) == (algo == "rnql")  # RNQL's policy mostly reuses the update's h(s')
+
+
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
+@pytest.mark.parametrize("n, L", [(1, 16), (3, 50), (20, 50), (64, 128)])
+def test_stacked_features_equal_the_features_alone(activation, n, L):
+    """What the memo relies on: the updater's h([s, s']) gives h(s') (and h(s)) bit for bit."""
+    from torchrl_rnql.oselm.batched import batched_hidden_features
+
+    net, g = BatchedOSELMQNet(5, 5, L, list(range(n)), activation=activation), torch.Generator().manual_seed(n)
+    W, b = net.hidden.weight, net.hidden.bias
+    for _ in range(5):
+        s, s_next = torch.rand(n, 5, generator=g), torch.rand(n, 5, generator=g)
+        both = batched_hidden_features(torch.stack([s, s_next], 1), W, b, activation)
+        assert torch.equal(both[:, 1], batched_hidden_features(s_next, W, b, activation))
+        assert torch.equal(both[:, 0], batched_hidden_features(s, W, b, activation))
+
+
+@pytest.mark.parametrize("covariance", ["shared", "per_action"])
+def test_an_unsafe_update_names_its_learner_and_changes_nothing(covariance):
+    """1 + h^T P h <= 0 (or not finite) for one learner: refused, naming it, with every state unchanged."""
+    N, L, A, g = 3, 6, 2, torch.Generator().manual_seed(4)
+    rls = BatchedRLS(N, L, A, covariance=covariance)
+    beta, _ = rls.initialize(_rand(N, 10, L, g=g), _rand(N, 10, A, g=g), alpha=1.0)
+    with torch.no_grad():
+        rls.P[1] = -10.0 * torch.eye(L, dtype=F64)  # indefinite: d = 1 - 10 |h|^2 < 0
+    h, a, y = torch.ones(N, L, dtype=F64), torch.zeros(N, dtype=torch.int64), _rand(N, g=g)
+    for bad in (None, float("nan")):
+        if bad is not None:  # a NaN d: refused too
+            with torch.no_grad():
+                rls.P[1] = float("nan")
+        state, b_before = {k: v.clone() for k, v in rls.state_dict().items()}, beta.clone()
+        with pytest.raises(ValueError, match=r"numerically unsafe .* learners \[1\]; nothing changed"):
+            rls.update_taken(beta, h, a, y)
+        for k, v in rls.state_dict().items():
+            torch.testing.assert_close(v, state[k], rtol=0, atol=0, equal_nan=True, msg=k)
+        assert torch.equal(beta, b_before)
