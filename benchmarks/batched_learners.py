@@ -12,8 +12,10 @@ minibatch 32) on RNQL/Avoidance-v0, at each N:
 
 The floor, measured in the same run, is what one learner-step needs at least: one raw environment
 step (the unwrapped gymnasium env) plus one rank-1 recursive least-squares update
-(``RecursiveLeastSquares.update_unchecked``, L = 50). The last column is the batched per-learner
-cost (1 / batched trial-steps per second) over that floor.
+(``RecursiveLeastSquares.update_unchecked``, L = 50). The "/ floor" column is the batched per-learner
+cost (1 / batched trial-steps per second) over that floor. The batched env copies step in C where
+``rnql_envs._core`` is built (the same values bit for bit), so the last column divides by the floor
+with that env step instead (64 envs stepped per call).
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ def floor_us(repeats: int = 20_000) -> tuple[float, float]:
         if term or trunc:
             env.reset()
     env_us = (time.perf_counter() - t) / repeats * 1e6
+    c_env_us = _c_env_step_us(repeats)
     L = 50
     rls = RecursiveLeastSquares(L)
     H0 = torch.rand(200, L, dtype=torch.float64)
@@ -57,7 +60,30 @@ def floor_us(repeats: int = 20_000) -> tuple[float, float]:
     for h, y in zip(rows, ys):
         rls.update_unchecked(beta, h, y)
     rls_us = (time.perf_counter() - t) / repeats * 1e6
-    return env_us, rls_us
+    return env_us, c_env_us, rls_us
+
+
+def _c_env_step_us(repeats: int, n: int = 64) -> float:
+    """One env step in C (rnql_envs._fast), per env, when ``n`` envs step in one call; nan if not built."""
+    from rnql_envs import _fast
+
+    envs = [gym.make("RNQL/Avoidance-v0", world="simple", start="random").unwrapped for _ in range(n)]
+    cores = [_fast.core_for(e) for e in envs]
+    if any(c is None for c in cores):
+        return float("nan")
+    for i, (env, core) in enumerate(zip(envs, cores)):
+        env.reset(seed=i)
+        _fast.load(core, env)
+    obs, reward, flags = np.empty((n, 5), np.float32), np.empty(n), np.zeros(n, np.uint8)
+    actions = np.random.default_rng(0).integers(0, 5, (repeats // n + 1, n))
+    t = time.perf_counter()
+    for a in actions:
+        if _fast._core.advance(cores, a, obs, reward, flags):
+            for i in np.flatnonzero(flags).tolist():
+                _fast.store(cores[i], envs[i], True)
+                envs[i].reset()
+                _fast.load(cores[i], envs[i])
+    return (time.perf_counter() - t) / (len(actions) * n) * 1e6
 
 
 def main() -> None:
@@ -68,13 +94,14 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the records to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    env_us, rls_us = floor_us()
-    floor = env_us + rls_us
+    env_us, c_env_us, rls_us = floor_us()
+    floor, c_floor = env_us + rls_us, c_env_us + rls_us
     records = []
-    print(f"floor: one env step {env_us:.1f} us + one rank-1 update {rls_us:.1f} us = {floor:.1f} us per learner-step\n")
+    print(f"floor: one env step {env_us:.1f} us + one rank-1 update {rls_us:.1f} us = {floor:.1f} us per learner-step")
+    print(f"floor with the C env step (64 envs a call): {c_env_us:.1f} us + {rls_us:.1f} us = {c_floor:.1f} us\n")
     print("| algo | N | batched trial-steps/s | sequential trial-steps/s | batched / sequential "
-          "| per-learner us (batched) | / floor |")
-    print("|---|---|---|---|---|---|---|")
+          "| per-learner us (batched) | / floor | / floor with the C step |")
+    print("|---|---|---|---|---|---|---|---|")
     for algo in args.algos:
         for n in args.ns:
             base = dict(algo=algo, num_hidden=50, init_samples=100, max_train_steps=args.steps, check_every=10**9,
@@ -91,9 +118,10 @@ def main() -> None:
             per_learner = 1e6 / batched
             records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),
                                 ratio=round(batched / sequential, 2), per_learner_us=round(per_learner, 1),
-                                floor_us=round(floor, 1), per_learner_over_floor=round(per_learner / floor, 2)))
+                                floor_us=round(floor, 1), per_learner_over_floor=round(per_learner / floor, 2),
+                                c_floor_us=round(c_floor, 1), per_learner_over_c_floor=round(per_learner / c_floor, 2)))
             print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
-                  f"{per_learner:.0f} | {per_learner / floor:.1f}x |", flush=True)
+                  f"{per_learner:.0f} | {per_learner / floor:.1f}x | {per_learner / c_floor:.1f}x |", flush=True)
     if args.json:
         commit, dirty = git_state(pathlib.Path(__file__).resolve().parent)
         for r in records:  # what produced them: the learning steps and the code

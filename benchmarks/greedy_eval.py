@@ -11,7 +11,9 @@ times the same avoidance policy (an OSELMQNet, L = 50) in `RNQL/Avoidance-v0` th
   pymunk's public `segment_query_first` / `shape_query` (what the environments did before
   `rnql_envs._queries.SpaceQueries`), the same answers bit for bit;
 * lockstep: `lockstep_rollouts` over 4 and 12 copies (the four-start stop-rule check; the twelve
-  test runs of a trial), one forward pass per step for all of them; the rate counts every run's steps.
+  test runs of a trial), one forward pass per step for all of them; the rate counts every run's steps;
+  each with the Python step (``compiled=False``) and with the avoidance step in C (``rnql_envs._fast``,
+  the same runs bit for bit), the default where it is built.
 
     python benchmarks/greedy_eval.py [--steps 5000]
 """
@@ -75,10 +77,12 @@ def main() -> None:
     rows.append(("lean, pymunk's public queries", r.steps / (time.perf_counter() - t)))
 
     for copies in (4, 12):
-        envs = [gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped for _ in range(copies)]
-        t = time.perf_counter()
-        runs = lockstep_rollouts(envs, policy, max_steps=args.steps)
-        rows.append((f"lean, lockstep_rollouts over {copies} runs", sum(r.steps for r in runs) / (time.perf_counter() - t)))
+        for compiled in (False, True):
+            envs = [gym.make("RNQL/Avoidance-v0", **kwargs).unwrapped for _ in range(copies)]
+            t = time.perf_counter()
+            runs = lockstep_rollouts(envs, policy, max_steps=args.steps, compiled=compiled)
+            rows.append((f"lean, lockstep_rollouts over {copies} runs, {'C' if compiled else 'Python'} step",
+                         sum(r.steps for r in runs) / (time.perf_counter() - t)))
     print(f"greedy evaluation, {args.steps} steps, 1 thread\n")
     print("| path | steps/s | lean / this |")
     print("|---|---|---|")

@@ -1,7 +1,7 @@
 """Where a step's time goes: the raw robot env step, the lean greedy forward pass, and the pieces of
 one batched RNQL learning step at N learners (the loop of ``train_batch``, timed piece by piece).
 
-    python benchmarks/step_pieces.py [--n 20] [--steps 1500] [--repeats 3] [--without_memo]
+    python benchmarks/step_pieces.py [--n 20] [--steps 1500] [--repeats 3] [--without_memo] [--python_step]
 
 RNQL per-action P, L = 50, RNQL/Avoidance-v0 (simple, random starts), as benchmarks/batched_learners.py;
 the first 500 steps (the initial chunk N0 = 100 and the LSQI starts) are not timed. Each figure is
@@ -82,8 +82,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--without_memo", action="store_true",
                         help="the policy computes h(s) itself (no BatchedOSELMQNet.remember_features): for an A/B")
+    parser.add_argument("--python_step", action="store_true",
+                        help="the env copies step in Python (not rnql_envs._fast's C step): for an A/B")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.python_step:
+        from rnql_envs import _fast
+
+        _fast.core_for = lambda env: None
     if args.without_memo:
         from torchrl_rnql.batched import BatchedOSELMQNet
 

@@ -357,17 +357,20 @@ class RobotEnv(gym.Env):
         reached = self._distance < self.goal_radius
         reward, terminated = self._outcome(collided, reached, potential_before, distance_before)
         truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps and not terminated
+        self._end_episode(terminated, truncated, collided)
+        if self.render_mode is not None:
+            self.trajectory.append(self.pose)
+            if self.render_mode == "human":
+                self.render()
+        return self._observe(), reward, terminated, truncated, collided
+
+    def _end_episode(self, terminated: bool, truncated: bool, collided: bool) -> None:
         if terminated:
             why = "a collision" if collided else "the goal reached"
             self._reset_needed = f"after the episode terminated ({why} at step {self.steps}); call env.reset() to start a new one"
         elif truncated:
             self._reset_needed = (f"after the episode was truncated (max_episode_steps={self.max_episode_steps} reached); "
                                   "call env.reset() to start a new one")
-        if self.render_mode is not None:
-            self.trajectory.append(self.pose)
-            if self.render_mode == "human":
-                self.render()
-        return self._observe(), reward, terminated, truncated, collided
 
     @property
     def ranges(self) -> list[float]:

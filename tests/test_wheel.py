@@ -45,6 +45,8 @@ def test_the_wheel_holds_the_shipped_modules_worlds_and_entry_points(wheel_env):
     sources = {str(p.relative_to(REPO)) for p in (REPO / "torchrl_rnql").rglob("*.py")}
     sources |= {"rnql_envs/" + str(p.relative_to(REPO / "envs")) for p in (REPO / "envs").rglob("*.py")}
     assert sources <= set(names), sorted(sources - set(names))
+    # the C avoidance step (rnql_envs._fast), built where a C compiler is (CI's machine has one)
+    assert any(n.startswith("rnql_envs/_core.") and n.endswith((".so", ".pyd")) for n in names), names
     entry_points = zipfile.ZipFile(wheel).read(
         next(n for n in names if n.endswith("entry_points.txt"))).decode()
     for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):
@@ -58,6 +60,8 @@ def test_main_job_and_training_run_from_the_wheel_outside_the_repo(wheel_env):
                             "print(torchrl_rnql.__file__); print(rnql_envs.__file__)"],
                            check=True, capture_output=True, text=True, cwd=workdir, env=env).stdout
     assert str(REPO) not in where  # the wheel's copy, not the checkout
+    check = "from rnql_envs import _fast; assert _fast.available(), 'the C step is not available'"
+    subprocess.run([str(bindir / "python"), "-c", check], check=True, capture_output=True, cwd=workdir, env=env)
     nav = subprocess.run([str(bindir / "rnql-navigate"), "--world", "maze", "--goal", "far"], capture_output=True,
                          text=True, cwd=workdir, env=env)
     assert nav.returncode == 0, nav.stderr

@@ -22,15 +22,17 @@ Semantics, per copy ``i`` (``tests/test_vector_env.py`` checks them against ``Gy
 * stepping a copy that is done and was not reset raises a ``RuntimeError``, and an action outside
   ``[0, n)`` a ``ValueError``, both before any copy steps;
 * an unwrapped copy with a ``step_without_info(action)`` method (the robot envs have one) is stepped
-  with it when no ``info_keys`` are asked for: the same step, without building ``info``.
+  with it when no ``info_keys`` are asked for: the same step, without building ``info``;
+* unwrapped ``RNQL/Avoidance-v0`` copies step together in one C call where ``rnql_envs._core`` is
+  built (:mod:`rnql_envs._fast`): the same values bit for bit, each copy's episode handed back to its
+  env at its reset, at ``close`` and when ``envs`` is read.
 
 Keys, as ``GymEnv``: ``observation`` ``[N, *obs_shape]``, ``reward`` ``[N, 1]`` float32,
 ``done``/``terminated``/``truncated`` ``[N, 1]`` bool, ``action`` ``[N]`` int64 (or one-hot
 ``[N, n]``). ``info_keys`` adds named ``info`` entries as extra outputs (their shape and dtype are
 read from one reset of a probe env at construction).
 
-Nothing here knows about robots: any env id with a ``Box`` observation and a ``Discrete`` action
-space works.
+Any env id with a ``Box`` observation and a ``Discrete`` action space works.
 """
 from __future__ import annotations
 
@@ -45,6 +47,13 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 __all__ = ["SeededVectorEnv", "seed_chain"]
+
+
+def _fast():
+    """rnql_envs._fast, the robot envs' C step, imported only for robot envs (the core layers do not need rnql_envs)."""
+    from rnql_envs import _fast as module
+
+    return module
 
 
 def seed_chain(seed: int, n: int) -> list[int]:
@@ -148,7 +157,7 @@ class SeededVectorEnv(EnvBase):
             if extra:
                 raise ValueError(f"{env_id}: unwrapped=True would drop the wrappers {extra} that gymnasium.make "
                                  "adds; pass unwrapped=False to keep them")
-        self.envs: list[gym.Env] = [e.unwrapped for e in wrapped] if self._use_unwrapped else wrapped
+        self._envs: list[gym.Env] = [e.unwrapped for e in wrapped] if self._use_unwrapped else wrapped
         self._wrapped = wrapped  # closed by close()
         obs_space, act_space = wrapped[0].observation_space, wrapped[0].action_space
         if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Discrete):
@@ -162,8 +171,14 @@ class SeededVectorEnv(EnvBase):
         if reserved:
             raise ValueError(f"info_keys must not reuse the env's own keys {sorted(reserved)}")
         # an env's step_without_info (same step, no info dict), where it has one and no info is read
-        lean = [getattr(e, "step_without_info", None) for e in self.envs]
+        lean = [getattr(e, "step_without_info", None) for e in self._envs]
         self._steps_without_info = (lean if self._use_unwrapped and not self.info_keys and all(lean) else None)
+        # the avoidance step in C for every copy at once, where it applies (rnql_envs._fast)
+        robot = all(type(e).__module__.startswith("rnql_envs.") for e in self._envs)
+        cores = [_fast().core_for(e) for e in self._envs] if robot and self._steps_without_info and not self._action_start else []
+        self._cores = cores if cores and all(c is not None for c in cores) else None
+        self._c_step = _fast()._core if self._cores is not None else None
+        self._stale = np.zeros(n, dtype=bool)  # copies whose episode state is in their core only
         self._pending_seeds: list[int | None] = list(seeds)
         self.seeds = list(seeds)
 
@@ -174,6 +189,7 @@ class SeededVectorEnv(EnvBase):
         self._truncated = np.zeros((n, 1), dtype=bool)
         self._elapsed = np.zeros((n, 1), dtype=np.int64)
         self._needs_reset = np.ones(n, dtype=bool)
+        self._reward64, self._flags = np.zeros(n), np.zeros(n, dtype=np.uint8)
         self._info = {key: np.zeros((n, *shape), dtype=dtype) for key, (shape, dtype) in self._probe_info().items()}
 
         obs_specs = {"observation": _box_spec(obs_space, batch)}
@@ -253,9 +269,25 @@ class SeededVectorEnv(EnvBase):
         self._reset_copies(indices, options)
         return self._output(reset=True)
 
+    @property
+    def envs(self) -> list[gym.Env]:
+        """The copies (the unwrapped envs by default), each in the state its own steps leave it in."""
+        self._sync(np.flatnonzero(self._stale).tolist())
+        return self._envs
+
+    def _sync(self, indices) -> None:
+        """Hand the episodes of copies ``indices`` back from their C cores to the envs."""
+        for i in indices:
+            if self._stale[i]:
+                _fast().store(self._cores[i], self._envs[i], bool(self._terminated[i, 0]), bool(self._truncated[i, 0]))
+                self._stale[i] = False
+
     def _reset_copies(self, indices, options: Mapping | None = None) -> None:
         """Reset the copies ``indices``, each with its pending seed (if any), into the buffers."""
-        envs, pending, obs, info_bufs = self.envs, self._pending_seeds, self._obs, self._info
+        envs, pending, obs, info_bufs, cores = self._envs, self._pending_seeds, self._obs, self._info, self._cores
+        if cores is not None:
+            indices = list(indices)
+            self._sync(indices)
         for i in indices:
             seed_i = pending[i]
             if seed_i is not None:
@@ -268,6 +300,8 @@ class SeededVectorEnv(EnvBase):
                 buf[i] = info[key]
             self._needs_reset[i] = False
             self._elapsed[i] = 0
+            if cores is not None:
+                _fast().load(cores[i], envs[i])
 
     def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
         """:meth:`EnvBase.maybe_reset <torchrl.envs.EnvBase.maybe_reset>`, computed directly.
@@ -304,22 +338,31 @@ class SeededVectorEnv(EnvBase):
         if not self.categorical_action_encoding:
             action = action.argmax(-1)
         actions = action.reshape(-1).tolist()
-        if len(actions) != len(self.envs) or min(actions) < 0 or max(actions) >= self.num_actions:
+        if len(actions) != len(self._envs) or min(actions) < 0 or max(actions) >= self.num_actions:
             # checked before any copy steps, so a bad action leaves every copy as it was
-            raise ValueError(f"SeededVectorEnv: expected {len(self.envs)} actions in [0, {self.num_actions}), got {actions}")
+            raise ValueError(f"SeededVectorEnv: expected {len(self._envs)} actions in [0, {self.num_actions}), got {actions}")
         if self._action_start:
             actions = [a + self._action_start for a in actions]
         obs, reward, terminated, truncated = self._obs, self._reward, self._terminated, self._truncated
-        lean = self._steps_without_info
-        results = ([step(a) for step, a in zip(lean, actions)] if lean is not None
-                   else [env.step(a) for env, a in zip(self.envs, actions)])
-        # one numpy assignment per buffer (the values the per-copy assignments would write), not four per copy
-        obs[:] = [res[0] for res in results]
-        reward[:, 0] = [res[1] for res in results]
-        terminated[:, 0] = [res[2] for res in results]
-        truncated[:, 0] = [res[3] for res in results]
-        for key, buf in self._info.items():
-            buf[:] = [res[4][key] for res in results]
+        if self._cores is not None:  # every copy's step in one C call, the same values bit for bit
+            flags = self._flags
+            c_step = self._c_step
+            c_step.advance(self._cores, np.asarray(actions, dtype=np.int64), obs, self._reward64, flags)
+            self._stale[:] = True
+            reward[:, 0] = self._reward64
+            np.not_equal(flags & c_step.TERMINATED, 0, out=terminated[:, 0])
+            np.not_equal(flags & c_step.TRUNCATED, 0, out=truncated[:, 0])
+        else:
+            lean = self._steps_without_info
+            results = ([step(a) for step, a in zip(lean, actions)] if lean is not None
+                       else [env.step(a) for env, a in zip(self._envs, actions)])
+            # one numpy assignment per buffer (the values the per-copy assignments would write), not four per copy
+            obs[:] = [res[0] for res in results]
+            reward[:, 0] = [res[1] for res in results]
+            terminated[:, 0] = [res[2] for res in results]
+            truncated[:, 0] = [res[3] for res in results]
+            for key, buf in self._info.items():
+                buf[:] = [res[4][key] for res in results]
         if self._use_unwrapped and self.max_episode_steps is not None:
             self._elapsed += 1
             np.logical_or(truncated, self._elapsed >= self.max_episode_steps, out=truncated)
@@ -354,6 +397,7 @@ class SeededVectorEnv(EnvBase):
         return out
 
     def close(self, *, raise_if_closed: bool = True) -> None:
+        self._sync(np.flatnonzero(self._stale).tolist())
         for env in self._wrapped:
             env.close()
         self.is_closed = True

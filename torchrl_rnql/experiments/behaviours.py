@@ -42,6 +42,15 @@ class StallDetector:
         (x0, y0), (x1, y1) = self._xy[0], self._xy[-1]
         return math.hypot(x1 - x0, y1 - y0) < self.min_displacement
 
+    def stall_rule(self) -> Optional[tuple[int, float]]:
+        """``(window, min_displacement)`` for a runner that applies this rule itself (the C
+        avoidance step of :func:`~torchrl_rnql.evaluation.lockstep_rollouts`); None once this
+        detector has seen a pose, for a window it cannot take, or for a subclass with its own rule."""
+        if type(self).__call__ is not StallDetector.__call__ or self._xy or not (
+                isinstance(self.window, int) and self.window >= 1):
+            return None
+        return self.window, float(self.min_displacement)
+
 
 def survived(rollout: Rollout, cfg) -> bool:
     """Avoidance stop rule: the greedy policy moved ``cfg.success_steps`` steps without a collision
