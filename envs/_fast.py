@@ -15,6 +15,7 @@ callers take the Python step. docs/performance.md ("Greedy evaluation path") has
 from __future__ import annotations
 
 import math
+import os
 
 from .robot import OBSTACLE_FILTER
 
@@ -71,10 +72,11 @@ def _self_check(steps: int = 300) -> bool:
 
 def available() -> bool:
     """Whether the C step is built, bound to this pymunk and agrees with the Python step (checked
-    once per process on a few hundred random steps; a disagreement warns and turns it off)."""
+    once per process on a few hundred random steps; a disagreement warns and turns it off).
+    ``RNQL_PYTHON_STEP=1`` in the environment turns it off (for an A/B; spawned workers inherit it)."""
     global _AVAILABLE
     if _AVAILABLE is None:
-        _AVAILABLE = _core is not None and _bind()
+        _AVAILABLE = _core is not None and os.environ.get("RNQL_PYTHON_STEP", "") in ("", "0") and _bind()
         if _AVAILABLE and not _self_check():  # pragma: no cover - a build that rounds differently
             import warnings
 

@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -35,6 +38,13 @@ def test_the_extension_is_built_and_agrees():
     # the README's install builds it (a C compiler is there); a build without it steps in Python
     assert _fast.available()
     assert _fast._self_check(steps=2000)
+
+
+def test_an_environment_variable_turns_it_off():
+    code = "from rnql_envs import _fast; print(_fast.available())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "RNQL_PYTHON_STEP": "1"}).stdout
+    assert out.strip() == "False"
 
 
 @pytest.mark.parametrize("world", ["simple", "complex", "maze"])
