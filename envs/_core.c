@@ -128,9 +128,11 @@ static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
 
 static PyObject *Core_load(Core *self, PyObject *args) {
     PyObject *fractions;
-    double x, y, theta, potential, turn_fraction;
+    double x, y, theta, potential, turn_fraction, total_reward = 0.0;
     long long steps;
-    if (!PyArg_ParseTuple(args, "dddLOdd", &x, &y, &theta, &steps, &fractions, &potential, &turn_fraction)) return NULL;
+    if (!PyArg_ParseTuple(args, "dddLOdd|d", &x, &y, &theta, &steps, &fractions, &potential, &turn_fraction,
+                          &total_reward))
+        return NULL;
     PyObject *fast = PySequence_Fast(fractions, "fractions");
     if (!fast) return NULL;
     if (PySequence_Fast_GET_SIZE(fast) != self->n_rays) {
@@ -147,7 +149,7 @@ static PyObject *Core_load(Core *self, PyObject *args) {
     memcpy(self->fractions, f, sizeof(double) * self->n_rays);
     self->x = x; self->y = y; self->theta = theta; self->steps = steps;
     self->potential = potential; self->turn_fraction = turn_fraction;
-    self->total_reward = 0.0;
+    self->total_reward = total_reward;
     self->ring_len = 0; self->ring_head = 0;
     Py_RETURN_NONE;
 }
@@ -162,6 +164,19 @@ static PyObject *Core_state(Core *self, PyObject *noargs) {
     }
     return Py_BuildValue("dddLNddd", self->x, self->y, self->theta, self->steps, f, self->potential,
                          self->turn_fraction, self->total_reward);
+}
+
+static PyObject *Core_reduce(Core *self, PyObject *noargs) {
+    /* pickled as its env (pickled with it) and its state: rnql_envs._fast._rebuild_core makes the
+       env's core again, since the Chipmunk pointers differ after unpickling */
+    PyObject *fast = PyImport_ImportModule("rnql_envs._fast");
+    if (!fast) return NULL;
+    PyObject *rebuild = PyObject_GetAttrString(fast, "_rebuild_core");
+    Py_DECREF(fast);
+    if (!rebuild) return NULL;
+    PyObject *state = Core_state(self, NULL);
+    if (!state) { Py_DECREF(rebuild); return NULL; }
+    return Py_BuildValue("N(ONid)", rebuild, self->keep ? self->keep : Py_None, state, self->window, self->min_disp);
 }
 
 static PyObject *Core_set_stall(Core *self, PyObject *args) {
@@ -368,7 +383,9 @@ static PyObject *bind(PyObject *module, PyObject *args) {
 }
 
 static PyMethodDef Core_methods[] = {
-    {"load", (PyCFunction)Core_load, METH_VARARGS, "load(x, y, theta, steps, fractions, potential, turn_fraction)"},
+    {"load", (PyCFunction)Core_load, METH_VARARGS,
+     "load(x, y, theta, steps, fractions, potential, turn_fraction, total_reward=0.0)"},
+    {"__reduce__", (PyCFunction)Core_reduce, METH_NOARGS, "pickle support: the env and the state"},
     {"state", (PyCFunction)Core_state, METH_NOARGS, "(x, y, theta, steps, fractions, potential, turn_fraction, total_reward)"},
     {"set_stall", (PyCFunction)Core_set_stall, METH_VARARGS, "set_stall(window, min_displacement); window 0: none"},
     {"stall_ends", (PyCFunction)Core_stall_ends, METH_NOARGS, "(x0, y0, x1, y1) of the full stall window"},

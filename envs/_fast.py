@@ -121,6 +121,14 @@ def _make_core(env):
         -1 if env.max_episode_steps is None else env.max_episode_steps)
 
 
+def _rebuild_core(env, state, window: int, min_displacement: float):
+    """Unpickling a core: a new one for the unpickled ``env``, with the pickled ``state``."""
+    core = _make_core(env)
+    core.set_stall(window, min_displacement)  # an empty stall window
+    core.load(*state)
+    return core
+
+
 def load(core, env) -> None:
     """Hand ``env``'s running episode (after ``reset``) to ``core``; its reward total starts at 0."""
     if env._reset_needed is not None:

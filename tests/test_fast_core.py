@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 import os
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from torchrl_rnql.experiments.batched_training import train_batch
 from torchrl_rnql.experiments.behaviours import AVOIDANCE, StallDetector, make_check_env
 from torchrl_rnql.experiments.checkpoints import load_module, shipped_checkpoint
 from torchrl_rnql.experiments.config import make_config
+from torchrl_rnql.vector_env import SeededVectorEnv
 
 OPTIONS = [
     dict(),
@@ -104,6 +106,23 @@ def test_bad_input_is_refused_and_changes_nothing():
     assert core.state() == before
     with pytest.raises(RuntimeError, match="no running episode"):
         _fast.load(core, rnql_envs.AvoidanceEnv("simple"))
+
+
+def test_a_vector_env_with_cores_pickles_and_steps_on_alike():
+    env = SeededVectorEnv("RNQL/Avoidance-v0", [0, 1, 2])
+    td = env.reset()
+    for _ in range(5):
+        td["action"] = torch.tensor([2, 2, 1])
+        _, td = env.step_and_maybe_reset(td)
+    twin = pickle.loads(pickle.dumps(env))
+    assert twin._cores is not None and twin._cores[0] is not env._cores[0]
+    for _ in range(200):
+        td["action"] = torch.tensor([2, 0, 4])
+        same_input = td.clone()
+        a, td = env.step_and_maybe_reset(td)
+        b, _ = twin.step_and_maybe_reset(same_input)
+        assert (a == b).all()
+    assert [_state(e) for e in twin.envs] == [_state(e) for e in env.envs]
 
 
 def test_envs_it_does_not_apply_to():

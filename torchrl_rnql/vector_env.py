@@ -177,7 +177,6 @@ class SeededVectorEnv(EnvBase):
         robot = all(type(e).__module__.startswith("rnql_envs.") for e in self._envs)
         cores = [_fast().core_for(e) for e in self._envs] if robot and self._steps_without_info and not self._action_start else []
         self._cores = cores if cores and all(c is not None for c in cores) else None
-        self._c_step = _fast()._core if self._cores is not None else None
         self._stale = np.zeros(n, dtype=bool)  # copies whose episode state is in their core only
         self._pending_seeds: list[int | None] = list(seeds)
         self.seeds = list(seeds)
@@ -346,7 +345,7 @@ class SeededVectorEnv(EnvBase):
         obs, reward, terminated, truncated = self._obs, self._reward, self._terminated, self._truncated
         if self._cores is not None:  # every copy's step in one C call, the same values bit for bit
             flags = self._flags
-            c_step = self._c_step
+            c_step = _fast()._core
             c_step.advance(self._cores, np.asarray(actions, dtype=np.int64), obs, self._reward64, flags)
             self._stale[:] = True
             reward[:, 0] = self._reward64
