@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from torchrl.envs.utils import step_mdp
 
 import rnql_envs
 from rnql_envs import _fast
@@ -123,6 +124,25 @@ def test_a_vector_env_with_cores_pickles_and_steps_on_alike():
         b, _ = twin.step_and_maybe_reset(same_input)
         assert (a == b).all()
     assert [_state(e) for e in twin.envs] == [_state(e) for e in env.envs]
+
+
+def test_a_vector_env_leaves_its_envs_as_the_python_step_does(monkeypatch):
+    def make():  # its own truncation after 30 steps, which the envs do not know of
+        return SeededVectorEnv("RNQL/Avoidance-v0", [0, 1, 2], max_episode_steps=30)
+
+    fast = make()
+    with monkeypatch.context() as m:
+        m.setattr(_fast, "core_for", lambda env: None)
+        slow = make()
+    assert fast._cores is not None and slow._cores is None
+    td_fast, td_slow = fast.reset(), slow.reset()
+    for t in range(120):
+        action = torch.tensor([2, (t // 3) % 5, 4])
+        td_fast["action"], td_slow["action"] = action, action.clone()
+        a, b = fast.step(td_fast), slow.step(td_slow)
+        assert (a == b).all()
+        assert [_state(e) for e in fast.envs] == [_state(e) for e in slow.envs], t  # before the resets
+        td_fast, td_slow = fast.maybe_reset(step_mdp(a)), slow.maybe_reset(step_mdp(b))
 
 
 def test_envs_it_does_not_apply_to():

@@ -276,9 +276,13 @@ class SeededVectorEnv(EnvBase):
 
     def _sync(self, indices) -> None:
         """Hand the episodes of copies ``indices`` back from their C cores to the envs."""
+        flags = self._flags  # of each stale copy's last step: its env's own ends, not this class's truncation
         for i in indices:
             if self._stale[i]:
-                _fast().store(self._cores[i], self._envs[i], bool(self._terminated[i, 0]), bool(self._truncated[i, 0]))
+                fast = _fast()
+                c_step = fast._core
+                fast.store(self._cores[i], self._envs[i], bool(flags[i] & c_step.TERMINATED),
+                              bool(flags[i] & c_step.TRUNCATED))
                 self._stale[i] = False
 
     def _reset_copies(self, indices, options: Mapping | None = None) -> None:
