@@ -10,6 +10,7 @@ the median over ``--repeats`` runs, one thread.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -87,9 +88,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.python_step:
-        from rnql_envs import _fast
-
-        _fast.core_for = lambda env: None
+        os.environ["RNQL_PYTHON_STEP"] = "1"  # rnql_envs._fast.available() reads it on first use
     if args.without_memo:
         from torchrl_rnql.batched import BatchedOSELMQNet
 

@@ -24,7 +24,7 @@ try:
 except ImportError:  # pragma: no cover - built without a C compiler
     _core = None
 
-__all__ = ["available", "core_for", "load", "store"]
+__all__ = ["available", "core_for", "cores_for", "load", "store"]
 
 _AVAILABLE: bool | None = None
 
@@ -108,6 +108,12 @@ def core_for(env):
     if queries is not None and not queries.fast:
         return None  # the env was told to use pymunk's public queries: keep its own step
     return _make_core(env)
+
+
+def cores_for(envs):
+    """A ``Core`` for each of ``envs``, or None unless the C step applies to every one of them."""
+    cores = [core_for(env) for env in envs]
+    return cores if cores and all(core is not None for core in cores) else None
 
 
 def _make_core(env):

@@ -231,12 +231,10 @@ def lockstep_rollouts(
     if len(options) != n or len(untils) != n:
         raise ValueError(f"lockstep_rollouts: {n} environments but {len(options)} options and {len(untils)} untils")
     batch = getattr(policy, "actions", None)
-    if compiled and batch is not None and max_steps >= 1 and all(_is_robot_env(env) for env in envs):
-        from rnql_envs import _fast
-
-        cores = [_fast.core_for(env) for env in envs]
+    if compiled and batch is not None and max_steps >= 1:
         rules = [getattr(until, "stall_rule", lambda: None)() if until is not None else (0, 0.0) for until in untils]
-        if all(c is not None for c in cores) and all(r is not None for r in rules):
+        cores = c_cores(envs) if all(r is not None for r in rules) else None
+        if cores is not None:
             return _lockstep_in_c(envs, cores, rules, batch, max_steps, options, failed)
     obs, infos, totals = [None] * n, [None] * n, [0.0] * n
     for k, env in enumerate(envs):
@@ -271,8 +269,14 @@ def lockstep_rollouts(
     return out
 
 
-def _is_robot_env(env) -> bool:
-    return type(env).__module__.startswith("rnql_envs.")
+def c_cores(envs) -> Optional[list]:
+    """The C step's cores of ``envs`` (:func:`rnql_envs._fast.cores_for`), or None unless it applies
+    to every one; ``rnql_envs`` is imported only for its own envs (the core layers do not need it)."""
+    if not envs or not all(type(env).__module__.startswith("rnql_envs.") for env in envs):
+        return None
+    from rnql_envs import _fast
+
+    return _fast.cores_for(envs)
 
 
 def _lockstep_in_c(envs, cores, rules, batch, max_steps, options, failed) -> list[Optional[Rollout]]:

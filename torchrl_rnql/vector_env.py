@@ -46,11 +46,13 @@ from torchrl._utils import seed_generator
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_rnql.evaluation import c_cores
+
 __all__ = ["SeededVectorEnv", "seed_chain"]
 
 
 def _fast():
-    """rnql_envs._fast, the robot envs' C step, imported only for robot envs (the core layers do not need rnql_envs)."""
+    """rnql_envs._fast, the robot envs' C step (imported where cores exist: see evaluation.c_cores)."""
     from rnql_envs import _fast as module
 
     return module
@@ -174,9 +176,7 @@ class SeededVectorEnv(EnvBase):
         lean = [getattr(e, "step_without_info", None) for e in self._envs]
         self._steps_without_info = (lean if self._use_unwrapped and not self.info_keys and all(lean) else None)
         # the avoidance step in C for every copy at once, where it applies (rnql_envs._fast)
-        robot = all(type(e).__module__.startswith("rnql_envs.") for e in self._envs)
-        cores = [_fast().core_for(e) for e in self._envs] if robot and self._steps_without_info and not self._action_start else []
-        self._cores = cores if cores and all(c is not None for c in cores) else None
+        self._cores = c_cores(self._envs) if self._steps_without_info and not self._action_start else None
         self._stale = np.zeros(n, dtype=bool)  # copies whose episode state is in their core only
         self._pending_seeds: list[int | None] = list(seeds)
         self.seeds = list(seeds)
@@ -271,19 +271,20 @@ class SeededVectorEnv(EnvBase):
     @property
     def envs(self) -> list[gym.Env]:
         """The copies (the unwrapped envs by default), each in the state its own steps leave it in."""
-        self._sync(np.flatnonzero(self._stale).tolist())
+        self._sync()
         return self._envs
 
-    def _sync(self, indices) -> None:
-        """Hand the episodes of copies ``indices`` back from their C cores to the envs."""
+    def _sync(self, indices=None) -> None:
+        """Hand the episodes of copies ``indices`` (default: all) back from their C cores to the envs."""
+        stale = [i for i in (range(len(self._envs)) if indices is None else indices) if self._stale[i]]
+        if not stale:
+            return
+        fast = _fast()
         flags = self._flags  # of each stale copy's last step: its env's own ends, not this class's truncation
-        for i in indices:
-            if self._stale[i]:
-                fast = _fast()
-                c_step = fast._core
-                fast.store(self._cores[i], self._envs[i], bool(flags[i] & c_step.TERMINATED),
-                              bool(flags[i] & c_step.TRUNCATED))
-                self._stale[i] = False
+        for i in stale:
+            fast.store(self._cores[i], self._envs[i], bool(flags[i] & fast._core.TERMINATED),
+                       bool(flags[i] & fast._core.TRUNCATED))
+            self._stale[i] = False
 
     def _reset_copies(self, indices, options: Mapping | None = None) -> None:
         """Reset the copies ``indices``, each with its pending seed (if any), into the buffers."""
@@ -400,7 +401,7 @@ class SeededVectorEnv(EnvBase):
         return out
 
     def close(self, *, raise_if_closed: bool = True) -> None:
-        self._sync(np.flatnonzero(self._stale).tolist())
+        self._sync()
         for env in self._wrapped:
             env.close()
         self.is_closed = True
