@@ -282,6 +282,8 @@ def _updater(kind="categorical", *, init_samples=6, alpha=0.3, delay_value=False
     actor, net = _actor(kind)
     loss = RNQLLoss(actor, delay_value=delay_value)
     loss.make_value_estimator(gamma=0.9)
+    # the shared-P, whole-batch updater these tests were written for (the defaults are per-action, row by row)
+    kwargs = {"covariance": "shared", "chunk_size": None, **kwargs}
     return OSELMUpdater(loss, init_samples=init_samples, alpha=alpha, **kwargs), loss, net
 
 
@@ -378,7 +380,7 @@ class TestOSELMUpdater:
         loss = RNQLLoss(actor)  # delay_value=True, as DQNLoss
         loss.make_value_estimator(gamma=0.9)
         target_updater = SoftUpdate(loss, tau=0.5)
-        updater = OSELMUpdater(loss, init_samples=6, alpha=0.3)
+        updater = OSELMUpdater(loss, init_samples=6, alpha=0.3, covariance="shared", chunk_size=None)
         updater.step(_batch("categorical", n=6))
         beta0 = net.beta.detach().clone()
         target = loss.target_value_network_params.get(updater._beta_key)
@@ -502,7 +504,7 @@ class TestLearnsChainMDP:
         loss = RNQLLoss(actor, delay_value=False)  # the paper's setting
         loss.make_value_estimator(gamma=gamma)
         # Forgetting lets the least-squares fit drop the early, not yet propagated targets.
-        updater = OSELMUpdater(loss, init_samples=20, alpha=0.1, forgetting=0.98)
+        updater = OSELMUpdater(loss, init_samples=20, alpha=0.1, forgetting=0.98, covariance="shared", chunk_size=None)
         explore = BoltzmannModule(spec, temperature=1e3, temperature_min=1e3, decay=1.0)  # ~uniform
         collector = Collector(env, TensorDictSequential(actor, explore), frames_per_batch=1, total_frames=1500)
         for batch in collector:
@@ -522,7 +524,7 @@ class TestCheckpoint:
         loss = RNQLLoss(actor, delay_value=True)
         loss.make_value_estimator(gamma=0.9)
         target = HardUpdate(loss, value_network_update_interval=7)
-        updater = OSELMUpdater(loss, init_samples=10, alpha=0.5)
+        updater = OSELMUpdater(loss, init_samples=10, alpha=0.5, covariance="shared", chunk_size=None)
         explore = BoltzmannModule(spec, temperature=2.0, decay=0.99)
         policy = TensorDictSequential(actor, explore)
         return dict(net=net, loss=loss, target=target, updater=updater, explore=explore, policy=policy)
@@ -588,7 +590,7 @@ class TestTrainer:
         actor = QValueActor(net, spec=spec, in_keys=["observation"])
         loss = RNQLLoss(actor, delay_value=False)
         loss.make_value_estimator(gamma=0.9)
-        updater = OSELMUpdater(loss, init_samples=5, alpha=0.1)
+        updater = OSELMUpdater(loss, init_samples=5, alpha=0.1, covariance="shared", chunk_size=None)
         collector = Collector(env, TensorDictSequential(actor, BoltzmannModule(spec)),
                               frames_per_batch=1, total_frames=30)
         trainer = Trainer(collector=collector, total_frames=30, frame_skip=1, optim_steps_per_batch=1,

@@ -263,7 +263,7 @@ def _pipeline(**kwargs):
     net = OSELMQNet(4, 3, 8, seed=0)
     loss = RNQLLoss(QValueActor(net, spec=spec, in_keys=["observation"]), delay_value=True)
     loss.make_value_estimator(gamma=0.9)
-    return OSELMUpdater(loss, alpha=0.5, **kwargs), loss
+    return OSELMUpdater(loss, alpha=0.5, **{"covariance": "shared", **kwargs}), loss  # the shared P: one "rls.P"
 
 
 def _batch(n, seed=0):

@@ -7,6 +7,7 @@ import pytest
 
 from torchrl_rnql.experiments import protocol as P
 from torchrl_rnql.experiments import tuning as T
+from torchrl_rnql.defaults import learner_defaults
 
 
 def test_every_algorithm_gets_the_same_budget_on_seeds_it_does_not_report():
@@ -55,7 +56,7 @@ def test_the_protocol_applies_the_choice_and_the_variants_inherit_it(tmp_path):
 def test_train_config_layers_defaults_tuning_and_the_algorithm_s_own_options():
     proto = P.Protocol()
     untuned = P._train_config("avoidance", "dqn", 0, proto, tuned=False)
-    assert untuned.lr == P.DEFAULTS["dqn"]["lr"] and untuned.num_hidden == proto.num_hidden
+    assert untuned.lr == learner_defaults("dqn")["lr"] and untuned.num_hidden == proto.num_hidden
     chosen = T.tuned_overrides("rnql-pa")
     cfg = P._train_config("avoidance", "rnql-pa-original", 0, proto)
     assert cfg.init == "original" and cfg.covariance == "per_action"  # the variant's own options win

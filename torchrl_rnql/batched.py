@@ -26,11 +26,13 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_rnql.batched_common import UniformStreams, check_transitions, exploration_seed, read_transitions
 from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
+from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
                                         batched_q_values, slfn_gradient_step)
 
+_RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
 __all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
            "BatchedOSELMQNet", "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
 
@@ -157,7 +159,8 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
 
     _keep_dtype_buffers = ("temperature_init", "temperature_min", "decay", "_temperature", "_uniforms")
 
-    def __init__(self, seeds: Sequence[int], *, temperature=1.0, temperature_min=0.02, decay=0.999,
+    def __init__(self, seeds: Sequence[int], *, temperature=BOLTZMANN["temperature"],
+                 temperature_min=BOLTZMANN["temperature_min"], decay=BOLTZMANN["decay"],
                  block_size: int = 256, action_value_key: NestedKey = "action_value",
                  action_key: NestedKey = "action", device=None) -> None:
         super().__init__()
@@ -287,9 +290,11 @@ class BatchedRNQLUpdater(_BatchedUpdater):
     :meth:`step` returns ``td_error`` (``r - Q(s, a)`` while storing), ``q_value``, ``initialized``.
     """
 
-    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = 0.9, eta: float = 1.0, init: str = "lsqi",
-                 init_samples: int = 100, alpha: float = 1.0, covariance: str = "per_action",
-                 forgetting: float = 1.0, max_trace: Optional[float] = None,
+    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = _RNQL["gamma"], eta: float = _RNQL["eta"],
+                 init: str = _RNQL["init"],
+                 init_samples: int = _RNQL["init_samples"], alpha: float = _RNQL["alpha"],
+                 covariance: str = _RNQL["covariance"], forgetting: float = _RNQL["forgetting"],
+                 max_trace: Optional[float] = _RNQL["max_trace"],
                  observation_key: NestedKey = "observation") -> None:
         super().__init__(net, gamma, observation_key)
         if net.trainable_hidden:
@@ -398,14 +403,18 @@ class BatchedLearner:
 
 
 def make_batched_learner(algo: str, observation_size: int, num_actions: int, seeds: Sequence[int], *,
-                         num_hidden: int = 50, activation: str = "sigmoid", hidden_scale: float = 1.0,
-                         gamma: float = 0.9, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
-                         eta: float = 1.0, covariance: str = "per_action", forgetting: float = 1.0,
-                         max_trace: Optional[float] = None, lr: float = 0.1,
-                         dqn_cells: Sequence[int] = (128, 128), replay_size: int = 10_000, batch_size: int = 32,
-                         target_update: int = 500, max_grad_norm: Optional[float] = 10.0,
+                         num_hidden: int = _RNQL["num_hidden"], activation: str = _RNQL["activation"],
+                         hidden_scale: float = _RNQL["hidden_scale"], gamma: Optional[float] = None,
+                         init: str = _RNQL["init"], init_samples: int = _RNQL["init_samples"],
+                         alpha: float = _RNQL["alpha"], eta: float = _RNQL["eta"],
+                         covariance: str = _RNQL["covariance"], forgetting: float = _RNQL["forgetting"],
+                         max_trace: Optional[float] = _RNQL["max_trace"], lr: Optional[float] = None,
+                         dqn_cells: Sequence[int] = _DQN["dqn_cells"], replay_size: int = _DQN["replay_size"],
+                         batch_size: int = _DQN["batch_size"], target_update: int = _DQN["target_update"],
+                         max_grad_norm: Optional[float] = _DQN["max_grad_norm"],
                          in_key: str = "observation", device=None) -> BatchedLearner:
-    """``N = len(seeds)`` learners of ``algo`` (``"rnql"``, ``"bpql"`` or ``"dqn"``), with :func:`make_learner`'s defaults.
+    """``N = len(seeds)`` learners of ``algo`` (``"rnql"``, ``"bpql"`` or ``"dqn"``), with :func:`make_learner`'s
+    defaults (:data:`torchrl_rnql.defaults.LEARNERS`; ``gamma`` and ``lr`` left at ``None`` take ``algo``'s).
 
     ``"dqn"``: :class:`~torchrl_rnql.batched_dqn.BatchedMLPQNet` of ``dqn_cells`` and
     :class:`~torchrl_rnql.batched_dqn.BatchedDQNUpdater` (replay, target network, Adam at ``lr``,
@@ -420,8 +429,9 @@ def make_batched_learner(algo: str, observation_size: int, num_actions: int, see
         >>> type(make_batched_learner("dqn", 5, 5, seeds=[0, 1], lr=1e-3).updater).__name__
         'BatchedDQNUpdater'
     """
-    if algo not in ("rnql", "bpql", "dqn"):
-        raise ValueError(f"algo must be 'rnql', 'bpql' or 'dqn', got {algo!r}")
+    table = learner_defaults(algo)
+    gamma = table["gamma"] if gamma is None else gamma
+    lr = table.get("lr") if lr is None else lr
     if algo == "dqn":
         net = BatchedMLPQNet(observation_size, num_actions, seeds, num_cells=dqn_cells, device=device)
         updater = BatchedDQNUpdater(net, gamma=gamma, lr=lr, replay_size=replay_size, batch_size=batch_size,

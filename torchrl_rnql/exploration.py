@@ -10,6 +10,7 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.data.utils import _find_action_space
 from torchrl.envs.utils import exploration_type, ExplorationType
 
+from torchrl_rnql.defaults import BOLTZMANN
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 
 __all__ = ["BoltzmannModule"]
@@ -74,9 +75,9 @@ class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
         self,
         spec: TensorSpec,
         *,
-        temperature: float = 1.0,
-        temperature_min: float = 0.02,
-        decay: float = 0.999,
+        temperature: float = BOLTZMANN["temperature"],
+        temperature_min: float = BOLTZMANN["temperature_min"],
+        decay: float = BOLTZMANN["decay"],
         action_value_key: NestedKey = "action_value",
         action_key: NestedKey = "action",
         action_mask_key: NestedKey | None = None,

@@ -16,14 +16,14 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, LossModule
 
+from torchrl_rnql.defaults import ALGORITHMS, LEARNERS, learner_defaults
 from torchrl_rnql.loss import RNQLLoss
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.updaters import GradientUpdater, OSELMUpdater, make_bpql
 
 __all__ = ["ALGORITHMS", "Learner", "make_learner"]
 
-ALGORITHMS = ("rnql", "bpql", "dqn")
-"""The algorithms :func:`make_learner` builds."""
+_RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
 
 Algorithm = Literal["rnql", "bpql", "dqn"]
 
@@ -53,22 +53,22 @@ def make_learner(
     action_spec: TensorSpec,
     *,
     num_hidden: int | None = None,
-    activation: str = "sigmoid",
+    activation: str = _RNQL["activation"],
     hidden_scale: float | None = None,
     seed: int | None = 0,
     gamma: float | None = None,
     delay_value: bool = False,
-    init: str = "lsqi",
-    init_samples: int = 100,
-    alpha: float = 1.0,
-    eta: float = 1.0,
-    forgetting: float = 1.0,
-    max_trace: float | None = None,
-    covariance: str = "per_action",
-    chunk_size: int | None = 1,
-    lr: float = 0.1,
-    dqn_cells: tuple[int, ...] = (128, 128),
-    max_grad_norm: float | None = 10.0,
+    init: str = _RNQL["init"],
+    init_samples: int = _RNQL["init_samples"],
+    alpha: float = _RNQL["alpha"],
+    eta: float = _RNQL["eta"],
+    forgetting: float = _RNQL["forgetting"],
+    max_trace: float | None = _RNQL["max_trace"],
+    covariance: str = _RNQL["covariance"],
+    chunk_size: int | None = _RNQL["chunk_size"],
+    lr: float | None = None,
+    dqn_cells: tuple[int, ...] = _DQN["dqn_cells"],
+    max_grad_norm: float | None = _DQN["max_grad_norm"],
     in_key: str = "observation",
     device: torch.device | str | None = None,
     preset: str | None = None,
@@ -89,8 +89,9 @@ def make_learner(
     with 3 sweeps every max(100 frames, 5% of the replay), gamma 0.99); ``preset_options`` overrides fields of the preset (e.g.
     ``{"input_scale": INPUT_SCALES["CartPole-v1"]}``), and ``num_hidden``, ``hidden_scale`` and
     ``gamma`` override it when given. Explore with :func:`~torchrl_rnql.robust.robust_exploration`.
-    ``preset=None`` (the default) is the paper's RNQL, with L = 50, hidden scale 1 and gamma 0.9
-    where those are not given.
+    ``preset=None`` (the default) is the paper's RNQL. ``num_hidden``, ``hidden_scale``, ``gamma``
+    and ``lr`` left at ``None`` take ``algo``'s value in :data:`torchrl_rnql.defaults.LEARNERS` (the
+    one table of defaults: L = 50, hidden scale 1, gamma 0.9; lr 0.1 for BPQL, 1e-3 for DQN).
 
     ``delay_value=False`` (the default here) bootstraps from the online network, as the paper does;
     ``True`` keeps a target copy (update it with :class:`~torchrl.objectives.HardUpdate`).
@@ -113,9 +114,11 @@ def make_learner(
         return _robust_learner(observation_size, action_spec, dict(preset_options or {}), num_hidden=num_hidden,
                                hidden_scale=hidden_scale, gamma=gamma, activation=activation, seed=seed,
                                delay_value=delay_value, in_key=in_key, device=device)
-    num_hidden = 50 if num_hidden is None else num_hidden
-    hidden_scale = 1.0 if hidden_scale is None else hidden_scale
-    gamma = 0.9 if gamma is None else gamma
+    table = learner_defaults(algo)
+    num_hidden = table.get("num_hidden") if num_hidden is None else num_hidden
+    hidden_scale = table.get("hidden_scale") if hidden_scale is None else hidden_scale
+    gamma = table["gamma"] if gamma is None else gamma
+    lr = table.get("lr") if lr is None else lr
     num_actions = int(action_spec.space.n)
     if algo == "dqn":
         net = MLP(in_features=observation_size, out_features=num_actions, num_cells=list(dqn_cells), device=device)

@@ -23,6 +23,7 @@ from torchrl.modules.tensordict_module.actors import QValueActor
 from torchrl.objectives import DQNLoss
 from torchrl.trainers import OptimizationStepper
 
+from torchrl_rnql.defaults import LEARNERS
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
@@ -32,6 +33,7 @@ from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 
 __all__ = ["OSELMUpdater", "GradientUpdater", "make_bpql"]
+_RNQL = LEARNERS["rnql"]
 
 
 def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
@@ -100,13 +102,14 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
             ``(L / max_trace) I``, so a direction no sample excites settles near the variance
             ``max_trace / L`` instead of winding up; forgetting never pauses. ``None``:
             ``1e4 trace(P0)``.
-        covariance (str): ``"shared"`` (default; one P for the whole beta, plain OS-ELM) or
-            ``"per_action"`` (:class:`~torchrl_rnql.oselm.PerActionRLS`: one P per action, updated only by that action's samples;
-            all start from the same P0). With a shared P every sample shrinks P for every action, so
+        covariance (str): ``"shared"`` (one P for the whole beta, plain OS-ELM, as the paper states it) or
+            ``"per_action"`` (the default; :class:`~torchrl_rnql.oselm.PerActionRLS`: one P per action,
+            updated only by that action's samples; all start from the same P0). With a shared P every sample shrinks P for every action, so
             an action's column learns at the rate of the total sample count, not its own.
-        chunk_size (int, optional): rows per recursive update. ``None`` (default) updates a whole batch
-            as one chunk (its targets from the weights before the chunk); ``1`` updates transition by
-            transition, recomputing each target from the latest weights.
+        chunk_size (int, optional): rows per recursive update. ``1`` (the default, the paper's online
+            update) updates transition by transition, recomputing each target from the latest weights;
+            ``None`` updates a whole batch as one chunk (its targets from the weights before the chunk),
+            which is what a replay batch wants. (Defaults: :data:`torchrl_rnql.defaults.LEARNERS`.)
 
     Metrics returned by :meth:`step` (0-d float64 tensors): ``td_loss`` (mean squared TD error of
     the batch before the update), ``q_values`` (mean Q(s, a) before the update), ``lsqi_lambda``
@@ -140,9 +143,10 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
         ['init_progress', 'initialized', 'lsqi_lambda', 'num_updates', 'q_values', 'td_loss', 'trace_P']
     """
 
-    def __init__(self, loss: RNQLLoss, *, init: str = "lsqi", init_samples: int = 100, alpha: float = 1.0,
-                 eta: float = 1.0, forgetting: float = 1.0, max_trace: float | None = None,
-                 chunk_size: int | None = None, covariance: str = "shared") -> None:
+    def __init__(self, loss: RNQLLoss, *, init: str = _RNQL["init"], init_samples: int = _RNQL["init_samples"],
+                 alpha: float = _RNQL["alpha"], eta: float = _RNQL["eta"], forgetting: float = _RNQL["forgetting"],
+                 max_trace: float | None = _RNQL["max_trace"], chunk_size: int | None = _RNQL["chunk_size"],
+                 covariance: str = _RNQL["covariance"]) -> None:
         nn.Module.__init__(self)
         if init not in ("lsqi", "original"):
             raise ValueError(f"init must be 'lsqi' or 'original', got {init!r}.")

@@ -9,7 +9,12 @@ import math
 import typing
 from typing import Any, Literal
 
+from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
+
 __all__ = ["ConfigError", "SwapArgs", "TrainConfig", "make_config", "check_type"]
+
+
+_RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
 
 
 class ConfigError(ValueError):
@@ -29,45 +34,45 @@ class TrainConfig:
     """rnql (OS-ELM output weights in closed form), bpql (every weight by backpropagation) or dqn (TorchRL's DQN: MLP, replay, target network, Adam; trained by train_batch)"""
     preset: Literal["none", "robust"] = "none"
     """rnql only: robust = the robust preset (docs/robust.md): fitted-Q refits of beta over a replay (L = 512, hidden scale 4, ridge 1, refits every max(100, 5% of the replay) steps, epsilon-greedy 1 -> 0.05 over 10k steps), trained by train_batch; of the learner's options only gamma applies"""
-    init: Literal["lsqi", "original"] = "lsqi"
+    init: Literal["lsqi", "original"] = _RNQL["init"]
     """RNQL start: lsqi (least squares with ||beta|| <= alpha, eq. 13) or original (OS-ELM's pseudo-inverse)"""
     seed: int = 0
     """seed of the hidden weights, the exploration and the environment"""
     world: str = ""
     """world name or YAML file ('' = the task's default: simple for avoidance, open for goal_seeking)"""
-    num_hidden: int = 50
+    num_hidden: int = _RNQL["num_hidden"]
     """L, the number of hidden nodes"""
-    activation: Literal["sigmoid", "tanh", "rbf"] = "sigmoid"
+    activation: Literal["sigmoid", "tanh", "rbf"] = _RNQL["activation"]
     """hidden nodes: sigmoid or tanh (additive) or rbf"""
-    hidden_scale: float = 1.0
+    hidden_scale: float = _RNQL["hidden_scale"]
     """spread of the random hidden weights: a_i, b_i ~ U[-s, s]"""
-    init_samples: int = 100
+    init_samples: int = _RNQL["init_samples"]
     """N0, the random-action transitions of RNQL's initialisation phase"""
-    alpha: float = 1.0
+    alpha: float = _RNQL["alpha"]
     """the LSQI bound on ||beta||_F (eq. 13)"""
-    eta: float = 1.0
+    eta: float = _RNQL["eta"]
     """learning rate of the Q-value target (eq. 14), in (0, 1]"""
-    gamma: float = 0.9
+    gamma: float = _RNQL["gamma"]
     """discount factor, in (0, 1)"""
-    forgetting: float = 1.0
+    forgetting: float = _RNQL["forgetting"]
     """RLS forgetting factor in (0, 1] (1 = plain OS-ELM, the paper)"""
-    covariance: Literal["per_action", "shared"] = "per_action"
+    covariance: Literal["per_action", "shared"] = _RNQL["covariance"]
     """RNQL: one P per action (per_action) or one P for every action (shared, plain OS-ELM, the paper)"""
-    lr: float = 0.1
-    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2; DQN: Adam learning rate (0.1 suits BPQL; DQN wants about 1e-3)"""
-    dqn_cells: int = 64
+    lr: float = LEARNERS["bpql"]["lr"]
+    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2 (default 0.1); DQN: Adam learning rate (when not given: 1e-3, DQN's default)"""
+    dqn_cells: int = _DQN["dqn_cells"][0]
     """DQN: width of the MLP's two tanh hidden layers"""
-    replay_size: int = 10_000
+    replay_size: int = _DQN["replay_size"]
     """DQN: transitions each learner's replay buffer holds (a ring buffer), >= batch_size"""
-    batch_size: int = 32
+    batch_size: int = _DQN["batch_size"]
     """DQN: minibatch of each gradient step; learning starts once the buffer holds this many transitions"""
-    target_update: int = 500
+    target_update: int = _DQN["target_update"]
     """DQN: gradient steps between hard copies of the online network into the target network"""
-    temperature: float = 1.0
+    temperature: float = BOLTZMANN["temperature"]
     """Boltzmann exploration: initial temperature T0 (eq. 19-20)"""
-    temperature_min: float = 0.02
+    temperature_min: float = BOLTZMANN["temperature_min"]
     """Boltzmann exploration: the temperature's floor"""
-    temperature_decay: float = 0.999
+    temperature_decay: float = BOLTZMANN["decay"]
     """Boltzmann exploration: the temperature's decay per step, in (0, 1]"""
     check_every: int = 250
     """K: learning steps between greedy checks of the stop rule"""
@@ -155,6 +160,8 @@ def make_config(**values: Any) -> TrainConfig:
     if unknown:
         raise ConfigError(f"unknown option(s) {unknown}; valid options are {sorted(hints)}")
     checked = {name: check_type(name, value, hints[name]) for name, value in values.items()}
+    if "lr" not in checked and checked.get("algo") == "dqn":  # the one field whose default is per algorithm
+        checked["lr"] = learner_defaults("dqn")["lr"]
     cfg = TrainConfig(**checked)
     for name in _POSITIVE_INTS:
         if getattr(cfg, name) < 1:

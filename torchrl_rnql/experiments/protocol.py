@@ -53,8 +53,6 @@ ALGORITHMS = {
     "rnql-robust": (dict(algo="rnql", preset="robust"), "RNQL, robust preset (docs/robust.md; not in the paper)"),
 }
 """The compared algorithms: their :class:`~torchrl_rnql.experiments.config.TrainConfig` overrides and labels."""
-DEFAULTS = {"dqn": dict(lr=1e-3)}
-"""Untuned defaults of an algorithm where the protocol's do not suit it (Adam, not SGD); tuning replaces them."""
 AVOIDANCE_ALGOS = ["rnql", "rnql-pa", "rnql-pa-original", "rnql-pa-noforward", "bpql", "dqn"]
 GOAL_ALGOS = ["rnql", "rnql-pa", "bpql", "dqn"]
 NAV_ALGOS = ["rnql-pa", "bpql", "rnql", "dqn"]
@@ -107,7 +105,6 @@ def _train_config(kind: str, algo: str, seed: int, proto: Protocol, *, tuned: Op
                    tensorboard=False, progress=False,
                    max_train_steps=proto.avoidance_steps if kind == "avoidance" else proto.goal_steps,
                    success_steps=proto.success_steps if kind == "avoidance" else proto.goal_check_steps)
-    options.update(DEFAULTS.get(algo, {}))
     if proto.tuned if tuned is None else tuned:
         options.update(tuned_overrides(algo))
     return make_config(**{**options, **overrides})

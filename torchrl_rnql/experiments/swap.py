@@ -152,7 +152,8 @@ def _swap_lines(args: SwapArgs, n_obs: int, n_act: int, spec, device):
         updater = GradientUpdater(loss, torch.optim.Adam(loss.parameters(), lr=args.lr), max_grad_norm=10)
     elif args.algo == "rnql":
         loss = RNQLLoss(actor, delay_value=args.target_update > 0)  # like DQNLoss
-        updater = OSELMUpdater(loss, init_samples=args.init_samples, alpha=args.alpha, forgetting=args.forgetting)
+        updater = OSELMUpdater(loss, init_samples=args.init_samples, alpha=args.alpha, forgetting=args.forgetting,
+                               chunk_size=None)  # a replay batch as one chunk (Woodbury)
     elif args.algo == "bpql":
         loss, updater = make_bpql(actor, lr=args.lr)
     else:

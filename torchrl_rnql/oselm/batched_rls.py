@@ -13,6 +13,7 @@ from typing import Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from torchrl_rnql.defaults import LEARNERS
 from torchrl_rnql.oselm._checks import SAFETY_TOL
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched_ops import COVARIANCES, batched_matvec, positive_int as _positive_int
@@ -51,7 +52,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         num_columns: ``A``, the number of output columns (actions).
 
     Keyword Args:
-        covariance: ``"shared"`` or ``"per_action"``.
+        covariance: ``"shared"`` or ``"per_action"`` (the default, :data:`torchrl_rnql.defaults.LEARNERS`).
         forgetting: the forgetting factor ``lambda_f`` in ``(0, 1]`` (1: plain OS-ELM).
         max_trace: sets the prior precision ``delta = L / max_trace`` of regularised forgetting, as
             for :class:`RecursiveLeastSquares` (``None``: ``1e4 trace(P0)``, per learner).
@@ -71,7 +72,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         ...                  torch.rand(3, dtype=torch.float64), active)
         >>> rls.num_updates.tolist()
         [1, 0, 1]
-        >>> forgetful = BatchedRLS(2, 4, 2, forgetting=0.75)  # K = min(4, floor(1 / 0.25)) = 4
+        >>> forgetful = BatchedRLS(2, 4, 2, covariance="shared", forgetting=0.75)  # K = min(4, floor(1 / 0.25)) = 4
         >>> beta, _ = forgetful.initialize(H0[:2], T0[:2], alpha=0.5)
         >>> for _ in range(5):
         ...     forgetful.update_taken(beta, torch.rand(2, 4, dtype=torch.float64), torch.tensor([0, 1]),
@@ -88,7 +89,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         num_features: int,
         num_columns: int,
         *,
-        covariance: str = "shared",
+        covariance: str = LEARNERS["rnql"]["covariance"],
         forgetting: float = 1.0,
         max_trace: Optional[float] = None,
         dtype: torch.dtype = torch.float64,
