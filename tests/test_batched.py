@@ -64,10 +64,9 @@ def test_batched_rls_equals_separate_single_updates(covariance):
         rls.update_taken(beta, h, a, y, active)
         for i in active.nonzero().flatten().tolist():
             singles[i].update_taken(betas[i], h[i:i + 1], a[i:i + 1], y[i:i + 1])
-    for i, s in enumerate(singles):
-        torch.testing.assert_close(beta[i], betas[i], rtol=0, atol=1e-12)
+    for i, s in enumerate(singles):  # bit for bit: the single classes compute the batched step at N = 1
         Ps = s.P if covariance == "shared" else torch.stack([c.P for c in s.columns])
-        torch.testing.assert_close(rls.P[i], Ps, rtol=0, atol=1e-12)
+        assert torch.equal(beta[i], betas[i]) and torch.equal(rls.P[i], Ps)
         assert rls.num_updates[i].item() == s.num_updates
     assert torch.equal(rls.P, rls.P.mT)  # exactly symmetric
     torch.testing.assert_close(rls.trace, torch.stack([s.trace for s in singles]), rtol=1e-14, atol=0)

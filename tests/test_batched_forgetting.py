@@ -76,7 +76,7 @@ def test_batched_rls_with_forgetting_equals_the_single_classes(covariance, forge
     assert priors == int((calls_per_p // K).sum()) > 3 * N * A  # on every K-th call of each covariance
     for i, s in enumerate(singles):
         P, _, updates, _ = _single_state(s, covariance)
-        assert _rel(beta[i], betas[i]) < 1e-10 and _rel(rls.P[i], P) < 1e-10
+        assert torch.equal(beta[i], betas[i]) and torch.equal(rls.P[i], P)  # the single classes are N = 1 views
         assert rls.num_updates[i].item() == updates
     assert torch.equal(rls.P, rls.P.mT)
 

@@ -180,7 +180,10 @@ def test_recursive_equals_batch(activation, alpha):
     # and P is the inverse of the regularised Gram matrix of every row seen
     gram = H.T @ H + lam * torch.eye(L, dtype=f64)
     P_ref = torch.linalg.inv(gram)
-    assert float((model.P - P_ref).norm() / P_ref.norm()) <= 1e-8
+    # the inverse's relative error is bounded by its condition number times the rounding of the
+    # updates (measured: 0.16-0.9 cond * eps over these cases); 16 cond * eps leaves room on any CPU
+    tol = 16 * float(torch.linalg.cond(gram)) * torch.finfo(f64).eps
+    assert float((model.P - P_ref).norm() / P_ref.norm()) <= tol
 
 
 def test_lsqi_start_works_with_fewer_rows_than_nodes():

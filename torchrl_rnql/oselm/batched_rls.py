@@ -14,9 +14,8 @@ import torch
 from torch import Tensor, nn
 
 from torchrl_rnql.defaults import LEARNERS
-from torchrl_rnql.oselm._checks import SAFETY_TOL
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
-from torchrl_rnql.oselm.batched_ops import COVARIANCES, batched_matvec, positive_int as _positive_int
+from torchrl_rnql.oselm.batched_ops import COVARIANCES, positive_int as _positive_int, prior_step, rank1_terms
 from torchrl_rnql.oselm.rls import RecursiveLeastSquares
 
 __all__ = ["BatchedRLS"]
@@ -217,8 +216,8 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         ``beta (N, L, A)`` is written in place (under ``no_grad``); ``h (N, L)``, ``actions (N,)``
         int64, ``y (N,)``, ``active (N,)`` bool. Inactive learners are not read beyond their shape
         and stay unchanged bit for bit. A wrong shape, dtype or device, a NaN/inf or out-of-range
-        action of an active learner, an uninitialised active learner, ``d <= 0`` (with forgetting:
-        ``h^T P h`` below ``-tol``, as the single class refuses it) or a prior step whose Cholesky
+        action of an active learner, an uninitialised active learner, ``h^T P h`` below ``-tol`` (as
+        :func:`~torchrl_rnql.oselm.batched_ops.rank1_terms` refuses it) or a prior step whose Cholesky
         factorisation fails raises (``ValueError``, ``RuntimeError``) and changes nothing: no ``P``,
         ``beta`` or counter of any learner.
         """
@@ -241,30 +240,13 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         else:
             flat = torch.arange(0, N * A, A, device=h.device) + a if every else idx * A + a
             P = self.P.view(-1, L, L).index_select(0, flat)
-        Ph = batched_matvec(P, h)
-        q = (h * Ph).sum(-1)
-        d = lf + q
-        if lf == 1.0:  # d > 0 and finite for every row: one reduction (a NaN makes both bounds NaN)
-            lo, hi = torch.aminmax(d)
-            ok = bool(lo > 0) and bool(hi < math.inf)
-            safe = None if ok else (d > 0) & torch.isfinite(d)
-        else:  # RecursiveLeastSquares's check: h^T P h >= 0 up to rounding
-            safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
-            safe = None if bool(safe.all()) else safe
-        if safe is not None:
-            what = "1 + h^T P h <= 0" if lf == 1.0 else "h^T P h < 0: P is not positive definite along h"
-            rows = torch.arange(N, device=h.device) if every else idx
-            raise ValueError(f"update is numerically unsafe ({what} or not finite) for learners "
-                             f"{rows[~safe].tolist()}; nothing changed")
+        Ph, d, outer = rank1_terms(P, h, lf, range(N) if every else idx)
         b = beta.detach()
         b_sel = b if every else b.index_select(0, idx)
         taken = a.reshape(-1, 1, 1).expand(-1, L, 1)
         col = b_sel.gather(2, taken).squeeze(-1).to(dtype)  # (k, L): the taken column of each learner
         err = y - (h * col).sum(-1)
-        g = Ph * (1.0 / d.sqrt()).unsqueeze(-1)
         with torch.no_grad():
-            # g_i g_j == g_j g_i bit for bit: P stays exactly symmetric
-            outer = g.unsqueeze(-1) * g.unsqueeze(-2)
             if lf != 1.0:
                 new_col = (col + Ph * (err / d).unsqueeze(-1)).to(b.dtype)
                 rows = torch.arange(N, device=h.device) if every else idx
@@ -311,7 +293,7 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
                 bd = b_new.index_select(0, due_idx).to(P.dtype)
             else:
                 bd = new_col.index_select(0, due_idx).to(P.dtype)
-            Pd, bd = self._add_prior(P_new.index_select(0, due_idx), bd, rho.to(P.dtype), who)
+            Pd, bd = prior_step(P_new.index_select(0, due_idx), bd, rho.to(P.dtype), who)
             P_new.index_copy_(0, due_idx, Pd)
             if shared:
                 b_new.index_copy_(0, due_idx, bd.to(b.dtype))
@@ -341,36 +323,6 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         else:
             b.index_copy_(0, idx, b_new)
             self.num_updates.index_add_(0, idx, torch.ones_like(idx))
-
-    @staticmethod
-    def _add_prior(P: Tensor, b: Tensor, rho: Tensor, who: Tensor) -> Tuple[Tensor, Tensor]:
-        """:meth:`RecursiveLeastSquares._add_prior` for ``k`` covariances at once: new ``(P, b)``, nothing written.
-
-        ``P (k, L, L)``, ``b (k, L, A)`` (shared) or ``(k, L)`` (a column), ``rho (k,)``:
-        ``P_new = C (I + rho C^T C)^-1 C^T`` from ``P = C C^T``, symmetrised exactly, and
-        ``b - rho P_new b``. ``who`` names the learners in the error if a factorisation fails.
-        The matrix products are batched ``matmul``s over ``(k, L, L)`` and ``P_new b`` is
-        :func:`batched_matvec`, so each covariance's result does not depend on ``k``.
-        """
-        C, info = torch.linalg.cholesky_ex(P)
-        M = torch.matmul(C.mT, C).mul_(rho.view(-1, 1, 1))
-        M.diagonal(dim1=-2, dim2=-1).add_(1.0)
-        N, info_m = torch.linalg.cholesky_ex(M)  # M >= I: fails only on NaN
-        bad = (info != 0) | (info_m != 0)
-        if bool(bad.any()):
-            raise ValueError(
-                "update is numerically unsafe: P is not positive definite or not finite (its Cholesky "
-                f"factorisation failed while adding the prior's information) for learners {who[bad].tolist()}; "
-                "nothing changed"
-            )
-        Gt = torch.linalg.solve_triangular(N, C.mT, upper=False)
-        P_new = torch.matmul(Gt.mT, Gt)
-        P_new = torch.add(P_new, P_new.mT).mul_(0.5)
-        if b.ndim == 2:
-            Pb = batched_matvec(P_new, b)
-            return P_new, b - rho.unsqueeze(-1) * Pb
-        Pb = batched_matvec(P_new.unsqueeze(1), b.mT).mT  # (k, L, A): column by column
-        return P_new, b - rho.view(-1, 1, 1) * Pb
 
     def _check_taken(self, beta, h, actions, y, active) -> Optional[Tensor]:
         """Validate :meth:`update_taken`'s inputs; the active learners' indices (None: all are active)."""

@@ -14,7 +14,8 @@ import torch
 from torch import Tensor, nn
 
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
-from torchrl_rnql.oselm._checks import SAFETY_TOL, as_float_matrix, check_beta, check_device, check_spd, check_taken
+from torchrl_rnql.oselm._checks import as_float_matrix, check_beta, check_device, check_spd, check_taken
+from torchrl_rnql.oselm.batched_ops import chunk_terms, prior_step, rank1_terms
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.lsqi import _ldexp, _lsqi_solve
 
@@ -22,6 +23,13 @@ __all__ = ["RecursiveLeastSquares"]
 
 #: The default ``max_trace`` is this multiple of ``trace(P0)`` (docs/oselm.md, "Regularised forgetting").
 DEFAULT_TRACE_GROWTH = 1e4
+
+
+def _fitted(H: Tensor, beta: Tensor) -> Tensor:
+    """``H beta`` for rows ``H (k, L)``: one row as :class:`~torchrl_rnql.oselm.batched.BatchedRLS`
+    computes a column's ``h beta`` (a contiguous reduction per column, so a learner of a batch and this
+    module agree bit for bit), a chunk by ``matmul``."""
+    return H @ beta if H.shape[0] > 1 else (beta.mT.contiguous() * H[0]).sum(-1).unsqueeze(0)
 
 
 class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
@@ -328,7 +336,13 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         self.num_updates += H.shape[0]
 
     def _absorb(self, beta: Tensor, H: Tensor, Y: Tensor) -> None:
-        """The rows' update (eq. 15-16) with forgetting ``P <- P / lambda_f``; writes only after its checks."""
+        """The rows' update (eq. 15-16) with forgetting ``P <- P / lambda_f``; writes only after its checks.
+
+        The arithmetic is that of :class:`~torchrl_rnql.oselm.batched.BatchedRLS` at ``N = 1``
+        (:func:`~torchrl_rnql.oselm.batched_ops.rank1_terms` for one row,
+        :func:`~torchrl_rnql.oselm.batched_ops.chunk_terms` for a chunk): a learner of a batch and this
+        module compute the same bits from the same rows.
+        """
         lf = self.forgetting
         P = self._buffers["P"]
         # Work on detached views: the in-place writes reach beta's storage without autograd
@@ -339,73 +353,29 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         b = beta.detach()
         b64 = b if b.dtype == dtype else b.to(dtype)
         if H.shape[0] == 1:
-            h = H[0]
-            Ph = torch.mv(P, h)
-            q = float(torch.dot(h, Ph))
-            # P positive definite gives q >= 0; rounding may make it negative only within SAFETY_TOL
-            # of its scale. Anything below (or d near 0, where the gain P h / d blows up) is refused.
-            if not (q >= -SAFETY_TOL * (lf + abs(q)) and math.isfinite(q)):
-                raise ValueError(
-                    f"update is numerically unsafe: h^T P h = {q:.6g} < 0, so P is not positive definite "
-                    f"along this row (lambda_f + h^T P h = {lf + q:.6g}); P and beta unchanged"
-                )
-            d = lf + q
-            err = Y[0] - h @ b64
-            g = Ph * (1.0 / math.sqrt(d))
-            P.addr_(g, g, alpha=-1.0)
+            Ph, d, outer = rank1_terms(P.unsqueeze(0), H, lf)
+            err = Y - _fitted(H, b64)
+            P.sub_(outer[0])
             if lf != 1.0:
                 P.div_(lf)
-            b64.addr_(Ph, err, alpha=1.0 / d)  # gain P_new h = P h / (lambda_f + h^T P h)
+            b64.add_(Ph[0].unsqueeze(-1) * (err / d.unsqueeze(-1)))  # gain P_new h = P h / (lambda_f + h^T P h)
         else:
-            k = H.shape[0]
-            err = Y - H @ b64
-            PHt = P @ H.mT
-            S = H @ PHt
-            scale = float(S.diagonal().abs().max())
-            S.diagonal().add_(lf)
-            chol, info = torch.linalg.cholesky_ex(S)
-            # S = lambda_f I + H P H^T with P positive definite: every Cholesky pivot^2 is >= lambda_f
-            if int(info) != 0 or not math.isfinite(scale) or (
-                float(chol.diagonal().min()) ** 2 < lf - SAFETY_TOL * k * (lf + scale)
-            ):
-                raise ValueError(
-                    "update is numerically unsafe: lambda_f I + H P H^T has a pivot below lambda_f, so P is "
-                    "not positive definite on these rows; P and beta unchanged"
-                )
-            K = torch.cholesky_solve(PHt.mT, chol).mT  # P H^T S^-1
-            P_new = P - K @ PHt.mT
-            if lf != 1.0:
-                P_new.div_(lf)
-            P.copy_(0.5 * (P_new + P_new.mT))
-            b64.add_(K @ err)
+            err = Y - _fitted(H, b64)
+            K, P_new = chunk_terms(P.unsqueeze(0), H.unsqueeze(0), lf)
+            P.copy_(P_new[0])
+            b64.add_(K[0] @ err)
         if b64 is not b:
             b.copy_(b64)
 
     def _add_prior(self, b: Tensor) -> None:
-        """Regularised forgetting: ``P^-1 <- P^-1 + rho I`` and ``beta <- beta - rho P_new beta``.
-
-        The prior's pseudo-rows ``sqrt(rho) I`` with target 0, absorbed in one Woodbury step:
-        ``P_new = C (I + rho C^T C)^-1 C^T`` with ``P = C C^T`` (a Gram matrix ``G G^T``,
-        ``G = C N^-T``, ``N N^T = I + rho C^T C``), then symmetrised exactly.
-        """
+        """Regularised forgetting: ``P^-1 <- P^-1 + rho I`` and ``beta <- beta - rho P_new beta``
+        (:func:`~torchrl_rnql.oselm.batched_ops.prior_step` at ``N = 1``)."""
         P = self._buffers["P"]
         rho = self._period * (1.0 - self.forgetting) * self._prior_precision
-        C, info = torch.linalg.cholesky_ex(P)
-        if int(info) != 0:
-            raise ValueError(
-                "P is not positive definite (its Cholesky factorisation failed while adding the prior's "
-                "information); P and beta unchanged"
-            )
-        M = torch.mm(C.mT, C).mul_(rho)
-        M.diagonal().add_(1.0)
-        N, info = torch.linalg.cholesky_ex(M)  # M >= I: fails only on NaN
-        if int(info) != 0:
-            raise ValueError("P is not finite (adding the prior's information failed); P and beta unchanged")
-        Gt = torch.linalg.solve_triangular(N, C.mT, upper=False)
-        P_new = Gt.mT @ Gt
-        P.copy_(torch.add(P_new, P_new.mT).mul_(0.5))
         b64 = b if b.dtype == P.dtype else b.to(P.dtype)
-        b.copy_(b64 - rho * (P @ b64))
+        P_new, b_new = prior_step(P.unsqueeze(0), b64.unsqueeze(0), torch.tensor([rho], dtype=P.dtype, device=P.device))
+        P.copy_(P_new[0])
+        b.copy_(b_new[0])
 
     def update_taken(self, beta: Tensor, H: Tensor, actions: Tensor, y: Tensor) -> None:
         """Absorb rows whose target differs from ``H beta`` only in the taken column (eq. 14-16).
@@ -414,8 +384,10 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         actions have zero error. ``actions`` is ``(k,)`` int64 in ``[0, m)``, ``y`` is ``(k,)``.
         """
         H, actions, y = check_taken(self, beta, H, actions, y)
-        Y = (H.to(self.P.dtype) @ beta.detach().to(self.P.dtype)).scatter(
-            -1, actions.unsqueeze(-1), y.to(self.P.dtype).unsqueeze(-1)
+        # h beta as _absorb computes it, so the untaken columns' errors are exactly 0
+        dtype = self.P.dtype
+        Y = _fitted(H.to(dtype), beta.detach().to(dtype)).scatter(
+            -1, actions.unsqueeze(-1), y.to(dtype).unsqueeze(-1)
         )
         self.update_unchecked(beta, H, Y)
 
