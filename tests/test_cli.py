@@ -115,6 +115,7 @@ def test_navigate_main_job_writes_a_figure(tmp_path, capsys):
     assert "| simple | default | nav_1 | yes |" in out
 
 
+@pytest.mark.integration
 def test_entry_points_are_installed_and_exit_2_on_user_error(tmp_path):
     bindir = os.path.dirname(sys.executable)
     for name in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):

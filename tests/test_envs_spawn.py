@@ -20,6 +20,8 @@ import pytest
 import rnql_envs  # noqa: F401  (the parent process knows the ids; the workers must not need it)
 from rnql_envs.registration import ENV_IDS, PTH_FILE
 
+pytestmark = pytest.mark.integration
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PREFIXED = "rnql_envs:RNQL/Avoidance-v0"
 BARE = "RNQL/Avoidance-v0"

@@ -93,6 +93,7 @@ def _wait_for_state(path, proc, min_steps, timeout=120):
     raise AssertionError("no state file in time")
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
 def test_the_command_survives_sigint_and_sigkill(tmp_path, how):
     ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"

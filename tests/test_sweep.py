@@ -60,6 +60,7 @@ def test_local_sweep_streams_results_and_resumes_without_rerunning(tmp_path, mon
     assert plot_success(again, "alpha", tmp_path / "a.png").stat().st_size > 5_000
 
 
+@pytest.mark.integration
 def test_sweep_on_a_local_ray_with_2_cpus(tmp_path, capsys):
     pytest.importorskip("ray")
     code = sweep_main(["--grid", "{alpha: [0.3, 3.0]}", "--seeds", "[1000]", "--workers", "2", "--learners_per_unit", "1",
