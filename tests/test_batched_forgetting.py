@@ -4,14 +4,11 @@ Learner n of a batch computes what RecursiveLeastSquares / PerActionRLS with the
 computes from the same rows (within rounding; the prior steps fall on the same calls), and what the
 same batched code computes for it alone (N = 1), bit for bit.
 """
-import gymnasium
 import pytest
 import rnql_envs  # noqa: F401  (registers RNQL/*)
 import torch
-from tensordict import TensorDict
 from torchrl.data import Categorical
 
-from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 from torchrl_rnql.oselm.batched import BatchedRLS

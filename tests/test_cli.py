@@ -1,5 +1,4 @@
 """The entry points: --help, type-checked options and config files, one-line user errors, outputs under --out."""
-import json
 import os
 import subprocess
 import sys

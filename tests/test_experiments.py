@@ -13,7 +13,7 @@ from torchrl_rnql.experiments.checkpoints import (
     save_module,
     shipped_checkpoint,
 )
-from torchrl_rnql.experiments.config import ConfigError, TrainConfig, make_config
+from torchrl_rnql.experiments.config import ConfigError, make_config
 from torchrl_rnql.experiments.navigation import navigate, navigate_lean
 from torchrl_rnql.experiments.training import train
 

@@ -320,7 +320,9 @@ def test_forgetting_factor_tracks_a_drifting_target():
         m.initialize(X[:50], T[:50], alpha=1.0)
         for i in range(50, 1200):
             m.partial_fit(X[i], T[i] + (3.0 if i >= 600 else 0.0))
-    err = lambda m: float((m.predict(X[600:]) - (T[600:] + 3.0)).abs().mean())
+    def err(m):
+        return float((m.predict(X[600:]) - (T[600:] + 3.0)).abs().mean())
+
     assert err(forget) < 0.5 * err(plain)
     torch.linalg.cholesky(forget.P)
     with pytest.raises(ValueError, match="forgetting"):

@@ -162,7 +162,7 @@ def _train(ns) -> None:
         clash = sorted(k for k, v in values.items()
                        if k not in PRESENTATION_OPTIONS and v != defaults[k] and v != recorded.get(k))
         if clash:
-            raise UsageError(f"--resume: the run was recorded with other options: "
+            raise UsageError("--resume: the run was recorded with other options: "
                              + ", ".join(f"--{k} {recorded.get(k)!r} (not {values[k]!r})" for k in clash))
         values = {**recorded, **{k: values[k] for k in PRESENTATION_OPTIONS if values[k] != defaults[k]}}
         if out == "outputs/train":

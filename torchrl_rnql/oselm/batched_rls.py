@@ -6,7 +6,6 @@ of :mod:`torchrl_rnql.oselm.batched` (results independent of ``N``). See docs/ba
 """
 from __future__ import annotations
 
-import math
 
 from typing import Optional, Sequence, Tuple, Union
 
@@ -350,7 +349,9 @@ class BatchedRLS(KeepBufferDtypes, nn.Module):
         inside = (actions >= 0) & (actions < A)
         if bool((ready & finite & inside).all()):  # one host synchronisation when all is well
             return idx
-        rows = (lambda m: (idx[m] if idx is not None else m.nonzero().flatten()).tolist())
+        def rows(m):
+            return (idx[m] if idx is not None else m.nonzero().flatten()).tolist()
+
         if not bool(ready.all()):
             raise RuntimeError(f"BatchedRLS.update_taken: learners {rows(~ready)} are not initialized")
         if not bool(finite.all()):
