@@ -4,7 +4,6 @@ The key property: learner i of a batch computes what the same code computes with
 (hidden layer, exploration generator and environment), for RNQL (shared and per-action covariance)
 and BPQL; and the batched math equals the single-learner classes it batches.
 """
-import gymnasium
 import pytest
 import rnql_envs  # noqa: F401  (registers RNQL/*)
 import torch
@@ -194,45 +193,6 @@ def OSELMNetOf(batched):
 
 
 # -- the pipeline: learner i of N equals the N = 1 run with seed_i ---------------------------------
-def _run(algo, seeds, covariance=None, steps=STEPS, active_fn=None, record=False, gamma=0.9, forgetting=1.0):
-    """The single-run loop with N learners: policy, N env steps (autoreset), update, anneal."""
-    n = len(seeds)
-    envs = [gymnasium.make("RNQL/Avoidance-v0", world="simple", start="random") for _ in seeds]
-    obs = torch.stack([torch.as_tensor(e.reset(seed=s)[0]) for e, s in zip(envs, seeds)])
-    learner = make_batched_learner(algo, 5, 5, seeds, num_hidden=50, init_samples=100, alpha=1.0,
-                                   covariance=covariance or "shared", gamma=gamma, lr=0.1,
-                                   **(dict(forgetting=forgetting) if algo == "rnql" else {}))
-    explore = BatchedBoltzmann(seeds, temperature=1.0, temperature_min=0.02, decay=0.998)
-    transitions = []
-    for t in range(steps):
-        td = explore(learner.actor(TensorDict(observation=obs, batch_size=[n])))
-        steps_ = [e.step(int(a)) for e, a in zip(envs, td["action"])]
-        nxt = torch.stack([torch.as_tensor(s[0]) for s in steps_])
-        reward = torch.tensor([float(s[1]) for s in steps_]).unsqueeze(-1)
-        term = torch.tensor([bool(s[2]) for s in steps_]).unsqueeze(-1)
-        done = term | torch.tensor([bool(s[3]) for s in steps_]).unsqueeze(-1)
-        td["next"] = TensorDict(observation=nxt, reward=reward, terminated=term, done=done, batch_size=[n])
-        if record:
-            transitions.append(td[0].clone())
-        active = None if active_fn is None else active_fn(t, learner)
-        learner.updater.step(td, active)
-        explore.step(1, active)
-        obs = nxt.clone()
-        for i in done.flatten().nonzero().flatten().tolist():
-            obs[i] = torch.as_tensor(envs[i].reset()[0])
-    return learner, explore, transitions
-
-
-def replay_into(single, transitions) -> None:
-    """Feed a recorded batch-of-one run's transitions, one at a time, to a single learner's updater."""
-    for td in transitions:
-        td = td.unsqueeze(0)
-        for key in ("observation", ("next", "observation")):
-            td[key] = td[key].to(F64)  # the single learner's Q-values take the observation's dtype
-        td.pop("action_value")
-        single.updater.step(td)
-
-
 def _state(learner, i):
     state = {k: v[i] for k, v in learner.net.state_dict().items()}
     if learner.algo == "rnql":
@@ -242,12 +202,12 @@ def _state(learner, i):
 
 
 @pytest.mark.parametrize("algo, covariance", CASES)
-def test_learner_i_of_a_batch_equals_the_single_run(algo, covariance):
-    batch, _, _ = _run(algo, SEEDS, covariance)
+def test_learner_i_of_a_batch_equals_the_single_run(algo, covariance, batched_run):
+    batch, _, _ = batched_run(algo, SEEDS, covariance)
     if algo == "rnql":
         assert bool(batch.updater.initialized.all()) and bool((batch.updater.rls.num_updates == STEPS - 100).all())
     for i, seed in enumerate(SEEDS):
-        single, _, _ = _run(algo, [seed], covariance)
+        single, _, _ = batched_run(algo, [seed], covariance)
         got, want = _state(batch, i), _state(single, 0)
         for k in want:
             torch.testing.assert_close(got[k], want[k], rtol=0, atol=1e-10, msg=k)
@@ -256,11 +216,11 @@ def test_learner_i_of_a_batch_equals_the_single_run(algo, covariance):
 
 
 @pytest.mark.parametrize("algo, covariance", CASES)
-def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance):
+def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance, batched_run, replay_into):
     """The N = 1 reference learns what make_learner's OSELMUpdater / make_bpql learn from its transitions."""
     seed = SEEDS[0]
     # TorchRL's TD(0) estimator holds gamma in float32 (0.899999976...): run the batch with that gamma
-    batch, _, transitions = _run(algo, [seed], covariance, record=True, gamma=float(torch.tensor(0.9)))
+    batch, _, transitions = batched_run(algo, [seed], covariance, record=True, gamma=float(torch.tensor(0.9)))
     single = make_learner(algo, 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
                           alpha=1.0, covariance=covariance or "shared", chunk_size=1, lr=0.1)
     replay_into(single, transitions)
@@ -270,7 +230,7 @@ def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance):
 
 
 @pytest.mark.parametrize("algo, covariance", CASES)
-def test_a_frozen_learner_stays_bit_identical(algo, covariance):
+def test_a_frozen_learner_stays_bit_identical(algo, covariance, batched_run):
     snap = {}
 
     def active(t, learner):
@@ -278,11 +238,11 @@ def test_a_frozen_learner_stays_bit_identical(algo, covariance):
             snap.update({k: v.clone() for k, v in _state(learner, 1).items()})
         return torch.tensor([True, t < 700, True])
 
-    learner, explore, _ = _run(algo, SEEDS[:3], covariance, steps=1200, active_fn=active)
+    learner, explore, _ = batched_run(algo, SEEDS[:3], covariance, steps=1200, active_fn=active)
     for k, v in _state(learner, 1).items():
         assert torch.equal(v, snap[k]), k
     assert explore.frames.tolist() == [1200, 700, 1200]
-    single, _, _ = _run(algo, [SEEDS[2]], covariance, steps=1200)  # the others did not notice
+    single, _, _ = batched_run(algo, [SEEDS[2]], covariance, steps=1200)  # the others did not notice
     assert torch.equal(learner.net.beta[2], single.net.beta[0])
 
 

@@ -184,24 +184,22 @@ def test_state_dict_keeps_the_forgetting_state(covariance):
 SEEDS, STEPS, FORGETTING = [3, 11, 42], 2000, 0.999
 
 
-def _run(seeds, covariance, record=False, gamma=0.9):
-    """tests/test_batched.py's single-run loop of N learners, with forgetting."""
-    from test_batched import _run as run_batch  # tests/ is on sys.path (pytest's rootdir-less import)
-
-    learner, _, transitions = run_batch("rnql", seeds, covariance, steps=STEPS, record=record, gamma=gamma,
-                                        forgetting=FORGETTING)
+def _run(batched_run, seeds, covariance, record=False, gamma=0.9):
+    """The ``batched_run`` fixture's single-run loop of N learners (conftest.py), with forgetting."""
+    learner, _, transitions = batched_run("rnql", seeds, covariance, steps=STEPS, record=record, gamma=gamma,
+                                          forgetting=FORGETTING)
     return learner, transitions
 
 
 @pytest.mark.parametrize("covariance", COVARIANCES)
-def test_learner_i_with_forgetting_equals_its_single_run(covariance):
+def test_learner_i_with_forgetting_equals_its_single_run(covariance, batched_run, replay_into):
     # TorchRL's TD(0) estimator holds gamma in float32 (0.899999976...): run the batch with that gamma
     gamma = float(torch.tensor(0.9))
-    batch, _ = _run(SEEDS, covariance, gamma=gamma)
+    batch, _ = _run(batched_run, SEEDS, covariance, gamma=gamma)
     rls = batch.updater.rls
     assert rls.prior_period == 50 and bool((rls.num_updates == STEPS - 100).all())  # about 38 prior steps each
     i, seed = 1, SEEDS[1]
-    alone, transitions = _run([seed], covariance, record=True, gamma=gamma)
+    alone, transitions = _run(batched_run, [seed], covariance, record=True, gamma=gamma)
     assert torch.equal(batch.net.beta[i], alone.net.beta[0])  # bit for bit
     for name in ("P", "delta", "since_prior", "num_updates"):
         assert torch.equal(getattr(rls, name)[i], getattr(alone.updater.rls, name)[0]), name
@@ -209,8 +207,6 @@ def test_learner_i_with_forgetting_equals_its_single_run(covariance):
     # the N = 1 run learns what make_learner's OSELMUpdater with the same forgetting learns from its transitions
     single = make_learner("rnql", 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
                           alpha=1.0, covariance=covariance, chunk_size=1, forgetting=FORGETTING)
-    from test_batched import replay_into
-
     replay_into(single, transitions)
     assert _rel(alone.net.beta[0], single.net.beta) < 1e-10
     P, since, updates, delta = _single_state(single.updater.rls, covariance)

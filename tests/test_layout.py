@@ -37,20 +37,52 @@ def test_lazy_top_level_names_resolve_to_their_modules():
         torchrl_rnql.nothing  # noqa: B018
 
 
-def test_no_script_imports_another_or_edits_sys_path():
-    for path in (REPO / "scripts").glob("*.py"):
-        text = path.read_text()
-        assert "sys.path" not in text, path
-        tree = ast.parse(text)
-        local = {p.stem for p in (REPO / "scripts").glob("*.py")}
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                names = [a.name.split(".")[0] for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module.split(".")[0]]
-            else:
-                continue
-            assert not set(names) & local, f"{path.name} imports a script: {names}"
+SCRIPT_FOLDERS = ("benchmarks", "scripts", "tests")
+
+
+def _edits_sys_path(node) -> bool:
+    """``sys.path`` (read or written: any use of it) or pytest's ``monkeypatch.syspath_prepend``."""
+    return isinstance(node, ast.Attribute) and (
+        (node.attr == "path" and isinstance(node.value, ast.Name) and node.value.id == "sys")
+        or node.attr == "syspath_prepend")
+
+
+def _path_and_sibling_problems(source: str, local: set) -> list[str]:
+    """Each use of sys.path and each import of a module named in ``local``, as ``line: what``."""
+    problems = []
+    for node in ast.walk(ast.parse(source)):
+        if _edits_sys_path(node):
+            problems.append(f"{node.lineno}: uses sys.path")
+        if isinstance(node, ast.Import):
+            names = {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names = {node.module.split(".")[0]}
+        else:
+            continue
+        if names & local:
+            problems.append(f"{node.lineno}: imports a sibling script {sorted(names & local)}")
+    return problems
+
+
+@pytest.mark.parametrize("folder", SCRIPT_FOLDERS)
+def test_no_script_imports_another_or_edits_sys_path(folder):
+    """What benchmarks/, scripts/ and tests/ use comes from the installed packages: no file there edits
+    sys.path or imports a module of these folders by name (shared test helpers are conftest fixtures)."""
+    local = {p.stem for f in SCRIPT_FOLDERS for p in (REPO / f).glob("*.py")}
+    problems = {p.name: found for p in sorted((REPO / folder).glob("*.py"))
+                if (found := _path_and_sibling_problems(p.read_text(), local))}
+    assert not problems, problems
+
+
+def test_the_layout_check_finds_a_sys_path_edit_and_a_sibling_import():
+    def found(code):
+        return _path_and_sibling_problems(code, {"suite", "test_batched"})
+
+    assert found("import sys\nsys.path.insert(0, 'benchmarks')") == ["2: uses sys.path"]
+    assert found("def f(monkeypatch):\n    monkeypatch.syspath_prepend('x')") == ["2: uses sys.path"]
+    assert found("import suite") == ["1: imports a sibling script ['suite']"]
+    assert found("def f():\n    from test_batched import _run") == ["2: imports a sibling script ['test_batched']"]
+    assert found("import os\nfrom torchrl_rnql.bench import suite\nos.path.join('a')") == []
 
 
 def test_no_package_file_is_over_about_400_lines():

@@ -48,19 +48,14 @@ def run_sensitivity(records_path, *, out="outputs/sensitivity", seeds=None, work
 
     from tqdm.auto import tqdm
 
+    from torchrl_rnql.experiments.jsonlines import read_records
     from torchrl_rnql.experiments.protocol import Protocol
 
     proto = proto or Protocol()
     seeds = list(range(proto.trials)) if seeds is None else list(seeds)
     records_path = pathlib.Path(records_path)
     records_path.parent.mkdir(parents=True, exist_ok=True)
-    done = []
-    if records_path.exists():
-        for line in records_path.read_text().splitlines():
-            try:
-                done.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a torn last line of a killed run
+    done = read_records(records_path)  # a torn line of a killed run is skipped (experiments.jsonlines)
     finished = {(r["init"], r["num_hidden"], r["init_samples"]) for r in done}
     todo = [c for c in cells(hidden, multiples) if c not in finished]
     log(f"{len(cells(hidden, multiples))} cells x {len(seeds)} seeds, {len(todo)} cells to run")

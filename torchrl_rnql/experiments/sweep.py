@@ -162,21 +162,10 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
 
 
 def read_results(path) -> dict[str, dict]:
-    """The finished cells of ``results.jsonl`` by key; a torn last line (a killed sweep) is dropped."""
-    path = pathlib.Path(path)
-    done = {}
-    if not path.exists():
-        return done
-    lines = path.read_text().splitlines()
-    for i, line in enumerate(lines):
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:
-                break  # the line a killed sweep was writing
-            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
-        done[record["key"]] = record
-    return done
+    """The finished cells of ``results.jsonl`` by key; a torn line (a killed sweep's) is skipped with a warning."""
+    from torchrl_rnql.experiments.jsonlines import read_records
+
+    return {record["key"]: record for record in read_records(path)}
 
 
 def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", address: Optional[str] = None,
@@ -187,6 +176,8 @@ def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", add
 
     from tqdm.auto import tqdm
 
+    from torchrl_rnql.experiments.jsonlines import append_record
+
     if backend not in ("ray", "local"):
         raise ValueError(f"backend must be 'ray' or 'local', got {backend!r}")
     if learners_per_unit is not None and learners_per_unit < 1:
@@ -196,20 +187,16 @@ def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", add
     results_path = out / "results.jsonl"
     cells = make_cells(spec)
     done = read_results(results_path)
-    # rewrite without a torn last line, so that appends start on a fresh line
-    results_path.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
     todo = [c for c in cells if c["key"] not in done]
     units = make_units(todo, learners_per_unit)
     log(f"{len(cells)} cells, {len(cells) - len(todo)} already done, {len(units)} work units on {backend}")
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", disable=not progress)
-    with open(results_path, "a") as sink:
-        for records in _execute(units, str(out), backend, address, workers):
-            for record in records:
-                sink.write(json.dumps(record) + "\n")
-                sink.flush()
-                done[record["key"]] = record
-            bar.update(len(records))
+    for records in _execute(units, str(out), backend, address, workers):
+        for record in records:
+            append_record(results_path, record)  # one atomic line each (experiments.jsonlines)
+            done[record["key"]] = record
+        bar.update(len(records))
     bar.close()
     log(f"wrote {results_path}")
     return [done[c["key"]] for c in cells]

@@ -1,0 +1,221 @@
+"""rnql, rnql-robust, bpql and dqn on the gymnasium control tasks (docs/benchmarks.md, "How the runs were made").
+
+The seeds of one algorithm run as one batch of learners (:func:`run_gym_batch`); rnql-robust can also
+run one seed at a time through a TorchRL ``Collector`` (:func:`run_gym`, ``--per_seed``). Every
+``eval_every`` frames a learner's frozen greedy policy plays :func:`greedy_mean`'s episodes (not in
+the wall time); a learner is solved at the first evaluation that reaches its task's threshold.
+"""
+from __future__ import annotations
+
+import time
+
+from torchrl_rnql.bench.records import BenchError, record
+from torchrl_rnql.bench.tasks import BATCHED_GYM, BOLTZMANN, EVAL_EPISODES, THRESHOLDS
+
+
+def greedy_mean(act, task: str, seed: int, episodes: int = EVAL_EPISODES) -> float:
+    """Mean return of the greedy policy ``act(obs) -> int`` over ``episodes`` episodes of ``task``
+    (:func:`~torchrl_rnql.greedy_rollout` each, to the task's own time limit; reset seeds
+    10000 + 100 seed + i)."""
+    import gymnasium as gym
+
+    from torchrl_rnql.evaluation import greedy_rollout
+
+    env = gym.make(task)
+    total = sum(greedy_rollout(env, act, max_steps=env.spec.max_episode_steps, seed=10_000 + 100 * seed + ep).total_reward
+                for ep in range(episodes))
+    env.close()
+    return total / episodes
+
+
+def net_act(net, dtype=None, scale=None):
+    """The greedy action ``argmax_a Q(obs / scale, a)`` of the torch network ``net`` (eq. 18; the first
+    maximiser on ties) as a function of one observation, computed in ``dtype`` (default: the network's)."""
+    import torch
+
+    if dtype is None:
+        dtype = next(t.dtype for t in (*net.parameters(), *net.buffers()) if t.is_floating_point())
+
+    def act(obs):
+        with torch.no_grad():
+            return int(net(torch.as_tensor(obs if scale is None else obs / scale, dtype=dtype)).argmax())
+    return act
+
+
+def _gym_agent(task, algo, seed, spec, n_obs):
+    """(learner, exploration, options) of rnql-robust on a gym task; the options are recorded."""
+    from torchrl_rnql import make_learner, robust_exploration
+    from torchrl_rnql.robust import INPUT_SCALES
+
+    if algo != "rnql-robust":
+        raise ValueError(f"{algo} runs as a batch of learners on the gym tasks (run_gym_batch)")
+    scale = INPUT_SCALES.get(task)
+    learner = make_learner("rnql", n_obs, spec, preset="robust", seed=seed, preset_options={"input_scale": scale})
+    return learner, robust_exploration(spec), dict(preset="robust", input_scale=scale)
+
+
+def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
+    """One run of rnql-robust (its FittedQUpdater has no batched version): :func:`collector_run` of the
+    preset with the task's input scale; stops when solved or at ``budget``."""
+    import torch
+    from torchrl.envs import GymEnv
+
+    torch.manual_seed(seed)
+    env = GymEnv(task)
+    env.set_seed(seed)
+    spec, n_obs = env.action_spec, env.observation_spec["observation"].shape[-1]
+    learner, explore, options = _gym_agent(task, algo, seed, spec, n_obs)
+    curve, solved_at, frame, wall, error = collector_run(env, learner, explore, task, seed, budget, eval_every, fpb,
+                                                         progress=progress, desc=f"{task} {algo} seed {seed}")
+    return record(task, algo, seed, solved=solved_at is not None, frames_to_solve=solved_at,
+                  final=curve[-1][1] if curve else None, threshold=THRESHOLDS[task], wall_s=wall, curve=curve,
+                  budget=budget, frames=frame, options=options,
+                  error=None if error is None else " ".join(error.split())[:300])
+
+
+def collector_run(env, learner, explore, task, seed, budget, eval_every, fpb, *, progress=False, desc="",
+                  evaluate_at_budget=True, act=None):
+    """Train ``learner`` through a TorchRL ``Collector`` of ``fpb`` frames per batch, each batch to
+    ``learner.updater.step``; every ``eval_every`` frames (and at ``budget`` if ``evaluate_at_budget``)
+    :func:`greedy_mean` of ``act`` (default: :func:`net_act` of ``learner.net``), not in the wall time;
+    stop at the first evaluation that reaches the task's threshold. A diverged fit (``ValueError`` or
+    ``RuntimeError``: non-finite targets or Q-values) ends the run with its message.
+
+    Returns ``(curve, solved_at, frames, wall_s, error)``: ``curve`` the ``(frame, greedy mean)`` pairs.
+    """
+    import tqdm
+    from tensordict.nn import TensorDictSequential
+    from torchrl.collectors import Collector
+
+    collector = Collector(env, TensorDictSequential(learner.actor, explore), frames_per_batch=fpb,
+                          total_frames=budget, auto_register_policy_transforms=False)
+    act, threshold = act or net_act(learner.net), THRESHOLDS[task]
+    curve, solved_at, frame, wall, error = [], None, 0, 0.0, None
+    bar = tqdm.tqdm(total=budget, desc=desc, disable=not progress, mininterval=1.0, leave=False)
+    t0 = time.perf_counter()
+    try:
+        for batch in collector:
+            frame += batch.numel()
+            learner.updater.step(batch)
+            explore.step(batch.numel())
+            bar.update(batch.numel())
+            if frame % eval_every == 0 or (evaluate_at_budget and frame >= budget):
+                wall += time.perf_counter() - t0
+                score = greedy_mean(act, task, seed)
+                curve.append((frame, score))
+                bar.set_postfix(greedy=f"{score:.1f}")
+                t0 = time.perf_counter()
+                if score >= threshold:
+                    solved_at = frame
+                    break
+    except (ValueError, RuntimeError) as err:
+        error = str(err)
+    wall += time.perf_counter() - t0
+    bar.close()
+    collector.shutdown()
+    return curve, solved_at, frame, wall, error
+
+
+def _robust_batch(task, n_obs, n_act, seeds, robust: dict):
+    """(learner, exploration, options) of rnql-robust for a batch of seeds; ``robust`` overrides preset fields."""
+    import dataclasses
+
+    from torchrl_rnql.batched_robust import make_batched_robust_learner
+    from torchrl_rnql.robust import INPUT_SCALES, ROBUST
+
+    fields = dict(dict(input_scale=INPUT_SCALES.get(task)), **robust)
+    learner, explore = make_batched_robust_learner(n_obs, n_act, seeds, **fields)
+    options = dict(dataclasses.asdict(dataclasses.replace(ROBUST, **fields)), preset="robust", batched=True,
+                   changed=sorted(robust))
+    return learner, explore, options
+
+
+def batched_options(task, algo, overrides=None, tuned=False, tuning_dir=None) -> tuple[dict, dict, dict]:
+    """``(learner options, Boltzmann options, recorded options)`` of rnql/bpql/dqn on a gym task: the
+    untuned :data:`~torchrl_rnql.bench.tasks.BATCHED_GYM` defaults, with ``tuned`` the configuration
+    :func:`torchrl_rnql.bench.tuning.choose` picks from the tuning records in ``tuning_dir`` (on tasks
+    it tuned), then ``overrides`` (``--set``)."""
+    overrides, chosen = dict(overrides or {}), None
+    if tuned:
+        from torchrl_rnql.bench import tuning
+
+        if task in tuning.TASKS:
+            try:
+                chosen, tuned_over = tuning.choose(task, algo, tuning.TUNE_DIR if tuning_dir is None else tuning_dir)
+            except tuning.TuningError as err:
+                raise BenchError(f"--tuned: {err}") from None
+            overrides = {**tuned_over, **overrides}
+    learner = dict(BATCHED_GYM[algo]["learner"], **{k: v for k, v in overrides.items() if k not in BOLTZMANN})
+    boltzmann = dict(BOLTZMANN, **{k: v for k, v in overrides.items() if k in BOLTZMANN})
+    options = dict(learner, boltzmann=boltzmann, updates_per_frame=1, batched=True, changed=sorted(overrides))
+    if tuned:
+        options["tuned"] = chosen  # None: this task was not tuned (the defaults)
+    return learner, boltzmann, options
+
+
+def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None, overrides=None,
+                  tuned=False, tuning_dir=None) -> list[dict]:
+    """The seeds of rnql/rnql-robust/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
+
+    ``SeededVectorEnv`` (copy i reset first with seed i) -> ``make_batched_learner`` + ``BatchedBoltzmann``
+    -> ``step_and_maybe_reset`` -> ``updater.step`` (one transition per learner per frame; dqn: into its
+    replay, one minibatch step). Every ``eval_every`` frames each unsolved learner's frozen greedy
+    policy plays :func:`greedy_mean`'s 10 episodes (not in the wall time); a learner that reaches the
+    threshold is solved there and freezes. A learner's wall time is the batch's until it was solved
+    (the learners share the loop), as on the robot tasks.
+    """
+    import torch
+    import tqdm
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.vector_env import SeededVectorEnv
+
+    seeds, n = list(seeds), len(seeds)
+    torch.manual_seed(seeds[0])
+    env = SeededVectorEnv(task, seeds)
+    n_obs, n_act = env.observation_spec["observation"].shape[-1], int(env.action_spec.space.n)
+    if algo == "rnql-robust":  # the preset (and the task's input scale), epsilon-greedy per learner
+        learner, explore, options = _robust_batch(task, n_obs, n_act, seeds, robust or {})
+    else:
+        fields, boltzmann, options = batched_options(task, algo, overrides, tuned, tuning_dir)
+        learner = make_batched_learner(algo, n_obs, n_act, seeds, **fields)
+        explore = BatchedBoltzmann(seeds, **boltzmann)
+    policy = TensorDictSequential(learner.actor, explore)
+    threshold, active = THRESHOLDS[task], torch.ones(n, dtype=torch.bool)
+    curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
+    error, frame, wall = None, 0, 0.0
+    bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} x{n}", disable=not progress, mininterval=1.0, leave=False)
+    td = env.reset()
+    t0 = time.perf_counter()
+    try:
+        while frame < budget and bool(active.any()):
+            frame += 1
+            with torch.no_grad():
+                td = policy(td)
+            transition, td = env.step_and_maybe_reset(td)
+            learner.updater.step(transition, active)
+            explore.step(1, active)
+            bar.update(1)
+            if frame % eval_every == 0 or frame == budget:
+                wall += time.perf_counter() - t0
+                for i in active.nonzero().flatten().tolist():
+                    score = greedy_mean(GreedyQPolicy(learner.net.learner(i)), task, seeds[i])
+                    curves[i].append((frame, score))
+                    walls[i], frames[i] = wall, frame
+                    if score >= threshold:
+                        solved_at[i] = frame
+                        active[i] = False
+                bar.set_postfix(solved=sum(s is not None for s in solved_at))
+                t0 = time.perf_counter()
+    except (ValueError, RuntimeError) as err:  # a diverged fit: the unsolved learners end here
+        error = " ".join(str(err).split())[:300]
+    bar.close()
+    env.close()
+    batch = dict(seeds=seeds, wall_s=round(max(walls), 3))  # the whole batch's training wall time
+    return [record(task, algo, seed, solved=solved_at[i] is not None, frames_to_solve=solved_at[i],
+                   final=curves[i][-1][1] if curves[i] else None, threshold=threshold, wall_s=walls[i],
+                   curve=curves[i], budget=budget, frames=frames[i], options=options,
+                   error=error if solved_at[i] is None else None, batch=batch)
+            for i, seed in enumerate(seeds)]

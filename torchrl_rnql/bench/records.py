@@ -1,0 +1,111 @@
+"""The suite's run records: one JSON object per run (a task, an algorithm, a seed), in a JSON Lines file.
+
+Each record is appended as one line (:func:`torchrl_rnql.experiments.jsonlines.append_record`: one
+``write`` with ``O_APPEND``, then ``fsync``), so the suite runs in pieces, even as parallel processes
+appending to the same file, without a lock; a torn last line of a killed run is skipped on read with
+a warning. A run is known by :func:`key`; a file holding a run twice (two processes ran it at once)
+reads as its first record.
+"""
+from __future__ import annotations
+
+import contextlib
+import pathlib
+import sys
+
+SCHEMA = ("task", "algo", "seed", "solved", "frames_to_solve", "final_greedy_return", "threshold", "wall_s", "curve")
+"""The fields every run record has (a record also has ``budget`` and ``meta`` and its task's extras)."""
+
+
+class BenchError(ValueError):
+    """Bad input to the bench (a record file, an option, the tuning records): the CLI's one-line error."""
+
+
+def key(record: dict) -> tuple:
+    return record["task"], record["algo"], int(record["seed"])
+
+
+def record(task, algo, seed, *, solved, frames_to_solve, final, threshold, wall_s, curve, budget, **extra) -> dict:
+    """One run's record: the :data:`SCHEMA` fields, typed, then ``budget`` and ``extra``."""
+    return dict(task=task, algo=algo, seed=int(seed), solved=bool(solved),
+                frames_to_solve=None if frames_to_solve is None else int(frames_to_solve),
+                final_greedy_return=None if final is None else float(final), threshold=float(threshold),
+                wall_s=round(float(wall_s), 3), curve=[[int(f), float(v)] for f, v in curve], budget=int(budget),
+                **extra)
+
+
+def load_records(path) -> list[dict]:
+    """The runs of ``path`` in file order, each once (its first record); [] if there is no file.
+    BenchError if a line is not a run record."""
+    from torchrl_rnql.experiments.jsonlines import read_records
+
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise BenchError(f"{path}: a folder, not a record file")
+    out, seen = [], set()
+    for number, r in enumerate(read_records(path), 1):
+        if not (isinstance(r, dict) and {"task", "algo", "seed"} <= set(r)):
+            raise BenchError(f"{path}: record {number} is not a run record (a JSON object with task, algo and seed)")
+        if key(r) not in seen:
+            seen.add(key(r))
+            out.append(r)
+    return out
+
+
+def append_records(path, new: list[dict]) -> list[dict]:
+    """Append the runs of ``new`` that ``path`` does not hold yet (read again first), one line each;
+    return all the runs of ``path``."""
+    from torchrl_rnql.experiments.jsonlines import append_record
+
+    seen = {key(r) for r in load_records(path)}
+    for r in new:
+        if key(r) not in seen:  # a run already there (or twice in new) is kept once, the first
+            seen.add(key(r))
+            append_record(path, r)
+    return load_records(path)
+
+
+def drop_records(path, algos, tasks=None) -> list[dict]:
+    """Remove every record of ``algos`` (on ``tasks`` only, if given) from ``path``, rewritten atomically:
+    a changed algorithm is run again rather than mixed with its old records (they stay in the
+    repository's history). Not while another process appends to ``path``."""
+    import json
+
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+
+    keep = [r for r in load_records(path) if r["algo"] not in algos or (tasks and r["task"] not in tasks)]
+    atomic_write_bytes(pathlib.Path(path), lambda f: f.write("".join(json.dumps(r) + "\n" for r in keep).encode()))
+    return keep
+
+
+def meta(argv=None) -> dict:
+    """The command, the machine and the commit of a run (stored in each record; the report lists them).
+
+    The commit is the checkout's that holds this package (``-dirty`` with uncommitted changes to tracked
+    files); an installed wheel records its version instead."""
+    import os
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    package = pathlib.Path(__file__).resolve().parents[1]
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=package, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    if git("rev-parse", "--show-toplevel") == str(package.parent):  # a checkout, not site-packages
+        commit = git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    else:
+        try:
+            commit = f"torchrl-rnql {metadata.version('torchrl-rnql')} (installed)"
+        except metadata.PackageNotFoundError:
+            commit = "unknown"
+    cpu = platform.processor() or ""
+    with contextlib.suppress(OSError):
+        cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), cpu)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return dict(command=" ".join(["rnql-bench", *argv]), commit=commit,
+                machine=f"{cpu}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, "
+                        f"Python {platform.python_version()}")
