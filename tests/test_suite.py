@@ -332,8 +332,8 @@ def test_robust_tuning_table_sums_up_a_robot_configuration(tmp_path, capsys):
     assert tuning.robot_rows([dict(file="c", task="CartPole-v1", solved=True)]) == []
     path = tmp_path / "cartpole_L9.jsonl"
     for seed, solved in ((1000, True), (1001, False)):
-        append_record(path, dict(_rec("CartPole-v1", seed, "rnql-robust"), solved=solved, frames_to_solve=2000 if solved else None,
-                                 options=dict(changed=["num_hidden"], num_hidden=9)))
+        append_record(path, dict(_rec("CartPole-v1", seed, "rnql-robust"), solved=solved,
+                                 frames_to_solve=2000 if solved else None, options=dict(changed=["num_hidden"], num_hidden=9)))
     assert bench_main(["robust-table", str(path)]) == 0
     assert "| CartPole-v1 | `cartpole_L9`: num_hidden=9 | 1000-1001 | 1/2 | 2,000 | 1 | 1, 1 |" in capsys.readouterr().out
     append_record(path, _rec("CartPole-v1", 3, "rnql-robust"))

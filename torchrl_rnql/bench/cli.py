@@ -170,15 +170,14 @@ def _dispatch(command: str, ns, argv) -> None:
     from torchrl_rnql.bench import records, suite, tuning
 
     if command == "run":
-        robust = suite.robust_fields(ns.robust)
         from torchrl_rnql.bench.tasks import BATCHED_FIELDS
 
         options = suite.SuiteOptions(
             tasks=ns.tasks, algos=ns.algos, seeds=ns.seeds, records=ns.records, frames=ns.frames,
             eval_every=ns.eval_every, frames_per_batch=ns.frames_per_batch, success_steps=ns.success_steps,
-            robust=robust, tuned=ns.tuned, tuning_dir=ns.tuning_dir, per_seed=ns.per_seed, progress=ns.progress)
-        suite.check(options)  # names and numbers first: the --set check below builds learners
-        options.overrides = suite.batched_fields(ns.overrides, [a for a in ns.algos if a in BATCHED_FIELDS])
+            robust=suite.robust_fields(ns.robust), tuned=ns.tuned, tuning_dir=ns.tuning_dir, per_seed=ns.per_seed,
+            overrides=suite.batched_fields(ns.overrides, [a for a in ns.algos if a in BATCHED_FIELDS]),
+            progress=ns.progress)
         runs = suite.run_suite(options, argv=argv)
         if ns.page:
             _write_page(runs, ns)
@@ -228,8 +227,10 @@ def _remedies(command: str, ns) -> None:
         _check_files([ns.records])
         print(table(read_records(ns.records)))
         return
-    if min(ns.frames, ns.eval_every, getattr(ns, "frames_per_batch", 1)) < 1 or (robust and ns.eval_every % ns.frames_per_batch):
-        raise UsageError("--frames, --eval_every and --frames_per_batch must be >= 1 (--eval_every a multiple of the batch)")
+    batch = ns.frames_per_batch if robust else 1
+    if min(ns.frames, ns.eval_every, batch) < 1 or ns.eval_every % batch:
+        raise UsageError("--frames, --eval_every and --frames_per_batch must be >= 1, "
+                         "--eval_every a multiple of --frames_per_batch")
     _set_threads()
     runs = []
     for name in ns.configs:

@@ -22,7 +22,8 @@ def greedy_mean(act, task: str, seed: int, episodes: int = EVAL_EPISODES) -> flo
     from torchrl_rnql.evaluation import greedy_rollout
 
     env = gym.make(task)
-    total = sum(greedy_rollout(env, act, max_steps=env.spec.max_episode_steps, seed=10_000 + 100 * seed + ep).total_reward
+    cap = env.spec.max_episode_steps  # the task's own time limit ends each episode
+    total = sum(greedy_rollout(env, act, max_steps=cap, seed=10_000 + 100 * seed + ep).total_reward
                 for ep in range(episodes))
     env.close()
     return total / episodes

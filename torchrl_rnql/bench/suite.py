@@ -14,9 +14,11 @@ import os
 import pathlib
 from typing import Optional
 
-from torchrl_rnql.bench.records import BenchError, append_records, drop_records, key, load_records, meta
-from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS, NOT_APPLICABLE, ROBOT_KINDS,
-                                      TASKS, THRESHOLDS, default_frames)
+from torchrl_rnql.bench.records import BenchError, append_records, key, load_records, meta
+from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS, NOT_APPLICABLE,
+                                      ROBOT_KINDS, TASKS, THRESHOLDS, default_frames)
+
+__all__ = ["SuiteOptions", "batched_fields", "check", "merge", "robust_fields", "run_suite"]
 
 
 @dataclasses.dataclass
@@ -221,5 +223,3 @@ def merge(paths, into) -> list[dict]:
     """Append the runs of the record files ``paths`` that ``into`` lacks (the first of each run wins)."""
     return append_records(into, [r for p in paths for r in load_records(p)])
 
-
-__all__ = ["SuiteOptions", "batched_fields", "check", "drop_records", "merge", "robust_fields", "run_suite"]
