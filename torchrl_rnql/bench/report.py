@@ -259,6 +259,9 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str, 
              "start and the four test starts; navigation (per world) when the two modules of the seed, switched "
              "by eq. 9, reach the goal from every nav_* start (maze: both goals). Frames are learning steps; "
              "a batched learner's wall time is the batch's until that learner converged.",
+             "- **Records**: one JSON object per run (task, algorithm, seed), one line each in a JSON Lines "
+             "file (`torchrl_rnql.bench.records`), appended in one write as the run finishes; `rnql-bench run` "
+             "skips the runs a file holds, `rnql-bench merge`, `drop` and `report` read it (`rnql-bench --help`).",
              "- **Columns**: *solved at* is the run's threshold (gym: the greedy mean; avoidance: the stop rule's "
              "collision-free steps; goal seeking and navigation: the fraction of starts reaching the goal, 1 = all); "
              "*median final greedy* is the last evaluation in the same unit; wall times are training only; "
