@@ -380,3 +380,15 @@ def test_the_remedy_studies_append_a_record_per_run_and_summarize_them(command, 
     capsys.readouterr()
     assert bench_main([command, "--summarize", "--records", str(path)]) == 0
     assert f"| {config} |" in capsys.readouterr().out
+
+
+def test_tune_runs_each_configuration_of_the_grid_as_one_batch_of_the_tuning_seeds(tmp_path, monkeypatch):
+    from torchrl_rnql.bench import suite
+
+    calls = []
+    monkeypatch.setattr(suite, "run_suite", lambda options, argv=None: calls.append(options))
+    tuning.run(["Acrobot-v1"], ["dqn"], tmp_path, progress=False)
+    assert [c.records for c in calls] == [str(tuning.cell_path("Acrobot-v1", "dqn", n, tmp_path))
+                                          for n in tuning.GRIDS["Acrobot-v1"]["dqn"]]
+    assert [c.overrides for c in calls] == list(tuning.GRIDS["Acrobot-v1"]["dqn"].values())
+    assert all(c.seeds == list(tuning.TUNING_SEEDS) and c.eval_every == 2000 and c.algos == ["dqn"] for c in calls)

@@ -88,11 +88,13 @@ def _drop_parser() -> ArgumentParser:
 
 
 def _tune_parser() -> ArgumentParser:
+    from torchrl_rnql.bench import tuning
+
     p = _parser(f"{PROG} tune", "Run the missing cells of the gym tuning grid (the tuning seeds as one batch per "
                                 "configuration), then print its table and each algorithm's choice.")
-    p.add_argument("--tasks", nargs="+", type=str, default=["CartPole-v1", "Acrobot-v1"], help="tuned tasks")
-    p.add_argument("--algos", nargs="+", type=str, default=["rnql", "bpql", "dqn"], help="tuned algorithms")
-    p.add_argument("--dir", type=str, default="benchmarks/results/gym_tune", help="the tuning records' folder")
+    p.add_argument("--tasks", nargs="+", type=str, default=list(tuning.TASKS), help="tuned tasks")
+    p.add_argument("--algos", nargs="+", type=str, default=list(tuning.BASE), help="tuned algorithms")
+    p.add_argument("--dir", type=str, default=str(tuning.TUNE_DIR), help="the tuning records' folder")
     p.add_argument("--table_only", action="store_true", help="run nothing: print the table of --dir")
     p.add_argument("--progress", type=bool, default=True, help="show progress bars")
     return p
