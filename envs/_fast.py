@@ -24,7 +24,7 @@ try:
 except ImportError:  # pragma: no cover - built without a C compiler
     _core = None
 
-__all__ = ["available", "core_for", "cores_for", "load", "store"]
+__all__ = ["available", "config_key", "core_for", "load", "store"]
 
 _AVAILABLE: bool | None = None
 
@@ -41,48 +41,13 @@ def _bind() -> bool:
     return True
 
 
-def _self_check(steps: int = 300) -> bool:
-    """Random actions in two fresh envs, the Python step against the C step: equal bit for bit."""
-    import random
-
-    import numpy as np
-
-    from .tasks import AvoidanceEnv
-
-    env, twin = AvoidanceEnv("simple"), AvoidanceEnv("simple")
-    core = _make_core(twin)
-    rng = random.Random(0)
-    obs, reward, flags = np.empty((1, len(twin.sensor)), dtype=np.float32), np.empty(1), np.zeros(1, dtype=np.uint8)
-    env.reset(seed=0)
-    twin.reset(seed=0)
-    load(core, twin)
-    for _ in range(steps):
-        action = rng.randrange(env.action_space.n)
-        o, r, terminated, truncated = env.step_without_info(action)
-        _core.advance([core], np.array([action], dtype=np.int64), obs, reward, flags)
-        if not (np.array_equal(o, obs[0]) and r == reward[0] and terminated == bool(flags[0] & _core.TERMINATED)
-                and truncated == bool(flags[0] & _core.TRUNCATED)):
-            return False
-        if terminated or truncated:
-            env.reset()
-            twin.reset()
-            load(core, twin)
-    return True
-
-
 def available() -> bool:
-    """Whether the C step is built, bound to this pymunk and agrees with the Python step (checked
-    once per process on a few hundred random steps; a disagreement warns and turns it off).
-    ``RNQL_PYTHON_STEP=1`` in the environment turns it off (for an A/B; spawned workers inherit it)."""
+    """Whether the C step is built and bound to this pymunk. ``RNQL_PYTHON_STEP=1`` in the
+    environment turns it off (for an A/B; spawned workers inherit it). Whether it agrees with the
+    Python step is checked per configuration, where it is used (:mod:`rnql_envs.vector`)."""
     global _AVAILABLE
     if _AVAILABLE is None:
         _AVAILABLE = _core is not None and os.environ.get("RNQL_PYTHON_STEP", "") in ("", "0") and _bind()
-        if _AVAILABLE and not _self_check():  # pragma: no cover - a build that rounds differently
-            import warnings
-
-            warnings.warn("rnql_envs._core disagrees with the Python step on this build; using the Python step",
-                          RuntimeWarning, stacklevel=2)
-            _AVAILABLE = False
     return _AVAILABLE
 
 
@@ -110,21 +75,27 @@ def core_for(env):
     return _make_core(env)
 
 
-def cores_for(envs):
-    """A ``Core`` for each of ``envs``, or None unless the C step applies to every one of them."""
-    cores = [core_for(env) for env in envs]
-    return cores if cores and all(core is not None for core in cores) else None
+def _constants(env) -> tuple:
+    """What a core copies from ``env``, after the pointers: its whole configuration but the world."""
+    sensor = env.sensor
+    actions = [(v, w, tf) for (v, w), tf in zip(env._action_table, env._turn_fraction_table)]
+    return (tuple(OBSTACLE_FILTER), list(sensor._rays), sensor.max_range, sensor.beam_radius,
+            float(env.world.width), float(env.world.height), env.drive.dt, actions, env.repulsive_gain,
+            env.influence_distance, env.forward_reward, env.repulsive_mode == "difference",
+            -1 if env.max_episode_steps is None else env.max_episode_steps)
+
+
+def config_key(env) -> str:
+    """A key equal for two envs exactly when their C steps compute the same thing: the core's
+    constants, the world's layout and the task class (the self-check of :mod:`rnql_envs.vector`
+    runs once per key)."""
+    world = env.world
+    return repr((type(env).__qualname__, _constants(env), world.width, world.height, world.walls, world.obstacles))
 
 
 def _make_core(env):
-    sensor = env.sensor
-    actions = [(v, w, tf) for (v, w), tf in zip(env._action_table, env._turn_fraction_table)]
-    return _core.Core(
-        env, _pointer(env.space._space), _pointer(env.body.body._body), _pointer(env.body.shape._shape),
-        tuple(OBSTACLE_FILTER), list(sensor._rays), sensor.max_range, sensor.beam_radius,
-        float(env.world.width), float(env.world.height), env.drive.dt, actions, env.repulsive_gain,
-        env.influence_distance, env.forward_reward, env.repulsive_mode == "difference",
-        -1 if env.max_episode_steps is None else env.max_episode_steps)
+    return _core.Core(env, _pointer(env.space._space), _pointer(env.body.body._body), _pointer(env.body.shape._shape),
+                      *_constants(env))
 
 
 def _rebuild_core(env, state, window: int, min_displacement: float):

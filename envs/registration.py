@@ -14,7 +14,7 @@ stay importable on its own: standard library only, no relative imports, nothing 
 
 import sys
 
-__all__ = ["ENV_IDS", "PTH_FILE", "register_envs", "install_import_hook"]
+__all__ = ["ENV_IDS", "VECTOR_ENTRY_POINTS", "PTH_FILE", "register_envs", "install_import_hook"]
 
 ENV_IDS = {
     "RNQL/Avoidance-v0": ("rnql_envs.tasks:AvoidanceEnv", 1000),
@@ -22,6 +22,13 @@ ENV_IDS = {
     "RNQL/Navigation-v0": ("rnql_envs.tasks:NavigationEnv", 1000),
 }
 """Registered ids -> (entry point, registered max_episode_steps)."""
+
+VECTOR_ENTRY_POINTS = {
+    "RNQL/Avoidance-v0": "rnql_envs.vector:AvoidanceVectorEnv",
+    "RNQL/GoalSeeking-v0": "rnql_envs.vector:GoalSeekingVectorEnv",
+    "RNQL/Navigation-v0": "rnql_envs.vector:NavigationVectorEnv",
+}
+"""Registered ids -> their ``vector_entry_point`` (``gymnasium.make_vec``, :mod:`rnql_envs.vector`)."""
 
 PTH_FILE = (
     "rnql_envs.pth",
@@ -52,7 +59,10 @@ def register_envs(gym=None) -> None:
         # Registering twice (importlib.reload, or the hook and then `import rnql_envs`) must not
         # warn about overriding a registration.
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps,
+                         vector_entry_point=VECTOR_ENTRY_POINTS[env_id])
+        elif gym.registry[env_id].vector_entry_point is None:  # registered by an older copy of this module
+            gym.registry[env_id].vector_entry_point = VECTOR_ENTRY_POINTS[env_id]
 
 
 class _RegisterOnGymnasiumImport:

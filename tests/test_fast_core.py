@@ -1,4 +1,9 @@
-"""The avoidance step in C (rnql_envs._core, through rnql_envs._fast) against the Python step: bit for bit."""
+"""The avoidance step in C (rnql_envs._core, through rnql_envs._fast) against the Python step: bit for bit.
+
+The extension is optional for users but required here: without it these tests fail (a broken build
+must not pass as a skipped one), unless ``RNQL_NO_C_EXTENSION=1`` says that this machine has no C
+compiler on purpose (docs/worlds.md, "The avoidance step in C").
+"""
 from __future__ import annotations
 
 import math
@@ -13,7 +18,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 import rnql_envs
-from rnql_envs import _fast
+from rnql_envs import _fast, vector
 from torchrl_rnql import OSELMQNet
 from torchrl_rnql import evaluation
 from torchrl_rnql.evaluation import GreedyQPolicy, lockstep_rollouts
@@ -22,6 +27,9 @@ from torchrl_rnql.experiments.behaviours import AVOIDANCE, StallDetector, make_c
 from torchrl_rnql.experiments.checkpoints import load_module, shipped_checkpoint
 from torchrl_rnql.experiments.config import make_config
 from torchrl_rnql.vector_env import SeededVectorEnv
+
+if _fast._core is None and os.environ.get("RNQL_NO_C_EXTENSION", "") not in ("", "0"):
+    pytest.skip("RNQL_NO_C_EXTENSION is set and rnql_envs._core is not built", allow_module_level=True)
 
 OPTIONS = [
     dict(),
@@ -39,8 +47,10 @@ def _state(env):
 
 def test_the_extension_is_built_and_agrees():
     # the README's install builds it (a C compiler is there); a build without it steps in Python
+    assert _fast._core is not None, ("rnql_envs._core is not built: build it (pip install -e . with a C compiler) "
+                                     "or set RNQL_NO_C_EXTENSION=1 to skip these tests on purpose")
     assert _fast.available()
-    assert _fast._self_check(steps=2000)
+    assert vector._compare(rnql_envs.AvoidanceEnv("simple"), steps=2000) is None
 
 
 def test_an_environment_variable_turns_it_off():
@@ -116,7 +126,7 @@ def test_a_vector_env_with_cores_pickles_and_steps_on_alike():
         td["action"] = torch.tensor([2, 2, 1])
         _, td = env.step_and_maybe_reset(td)
     twin = pickle.loads(pickle.dumps(env))
-    assert twin._cores is not None and twin._cores[0] is not env._cores[0]
+    assert twin._vec.compiled and twin._vec._cores[0] is not env._vec._cores[0]
     for _ in range(200):
         td["action"] = torch.tensor([2, 0, 4])
         same_input = td.clone()
@@ -134,7 +144,7 @@ def test_a_vector_env_leaves_its_envs_as_the_python_step_does(monkeypatch):
     with monkeypatch.context() as m:
         m.setattr(_fast, "core_for", lambda env: None)
         slow = make()
-    assert fast._cores is not None and slow._cores is None
+    assert fast._vec.compiled and not slow._vec.compiled
     td_fast, td_slow = fast.reset(), slow.reset()
     for t in range(120):
         action = torch.tensor([2, (t // 3) % 5, 4])

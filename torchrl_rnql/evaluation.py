@@ -6,8 +6,9 @@ a plain gymnasium loop with a numpy copy of the network it costs tens of microse
 on the TorchRL path; these frozen evaluations take the lean one. ``tests/test_evaluation.py`` checks
 that both paths choose the same actions.
 
-Any gymnasium environment with a discrete action space works. Lockstep runs of the robot avoidance
-task take its step in C where it is built (:mod:`rnql_envs._fast`), with the same results bit for bit.
+Any gymnasium environment with a discrete action space works. Lockstep runs of the robot envs step
+as one :class:`rnql_envs.vector.RobotVectorEnv` (the avoidance step in C where it is built), with
+the same results bit for bit.
 """
 from __future__ import annotations
 
@@ -216,11 +217,12 @@ def lockstep_rollouts(
             they may keep state, as :class:`~torchrl_rnql.experiments.behaviours.StallDetector`).
         failed: asked of each run as it ends; once a run has failed, the runs stop after the step
             in which it ended, and those still running get ``None`` (the stop rule's early exit).
-        compiled: where every env is an unwrapped ``RNQL/Avoidance-v0`` (discrete, not rendering),
-            ``policy`` has ``actions`` and every ``until`` is a fresh stall rule (``stall_rule()``),
-            step the envs in C (:mod:`rnql_envs._fast`, if built): the same runs, the same rewards
-            and the envs left in the same state, bit for bit, at about twice the steps per second
-            (docs/performance.md, "Greedy evaluation path"). False: always the Python step.
+        compiled: where every env is an unwrapped robot env, ``policy`` has ``actions`` and every
+            ``until`` is the same fresh stall rule (``stall_rule()``), step the envs as one
+            :class:`rnql_envs.vector.RobotVectorEnv` (the avoidance step in C where it is built):
+            the same runs, the same rewards and the envs left in the same state, bit for bit, at
+            about twice the steps per second (docs/performance.md, "Greedy evaluation path").
+            False: always each env's own ``step`` and the ``untils`` themselves.
 
     Returns:
         one :class:`Rollout` (or ``None``, see ``failed``) per environment, in order.
@@ -231,11 +233,11 @@ def lockstep_rollouts(
     if len(options) != n or len(untils) != n:
         raise ValueError(f"lockstep_rollouts: {n} environments but {len(options)} options and {len(untils)} untils")
     batch = getattr(policy, "actions", None)
-    if compiled and batch is not None and max_steps >= 1:
+    if compiled and batch is not None and max_steps >= 1 and n:
         rules = [getattr(until, "stall_rule", lambda: None)() if until is not None else (0, 0.0) for until in untils]
-        cores = c_cores(envs) if all(r is not None for r in rules) else None
-        if cores is not None:
-            return _lockstep_in_c(envs, cores, rules, batch, max_steps, options, failed)
+        vec = _robot_vector_env(envs, rules) if all(r is not None for r in rules) else None
+        if vec is not None:
+            return _lockstep_vector(vec, batch, max_steps, options, failed)
     obs, infos, totals = [None] * n, [None] * n, [0.0] * n
     for k, env in enumerate(envs):
         obs[k], infos[k] = env.reset(options=options[k])
@@ -269,66 +271,57 @@ def lockstep_rollouts(
     return out
 
 
-def c_cores(envs) -> Optional[list]:
-    """The C step's cores of ``envs`` (:func:`rnql_envs._fast.cores_for`), or None unless it applies
-    to every one; ``rnql_envs`` is imported only for its own envs (the core layers do not need it)."""
-    if not envs or not all(type(env).__module__.startswith("rnql_envs.") for env in envs):
+def _robot_vector_env(envs, rules) -> Optional[Any]:
+    """``envs`` as one robot vector env (:class:`rnql_envs.vector.RobotVectorEnv`, which steps
+    them in C where it applies) with the stall rule ``rules``, or None unless every env is an
+    unwrapped robot env and every rule the same; ``rnql_envs`` is imported only for its own envs."""
+    if not all(type(env).__module__.startswith("rnql_envs.") for env in envs) or len(set(rules)) != 1:
         return None
-    from rnql_envs import _fast
+    from gymnasium.vector import AutoresetMode
+    from rnql_envs.vector import RobotVectorEnv
 
-    return _fast.cores_for(envs)
+    if not all(RobotVectorEnv.accepts(env) for env in envs):
+        return None
+    window, min_displacement = rules[0]
+    return RobotVectorEnv(envs=envs, autoreset_mode=AutoresetMode.DISABLED,
+                          stall_rule=(window, min_displacement) if window else None)
 
 
-def _lockstep_in_c(envs, cores, rules, batch, max_steps, options, failed) -> list[Optional[Rollout]]:
-    """:func:`lockstep_rollouts` with the avoidance step in C (:mod:`rnql_envs._fast`): the same runs,
-    step for step and bit for bit (``tests/test_fast_core.py``); ``rules`` are the stall rules
-    ``(window, min_displacement)`` of the ``untils`` (window 0: none)."""
-    from rnql_envs import _fast
-    from rnql_envs._fast import _core
-
-    n = len(envs)
-    first = []
-    for env, core, option, (window, min_displacement) in zip(envs, cores, options, rules):
-        first.append(env.reset(options=option))
-        _fast.load(core, env)
-        core.set_stall(window, min_displacement)
-    obs = np.stack([o for o, _ in first]).astype(np.float64)
-    rewards, flags = np.empty(n), np.zeros(n, dtype=np.uint8)
+def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Rollout]]:
+    """:func:`lockstep_rollouts` on one robot vector env: the same runs, step for step and bit for
+    bit (``tests/test_fast_core.py``); a stall (its ``stall_rule``) is the ``until`` that fired."""
+    n = vec.num_envs
+    obs = np.empty((n, *vec.single_observation_space.shape), dtype=vec.single_observation_space.dtype)
+    for k, option in enumerate(options):  # each run's own options: one masked reset per run
+        mask = np.zeros(n, dtype=bool)
+        mask[k] = True
+        obs[k] = vec.reset(options={**(option or {}), "reset_mask": mask})[0][k]
+    totals = [0.0] * n
     out: list[Optional[Rollout]] = [None] * n
     running, steps, stop = list(range(n)), 0, False
-    live = list(cores)
+    actions = np.zeros(n, dtype=np.int64)
     while running and not stop and steps < max_steps:
         steps += 1
-        m = len(running)
-        acts = np.asarray(batch(obs[:m]), dtype=np.int64)
-        if not _core.advance(live, acts, obs[:m], rewards[:m], flags[:m]):
-            continue
-        keep = []
-        for i, k in enumerate(running):
-            flag = int(flags[i])
-            if not flag:
-                keep.append(i)
+        actions[running] = batch(obs[running])
+        obs, rewards, terminated, truncated, infos = vec.step(actions)
+        stalled = infos.get("stalled")
+        still = []
+        for k in running:
+            totals[k] += float(rewards[k])
+            if not (terminated[k] or truncated[k]):
+                still.append(k)
                 continue
-            terminated, truncated = bool(flag & _core.TERMINATED), bool(flag & _core.TRUNCATED)
-            stalled = bool(flag & _core.STALLED)
-            if flag & _core.STALL_NEAR:  # within 1e-9 of the threshold: the Python rule decides
-                x0, y0, x1, y1 = cores[k].stall_ends()
-                stalled = math.hypot(x1 - x0, y1 - y0) < rules[k][1]
-            stopped = stalled and not terminated
-            if not (terminated or truncated or stopped):
-                keep.append(i)
-                continue
-            total = _fast.store(cores[k], envs[k], terminated, truncated)
-            out[k] = Rollout(steps=steps, terminated=terminated or stopped, truncated=truncated and not (terminated or stopped),
-                             total_reward=total, info=envs[k]._info(terminated), stopped=stopped)
+            stopped = stalled is not None and bool(stalled[k]) and not terminated[k]
+            ended = bool(terminated[k]) or stopped
+            out[k] = Rollout(steps=steps, terminated=ended, truncated=bool(truncated[k]) and not ended,
+                             total_reward=totals[k], info=vec.copy_info(k), stopped=stopped)
             stop = stop or (failed is not None and failed(out[k]))
-        if len(keep) < m:
-            obs[:len(keep)] = obs[keep]
-            running, live = [running[i] for i in keep], [live[i] for i in keep]
-    for k in running:  # hand every env its state back; the cap, as greedy_rollout ends a run at max_steps
-        total = _fast.store(cores[k], envs[k])
-        if not stop:
-            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=total, info=envs[k]._info(False))
+        running = still
+    if not stop:
+        for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
+            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=totals[k],
+                             info=vec.copy_info(k))
+    vec.envs  # hands every env its state back  # noqa: B018
     return out
 
 

@@ -21,11 +21,14 @@ Semantics, per copy ``i`` (``tests/test_vector_env.py`` checks them against ``Gy
   ``Collector`` and ``step_and_maybe_reset`` use); the other copies keep their state;
 * stepping a copy that is done and was not reset raises a ``RuntimeError``, and an action outside
   ``[0, n)`` a ``ValueError``, both before any copy steps;
-* an unwrapped copy with a ``step_without_info(action)`` method (the robot envs have one) is stepped
-  with it when no ``info_keys`` are asked for: the same step, without building ``info``;
-* unwrapped ``RNQL/Avoidance-v0`` copies step together in one C call where ``rnql_envs._core`` is
-  built (:mod:`rnql_envs._fast`): the same values bit for bit, each copy's episode handed back to its
-  env at its reset, at ``close`` and when ``envs`` is read.
+* an unwrapped copy with a ``step_without_info(action)`` method is stepped with it when no
+  ``info_keys`` are asked for: the same step, without building ``info``;
+* unwrapped copies of an id registered with a robot vector env (``RNQL/*``: its
+  ``vector_entry_point`` is in :mod:`rnql_envs.vector`) are the copies of one
+  ``gymnasium.make_vec(env_id, vectorization_mode="vector_entry_point", autoreset_mode=DISABLED)``,
+  reset through its ``reset_mask`` with per-copy seeds and stepped together; it takes the avoidance
+  step in C where that is built, with the same values bit for bit (docs/worlds.md, "Vectorised
+  environments").
 
 Keys, as ``GymEnv``: ``observation`` ``[N, *obs_shape]``, ``reward`` ``[N, 1]`` float32,
 ``done``/``terminated``/``truncated`` ``[N, 1]`` bool, ``action`` ``[N]`` int64 (or one-hot
@@ -46,16 +49,22 @@ from torchrl._utils import seed_generator
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_rnql.evaluation import c_cores
-
 __all__ = ["SeededVectorEnv", "seed_chain"]
 
+_ROBOT_VECTOR_ENVS = "rnql_envs.vector:"
+"""The vector entry points of the ids whose copies one robot vector env steps (rnql_envs.vector)."""
 
-def _fast():
-    """rnql_envs._fast, the robot envs' C step (imported where cores exist: see evaluation.c_cores)."""
-    from rnql_envs import _fast as module
 
-    return module
+def _robot_vector_env(env_id: str, n: int, env_kwargs: dict) -> Any:
+    """``gymnasium.make_vec``'s robot vector env of ``n`` copies (no time limit of its own, copies
+    reset by mask), or None for an id registered without one."""
+    entry = gym.spec(env_id).vector_entry_point
+    if not (isinstance(entry, str) and entry.startswith(_ROBOT_VECTOR_ENVS)):
+        return None
+    from gymnasium.vector import AutoresetMode
+
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=None,
+                        autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
 
 
 def seed_chain(seed: int, n: int) -> list[int]:
@@ -153,31 +162,36 @@ class SeededVectorEnv(EnvBase):
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}")
         make_kwargs = {} if self._use_unwrapped else {"max_episode_steps": self.max_episode_steps}
-        wrapped = [gym.make(env_id, **make_kwargs, **self.env_kwargs) for _ in range(n)]
-        if self._use_unwrapped:
+        self.info_keys = tuple(info_keys)
+        # the robot ids' own vector env (rnql_envs.vector), which steps every copy in one call
+        self._vec = (_robot_vector_env(env_id, n, {**self.env_kwargs, "info_keys": self.info_keys})
+                     if self._use_unwrapped else None)
+        wrapped = ([self._vec] if self._vec is not None
+                   else [gym.make(env_id, **make_kwargs, **self.env_kwargs) for _ in range(n)])
+        if self._use_unwrapped and self._vec is None:
             extra = [type(w).__name__ for w in _wrapper_chain(wrapped[0]) if not isinstance(w, _PLAIN_WRAPPERS)]
             if extra:
                 raise ValueError(f"{env_id}: unwrapped=True would drop the wrappers {extra} that gymnasium.make "
                                  "adds; pass unwrapped=False to keep them")
-        self._envs: list[gym.Env] = [e.unwrapped for e in wrapped] if self._use_unwrapped else wrapped
+        self._envs: list[gym.Env] = ([] if self._vec is not None else
+                                     [e.unwrapped for e in wrapped] if self._use_unwrapped else wrapped)
         self._wrapped = wrapped  # closed by close()
-        obs_space, act_space = wrapped[0].observation_space, wrapped[0].action_space
+        vec = self._vec
+        obs_space = wrapped[0].observation_space if vec is None else vec.single_observation_space
+        act_space = wrapped[0].action_space if vec is None else vec.single_action_space
         if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Discrete):
             raise TypeError(f"{env_id}: SeededVectorEnv needs a Box observation and a Discrete action space, "
                             f"got {obs_space} and {act_space}")
         self.num_actions = int(act_space.n)
         self._action_start = int(act_space.start)
         self.categorical_action_encoding = bool(categorical_action_encoding)
-        self.info_keys = tuple(info_keys)
         reserved = {"observation", "reward", "done", "terminated", "truncated", "action"} & set(self.info_keys)
         if reserved:
             raise ValueError(f"info_keys must not reuse the env's own keys {sorted(reserved)}")
         # an env's step_without_info (same step, no info dict), where it has one and no info is read
         lean = [getattr(e, "step_without_info", None) for e in self._envs]
-        self._steps_without_info = (lean if self._use_unwrapped and not self.info_keys and all(lean) else None)
-        # the avoidance step in C for every copy at once, where it applies (rnql_envs._fast)
-        self._cores = c_cores(self._envs) if self._steps_without_info and not self._action_start else None
-        self._stale = np.zeros(n, dtype=bool)  # copies whose episode state is in their core only
+        self._steps_without_info = (lean if self._use_unwrapped and not self.info_keys and lean and all(lean)
+                                    else None)
         self._pending_seeds: list[int | None] = list(seeds)
         self.seeds = list(seeds)
 
@@ -188,7 +202,6 @@ class SeededVectorEnv(EnvBase):
         self._truncated = np.zeros((n, 1), dtype=bool)
         self._elapsed = np.zeros((n, 1), dtype=np.int64)
         self._needs_reset = np.ones(n, dtype=bool)
-        self._reward64, self._flags = np.zeros(n), np.zeros(n, dtype=np.uint8)
         self._info = {key: np.zeros((n, *shape), dtype=dtype) for key, (shape, dtype) in self._probe_info().items()}
 
         obs_specs = {"observation": _box_spec(obs_space, batch)}
@@ -270,28 +283,29 @@ class SeededVectorEnv(EnvBase):
 
     @property
     def envs(self) -> list[gym.Env]:
-        """The copies (the unwrapped envs by default), each in the state its own steps leave it in."""
-        self._sync()
-        return self._envs
-
-    def _sync(self, indices=None) -> None:
-        """Hand the episodes of copies ``indices`` (default: all) back from their C cores to the envs."""
-        stale = [i for i in (range(len(self._envs)) if indices is None else indices) if self._stale[i]]
-        if not stale:
-            return
-        fast = _fast()
-        flags = self._flags  # of each stale copy's last step: its env's own ends, not this class's truncation
-        for i in stale:
-            fast.store(self._cores[i], self._envs[i], bool(flags[i] & fast._core.TERMINATED),
-                       bool(flags[i] & fast._core.TRUNCATED))
-            self._stale[i] = False
+        """The copies (the unwrapped envs by default), each in the state its own steps leave it in
+        (not this class's truncation, which the envs do not know of)."""
+        return self._envs if self._vec is None else self._vec.envs
 
     def _reset_copies(self, indices, options: Mapping | None = None) -> None:
         """Reset the copies ``indices``, each with its pending seed (if any), into the buffers."""
-        envs, pending, obs, info_bufs, cores = self._envs, self._pending_seeds, self._obs, self._info, self._cores
-        if cores is not None:
+        envs, pending, obs, info_bufs = self._envs, self._pending_seeds, self._obs, self._info
+        if self._vec is not None:
             indices = list(indices)
-            self._sync(indices)
+            if not indices:
+                return
+            mask = np.zeros(len(pending), dtype=bool)
+            mask[indices] = True
+            seeds = [pending[i] if mask[i] else None for i in range(len(pending))]
+            out, infos = self._vec.reset(seed=seeds, options={**(options or {}), "reset_mask": mask})
+            obs[indices] = out[indices]
+            for key, buf in info_bufs.items():
+                buf[indices] = infos[key][indices]
+            for i in indices:
+                pending[i] = None
+            self._needs_reset[indices] = False
+            self._elapsed[indices] = 0
+            return
         for i in indices:
             seed_i = pending[i]
             if seed_i is not None:
@@ -304,8 +318,6 @@ class SeededVectorEnv(EnvBase):
                 buf[i] = info[key]
             self._needs_reset[i] = False
             self._elapsed[i] = 0
-            if cores is not None:
-                _fast().load(cores[i], envs[i])
 
     def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
         """:meth:`EnvBase.maybe_reset <torchrl.envs.EnvBase.maybe_reset>`, computed directly.
@@ -342,20 +354,17 @@ class SeededVectorEnv(EnvBase):
         if not self.categorical_action_encoding:
             action = action.argmax(-1)
         actions = action.reshape(-1).tolist()
-        if len(actions) != len(self._envs) or min(actions) < 0 or max(actions) >= self.num_actions:
+        if len(actions) != self.batch_size[0] or min(actions) < 0 or max(actions) >= self.num_actions:
             # checked before any copy steps, so a bad action leaves every copy as it was
-            raise ValueError(f"SeededVectorEnv: expected {len(self._envs)} actions in [0, {self.num_actions}), got {actions}")
+            raise ValueError(f"SeededVectorEnv: expected {self.batch_size[0]} actions in [0, {self.num_actions}), got {actions}")
         if self._action_start:
             actions = [a + self._action_start for a in actions]
         obs, reward, terminated, truncated = self._obs, self._reward, self._terminated, self._truncated
-        if self._cores is not None:  # every copy's step in one C call, the same values bit for bit
-            flags = self._flags
-            c_step = _fast()._core
-            c_step.advance(self._cores, np.asarray(actions, dtype=np.int64), obs, self._reward64, flags)
-            self._stale[:] = True
-            reward[:, 0] = self._reward64
-            np.not_equal(flags & c_step.TERMINATED, 0, out=terminated[:, 0])
-            np.not_equal(flags & c_step.TRUNCATED, 0, out=truncated[:, 0])
+        if self._vec is not None:  # every copy in one call (in C where it applies), the same values bit for bit
+            obs[:], reward[:, 0], terminated[:, 0], truncated[:, 0], infos = self._vec.step(
+                np.asarray(actions, dtype=np.int64))
+            for key, buf in self._info.items():
+                buf[:] = infos[key]
         else:
             lean = self._steps_without_info
             results = ([step(a) for step, a in zip(lean, actions)] if lean is not None
@@ -401,7 +410,6 @@ class SeededVectorEnv(EnvBase):
         return out
 
     def close(self, *, raise_if_closed: bool = True) -> None:
-        self._sync()
         for env in self._wrapped:
             env.close()
         self.is_closed = True

@@ -1,0 +1,402 @@
+"""N robot environments stepped together behind gymnasium's ``VectorEnv`` API, in C where it is built.
+
+:class:`RobotVectorEnv` holds N unwrapped robot envs (:class:`~rnql_envs.robot_env.RobotEnv`) and
+steps them as one gymnasium vector env, as gymnasium's ``CartPoleVectorEnv`` does for CartPole.
+``gymnasium.make_vec("RNQL/Avoidance-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+gives an :class:`AvoidanceVectorEnv` (each id has its class, registered as its
+``vector_entry_point``). The avoidance step runs in C for all copies at once
+(:mod:`rnql_envs._core`, an optional extension) where it is built and serves the copies'
+options; elsewhere each copy takes its own Python step. Both give the same values bit for bit:
+before it serves a configuration (task, world, sensors, actions, rewards, step limit) for the first
+time in a process, the vector env runs a few hundred steps of that configuration both ways and
+compares them; a disagreement warns, naming what disagrees and the configuration's options, and
+those copies take the Python step. docs/worlds.md, "Vectorised environments", shows the API.
+
+Each copy is the very env object it holds (:attr:`RobotVectorEnv.envs`): reading it gives the state
+its own steps would have left it in (the C step hands the state back on each read).
+"""
+from __future__ import annotations
+
+import collections
+import math
+import pickle
+import warnings
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import _fast
+from .robot_env import DEFAULT_ACTIONS, DEFAULT_SENSOR_ANGLES, RobotEnv
+from .tasks import AvoidanceEnv, GoalSeekingEnv, NavigationEnv
+
+__all__ = ["AvoidanceVectorEnv", "GoalSeekingVectorEnv", "NavigationVectorEnv", "RobotVectorEnv"]
+
+_CHECKED: dict[str, bool] = {}
+"""config_key -> whether the C step agreed with the Python step on that configuration (this process)."""
+
+
+class RobotVectorEnv(VectorEnv):
+    """N robot environments as one gymnasium ``VectorEnv``, stepped in C where it applies.
+
+    Args:
+        num_envs: the number of copies of ``env_class(**env_kwargs)`` (not with ``envs``).
+
+    Keyword Args:
+        envs: the copies themselves, unwrapped robot envs of one observation and action shape
+            (e.g. one per start or world); each stays the object given, and ends each step in the
+            state its own steps would give it.
+        max_episode_steps: truncate a copy's episode after this many steps, with the rule of
+            gymnasium's ``TimeLimit`` (``truncated`` at the limit even on a terminal step), which the
+            copy itself does not know of; None (default): no limit beyond the envs' own.
+            ``gymnasium.make_vec`` passes the id's registered limit unless given one.
+        autoreset_mode: gymnasium's ``AutoresetMode`` (or its value), in ``metadata``:
+            ``NEXT_STEP`` (default, gymnasium's), ``SAME_STEP`` (``final_obs``/``final_info`` in the
+            infos) or ``DISABLED``: ``reset(options={"reset_mask": mask})`` restarts the marked
+            copies, and a copy that has ended is not stepped until then (its action is ignored,
+            its reward is 0 and its ``terminated``/``truncated`` stay set).
+        info_keys: the ``info`` entries to return every step (gymnasium's infos: ``infos[key]`` of
+            shape ``(N, ...)`` and the mask ``infos["_" + key]``); default none, as
+            ``CartPoleVectorEnv``. Info keys are served by the Python step.
+        stall_rule: ``(window, min_displacement)``: a copy whose net displacement over its last
+            ``window`` steps is under ``min_displacement`` map units is stalled (spinning on the
+            spot): its episode is truncated and ``infos["stalled"]`` marks it.
+        compiled: take the C step where it is built and agrees (default), or always the Python one.
+        env_kwargs: options of each copy, as for ``gymnasium.make`` (only with ``num_envs``).
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import rnql_envs
+        >>> envs = gym.make_vec("RNQL/Avoidance-v0", num_envs=3, vectorization_mode="vector_entry_point")
+        >>> obs, infos = envs.reset(seed=[0, 1, 2])
+        >>> obs.shape, envs.metadata["autoreset_mode"].name
+        ((3, 5), 'NEXT_STEP')
+        >>> obs, rewards, terminated, truncated, infos = envs.step(np.array([2, 2, 2]))
+        >>> bool((obs[1] == gym.make("RNQL/Avoidance-v0").unwrapped.reset(seed=1)[0]).all())
+        False
+        >>> envs.close()
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    env_class: type | None = None
+    """The task of ``num_envs`` copies (set by the registered subclasses)."""
+
+    def __init__(self, num_envs: int | None = None, *, envs: Sequence[RobotEnv] | None = None,
+                 max_episode_steps: int | None = None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 info_keys: Sequence[str] = (), stall_rule: tuple[int, float] | None = None, compiled: bool = True,
+                 **env_kwargs: Any) -> None:
+        if envs is None:
+            if self.env_class is None:
+                raise TypeError("RobotVectorEnv needs envs=[...] (or use a task's class, e.g. AvoidanceVectorEnv)")
+            if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+                raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+            envs = [self.env_class(**env_kwargs) for _ in range(int(num_envs))]
+        else:
+            envs = list(envs)
+            if env_kwargs or (num_envs is not None and num_envs != len(envs)) or not envs:
+                raise ValueError(f"envs=[...] takes no env options and num_envs must be None or {len(envs)}, "
+                                 f"got num_envs={num_envs!r} and options {sorted(env_kwargs)}")
+        for env in envs:
+            if not self.accepts(env):
+                raise TypeError(f"RobotVectorEnv steps unwrapped robot envs whose step and reset are RobotEnv's, "
+                                f"got {type(env).__name__} (use env.unwrapped)")
+            if (env.observation_space.shape, env.action_space) != (envs[0].observation_space.shape, envs[0].action_space):
+                raise ValueError("RobotVectorEnv: every copy needs the same observation shape and action space")
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or int(max_episode_steps) < 1):
+            raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}")
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        if stall_rule is not None:
+            window, min_displacement = stall_rule
+            if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+                raise ValueError(f"stall_rule window must be a positive int, got {window!r}")
+            stall_rule = (int(window), float(min_displacement))
+        self.stall_rule = stall_rule
+        self.info_keys = tuple(info_keys)
+        self._envs = envs
+        n = self.num_envs = len(envs)
+        self.single_observation_space = envs[0].observation_space
+        self.single_action_space = envs[0].action_space
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.render_mode = None
+        self._discrete = not envs[0].continuous
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=self.single_observation_space.dtype)
+        self._rewards = np.zeros(n)
+        self._terminated, self._truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self._collided, self._stalled = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self._ended = np.ones(n, dtype=bool)  # no episode to step (before the first reset, or over)
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._flags = np.zeros(n, dtype=np.uint8)  # of each copy's last C step: its env's own ends
+        self._stale = np.zeros(n, dtype=bool)  # copies whose episode is in their core only
+        self._rings = [collections.deque(maxlen=stall_rule[0] + 1) if stall_rule else None for _ in envs]
+        self._cores = self._c_cores(envs) if compiled and not self.info_keys else None
+        if self._cores is not None and stall_rule is not None:
+            for core in self._cores:
+                core.set_stall(*stall_rule)
+
+    @staticmethod
+    def accepts(env: Any) -> bool:
+        """Whether ``env`` can be a copy: an unwrapped robot env whose ``step`` and ``reset`` are
+        :class:`~rnql_envs.robot_env.RobotEnv`'s (a subclass may change its observation and reward)."""
+        return isinstance(env, RobotEnv) and all(getattr(type(env), m) is getattr(RobotEnv, m)
+                                                 for m in ("step", "step_without_info", "reset"))
+
+    @staticmethod
+    def _c_cores(envs, check: bool = True):
+        cores = [_fast.core_for(env) for env in envs]
+        if not all(core is not None for core in cores):
+            return None
+        if check and not all(_agrees(env) for env in {_fast.config_key(e): e for e in envs}.values()):
+            return None
+        return cores
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the copies step in C (else each takes its own Python step; the values are the same)."""
+        return self._cores is not None
+
+    @property
+    def envs(self) -> list[RobotEnv]:
+        """The copies, each in the state its own steps would have left it in."""
+        self._sync(range(self.num_envs))
+        return self._envs
+
+    def _sync(self, indices) -> None:
+        """Hand the episodes of copies ``indices`` back from their C cores to the envs."""
+        for i in indices:
+            if self._stale[i]:
+                flag = int(self._flags[i])
+                _fast.store(self._cores[i], self._envs[i], bool(flag & _fast._core.TERMINATED),
+                            bool(flag & _fast._core.TRUNCATED))
+                self._stale[i] = False
+
+    def copy_info(self, index: int) -> dict:
+        """The ``info`` dict that copy ``index``'s last step (or reset) returned, as its env's ``step`` gives it."""
+        self._sync([index])
+        return self._envs[index]._info(bool(self._collided[index]))
+
+    # ------------------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: Mapping | None = None):
+        """Reset every copy, or those of ``options["reset_mask"]`` (a bool array of shape ``(N,)``).
+
+        ``seed``: an int seeds copy ``i`` with ``seed + i`` (gymnasium's rule); a list gives one seed
+        (or None: the copy continues its own ``np_random``) per copy. Other ``options`` (``"start"``,
+        ``"goal"``) go to each copy's ``reset``. Returns ``(obs, infos)``, all copies' observations.
+        """
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        n = self.num_envs
+        if mask is None:
+            mask = np.ones(n, dtype=bool)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with a True, got {mask!r}")
+        if seed is None or isinstance(seed, (int, np.integer)):
+            seeds = [None if seed is None else int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(seeds)}")
+        indices = np.flatnonzero(mask).tolist()
+        self._stale[indices] = False  # reset replaces the whole episode state
+        infos: dict = {}
+        for i in indices:
+            env = self._envs[i]
+            self._obs[i], info = env.reset(seed=seeds[i], options=options or None)
+            self._ended[i] = self._terminated[i] = self._truncated[i] = self._collided[i] = self._stalled[i] = False
+            self._elapsed[i] = 0
+            if self._rings[i] is not None:
+                self._rings[i].clear()
+            if self._cores is not None:
+                _fast.load(self._cores[i], env)
+            if self.info_keys:
+                infos = self._add_info(infos, {k: info[k] for k in self.info_keys}, i)
+        return self._obs.copy(), infos
+
+    def step(self, actions):
+        """Step every running copy with its action: ``(obs, rewards, terminated, truncated, infos)``."""
+        actions = np.asarray(actions)
+        space = self.single_action_space
+        if actions.shape != self.action_space.shape or (
+                actions.dtype.kind not in "iu" or actions.min() < 0 or actions.max() >= space.n
+                if self._discrete else not np.isfinite(actions).all()):
+            # checked before any copy steps, so a bad action leaves every copy as it was
+            raise ValueError(f"RobotVectorEnv.step: actions must lie in {self.action_space}, got {actions!r}")
+        mode = self.autoreset_mode
+        if mode == AutoresetMode.NEXT_STEP and self._ended.any():
+            done = self._ended.copy()
+            self.reset(options={"reset_mask": done})
+            self._rewards[done] = 0.0
+            live = np.flatnonzero(~done)
+        elif mode == AutoresetMode.DISABLED:
+            live = np.flatnonzero(~self._ended)
+            self._rewards[self._ended] = 0.0
+        elif self._ended.any():
+            raise RuntimeError(f"RobotVectorEnv: copies {np.flatnonzero(self._ended).tolist()} were never reset")
+        else:
+            live = np.arange(self.num_envs)
+        infos: dict = {}
+        if live.size:
+            infos = self._advance(live, actions[live])
+        if mode == AutoresetMode.SAME_STEP and self._ended.any():
+            ended = self._ended.copy()
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            final_obs[ended] = list(self._obs[ended])
+            final_info = {k: v for k, v in infos.items()}
+            _, reset_infos = self.reset(options={"reset_mask": ended})
+            infos = {**reset_infos, "final_obs": final_obs, "_final_obs": ended,
+                     "final_info": final_info, "_final_info": ended}
+        return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos
+
+    def _advance(self, live: np.ndarray, actions: np.ndarray) -> dict:
+        """One step of the copies ``live`` (their C step, else their own), into the buffers."""
+        terminated, truncated, stalled, collided = self._terminated, self._truncated, self._stalled, self._collided
+        every = live.size == self.num_envs
+        sel = slice(None) if every else live  # a view where every copy steps: the common case, kept cheap
+        infos: dict = {}
+        if self._cores is not None:
+            c = _fast._core
+            cores = self._cores if every else [self._cores[i] for i in live]
+            obs = self._obs if every else np.empty((live.size, *self._obs.shape[1:]), self._obs.dtype)
+            rewards = self._rewards if every else np.empty(live.size)
+            flags = self._flags if every else np.empty(live.size, np.uint8)
+            c.advance(cores, np.ascontiguousarray(actions, dtype=np.int64), obs, rewards, flags)
+            if not every:
+                self._obs[live], self._rewards[live], self._flags[live] = obs, rewards, flags
+            self._stale[sel] = True
+            collided[sel] = terminated[sel] = flags & c.TERMINATED != 0
+            truncated[sel] = flags & c.TRUNCATED != 0
+            if self.stall_rule is not None:
+                stalled[sel] = flags & c.STALLED != 0
+                for i in live[flags & c.STALL_NEAR != 0]:  # within 1e-9 of the threshold: math.hypot decides
+                    x0, y0, x1, y1 = self._cores[i].stall_ends()
+                    stalled[i] = math.hypot(x1 - x0, y1 - y0) < self.stall_rule[1]
+        else:
+            envs, rings, keys = self._envs, self._rings, self.info_keys
+            results = []
+            for i, action in zip(live.tolist(), actions.tolist() if actions.ndim == 1 else list(actions)):
+                env = envs[i]
+                res = env._advance(action)  # (obs, reward, terminated, truncated, collided)
+                results.append(res)
+                ring = rings[i]
+                if ring is not None:  # as the C step: no stall test on a collision
+                    ring.append(env.pose[:2])
+                    (x0, y0), (x1, y1) = ring[0], ring[-1]
+                    stalled[i] = (not res[2] and len(ring) == ring.maxlen
+                                  and math.hypot(x1 - x0, y1 - y0) < self.stall_rule[1])
+                if keys:
+                    info = env._info(res[4])
+                    infos = self._add_info(infos, {k: info[k] for k in keys}, i)
+            # one numpy assignment per buffer, not five per copy
+            self._obs[sel] = [res[0] for res in results]
+            self._rewards[sel] = [res[1] for res in results]
+            terminated[sel] = [res[2] for res in results]
+            truncated[sel] = [res[3] for res in results]
+            collided[sel] = [res[4] for res in results]
+        if self.stall_rule is not None:
+            truncated[sel] |= stalled[sel]
+            stepped = np.zeros(self.num_envs, dtype=bool)
+            stepped[sel] = True
+            infos["stalled"], infos["_stalled"] = stalled.copy(), stepped
+        if self.max_episode_steps is not None:
+            self._elapsed[sel] += 1
+            truncated[sel] |= self._elapsed[sel] >= self.max_episode_steps
+        self._ended[sel] = terminated[sel] | truncated[sel]
+        return infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._sync(range(self.num_envs))
+        for env in self._envs:
+            env.close()
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(num_envs={self.num_envs}, compiled={self.compiled}, "
+                f"autoreset_mode={self.autoreset_mode.name})")
+
+
+class AvoidanceVectorEnv(RobotVectorEnv):
+    """``RNQL/Avoidance-v0``'s vector env: ``num_envs`` copies of :class:`~rnql_envs.AvoidanceEnv`."""
+
+    env_class = AvoidanceEnv
+
+
+class GoalSeekingVectorEnv(RobotVectorEnv):
+    """``RNQL/GoalSeeking-v0``'s vector env (the Python step): copies of :class:`~rnql_envs.GoalSeekingEnv`."""
+
+    env_class = GoalSeekingEnv
+
+
+class NavigationVectorEnv(RobotVectorEnv):
+    """``RNQL/Navigation-v0``'s vector env (the Python step): copies of :class:`~rnql_envs.NavigationEnv`."""
+
+    env_class = NavigationEnv
+
+
+# ------------------------------------------------------------------------------ the self-check
+_DEFAULTS = {"sensor_angles": DEFAULT_SENSOR_ANGLES, "sensor_range": 40.0, "sensor_beam_radius": 0.0, "speed": 2.0,
+             "actions": DEFAULT_ACTIONS, "repulsive_gain": 100.0, "repulsive_mode": "penalty", "forward_reward": 0.1,
+             "max_episode_steps": None}
+
+
+def describe(env: RobotEnv) -> str:
+    """``env``'s task, world and the step options that differ from the defaults, e.g.
+    ``"AvoidanceEnv('simple', sensor_beam_radius=1.5)"`` (what the self-check's warning names)."""
+    values = {"sensor_angles": env.sensor.angles_deg, "sensor_range": env.sensor_range,
+              "sensor_beam_radius": env.sensor.beam_radius, "speed": env.speed, "actions": env.actions_deg,
+              "repulsive_gain": env.repulsive_gain, "repulsive_mode": env.repulsive_mode,
+              "forward_reward": env.forward_reward, "max_episode_steps": env.max_episode_steps}
+    options = [f"{k}={v!r}" for k, v in values.items() if v != _DEFAULTS[k]]
+    if env.influence_distance != env.sensor_range:
+        options.append(f"influence_distance={env.influence_distance!r}")
+    return f"{type(env).__name__}({', '.join([repr(env.world.name), *options])})"
+
+
+def _agrees(env: RobotEnv, steps: int = 400) -> bool:
+    """Whether the C step of ``env``'s configuration gives the Python step's values, bit for bit.
+
+    Checked once per configuration (:func:`rnql_envs._fast.config_key`) and process: two copies of
+    ``env`` each way, mostly straight ahead (so that episodes last and reach the obstacles), with a
+    short stall rule and resets, comparing every observation, reward, end and the envs' states. A
+    disagreement warns, naming what disagrees and :func:`describe` of the configuration.
+    """
+    key = _fast.config_key(env)
+    if key not in _CHECKED:
+        problem = _compare(env, steps)
+        if problem is not None:
+            warnings.warn(f"rnql_envs: the C step disagrees with the Python step on {problem} for {describe(env)}; "
+                          "these envs take the Python step", RuntimeWarning, stacklevel=4)
+        _CHECKED[key] = problem is None
+    return _CHECKED[key]
+
+
+def _compare(env: RobotEnv, steps: int) -> str | None:
+    blob = pickle.dumps(env)
+    twins = [[pickle.loads(blob) for _ in range(2)] for _ in range(2)]
+    rule = (5, 4.0 * env.speed)
+    slow = RobotVectorEnv(envs=twins[0], stall_rule=rule, compiled=False)
+    fast = RobotVectorEnv(envs=twins[1], stall_rule=rule, compiled=False)
+    fast._cores = RobotVectorEnv._c_cores(twins[1], check=False)
+    for core in fast._cores:
+        core.set_stall(*rule)
+    rng = np.random.default_rng(0)
+    n = env.action_space.n
+    outputs = [vec.reset(seed=[0, 1])[0] for vec in (slow, fast)]
+    what = ("observation", "reward", "terminated", "truncated")
+    for t in range(steps):
+        actions = np.where(rng.random(2) < 0.3, rng.integers(0, n, 2), n // 2)
+        a, b = slow.step(actions), fast.step(actions)
+        for name, x, y in zip(what, a, b):
+            if not np.array_equal(x, y):
+                return f"the {name} of step {t + 1}"
+        if not np.array_equal(a[4]["stalled"], b[4]["stalled"]):
+            return f"the stall rule at step {t + 1}"
+    for x, y in zip(slow.envs, fast.envs):
+        if pickle.dumps(_state(x)) != pickle.dumps(_state(y)):
+            return "the state handed back to the env"
+    return None
+
+
+def _state(env: RobotEnv) -> tuple:
+    return (env.pose, env.steps, env._fractions, env._potential, env._turn_fraction, env._reset_needed, env._distance)
