@@ -14,19 +14,27 @@ callers take the Python step. docs/performance.md ("Greedy evaluation path") has
 """
 from __future__ import annotations
 
+import inspect
 import math
 import os
+import pickle
+import warnings
+import weakref
+
+import numpy as np
 
 from .robot import OBSTACLE_FILTER
+from .robot_env import DEFAULT_SENSOR_ANGLES, RobotEnv
 
 try:
     from . import _core
 except ImportError:  # pragma: no cover - built without a C compiler
     _core = None
 
-__all__ = ["available", "config_key", "core_for", "load", "store"]
+__all__ = ["agrees", "available", "config_key", "core_for", "describe", "load", "store"]
 
 _AVAILABLE: bool | None = None
+_LAYOUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # World -> repr of its layout (worlds are immutable)
 
 
 def _bind() -> bool:
@@ -85,12 +93,17 @@ def _constants(env) -> tuple:
             -1 if env.max_episode_steps is None else env.max_episode_steps)
 
 
-def config_key(env) -> str:
+def config_key(env) -> tuple:
     """A key equal for two envs exactly when their C steps compute the same thing: the core's
     constants, the world's layout and the task class (the self-check of :mod:`rnql_envs.vector`
     runs once per key)."""
     world = env.world
-    return repr((type(env).__qualname__, _constants(env), world.width, world.height, world.walls, world.obstacles))
+    layout = _LAYOUTS.get(world)
+    if layout is None:
+        layout = _LAYOUTS[world] = repr((world.width, world.height, world.walls, world.obstacles))
+    flt, rays, *numbers, actions, gain, d0, forward, difference, max_steps = _constants(env)
+    return (type(env).__qualname__, flt, tuple(rays), *numbers, tuple(actions), gain, d0, forward, difference,
+            max_steps, layout)
 
 
 def _make_core(env):
@@ -126,3 +139,72 @@ def store(core, env, terminated: bool = False, truncated: bool = False) -> float
         env._distance = math.hypot(env.goal[0] - x, env.goal[1] - y)
     env._end_episode(terminated, truncated, collided=terminated)
     return total
+
+
+# ------------------------------------------------------------------------------ the self-check
+_CHECKED: dict[tuple, bool] = {}
+"""config_key -> whether the C step agreed with the Python step on that configuration (this process)."""
+
+def describe(env) -> str:
+    """``env``'s task, world and the step options that differ from the defaults, e.g.
+    ``"AvoidanceEnv('simple', sensor_beam_radius=1.5)"`` (what the self-check's warning names)."""
+    defaults = {name: p.default for name, p in inspect.signature(RobotEnv.__init__).parameters.items()}
+    defaults["sensor_angles"] = DEFAULT_SENSOR_ANGLES
+    values = {"sensor_angles": env.sensor.angles_deg, "sensor_range": env.sensor_range,
+              "sensor_beam_radius": env.sensor.beam_radius, "speed": env.speed, "actions": env.actions_deg,
+              "repulsive_gain": env.repulsive_gain, "repulsive_mode": env.repulsive_mode,
+              "forward_reward": env.forward_reward, "max_episode_steps": env.max_episode_steps}
+    options = [f"{k}={v!r}" for k, v in values.items() if v != defaults[k]]
+    if env.influence_distance != env.sensor_range:
+        options.append(f"influence_distance={env.influence_distance!r}")
+    return f"{type(env).__name__}({', '.join([repr(env.world.name), *options])})"
+
+
+def agrees(key: tuple, env, steps: int = 400) -> bool:
+    """Whether the C step of ``env``'s configuration gives the Python step's values, bit for bit.
+
+    Checked once per configuration (:func:`config_key`) and process: two copies of
+    ``env`` each way, mostly straight ahead (so that episodes last and reach the obstacles), with a
+    short stall rule and resets, comparing every observation, reward, end and the envs' states. A
+    disagreement warns, naming what disagrees and :func:`describe` of the configuration.
+    """
+    if key not in _CHECKED:
+        problem = _compare(env, steps)
+        if problem is not None:
+            warnings.warn(f"rnql_envs: the C step disagrees with the Python step on {problem} for {describe(env)}; "
+                          "these envs take the Python step", RuntimeWarning, stacklevel=4)
+        _CHECKED[key] = problem is None
+    return _CHECKED[key]
+
+
+def _compare(env, steps: int) -> str | None:
+    from .vector import RobotVectorEnv  # the comparison runs both steps behind the vector env
+
+    blob = pickle.dumps(env)
+    twins = [[pickle.loads(blob) for _ in range(2)] for _ in range(2)]
+    rule = (5, 4.0 * env.speed)
+    slow = RobotVectorEnv(envs=twins[0], stall_rule=rule, compiled=False)
+    fast = RobotVectorEnv(envs=twins[1], stall_rule=rule, compiled=False)
+    fast._cores = [_make_core(twin) for twin in twins[1]]
+    for core in fast._cores:
+        core.set_stall(*rule)
+    rng = np.random.default_rng(0)
+    n = env.action_space.n
+    outputs = [vec.reset(seed=[0, 1])[0] for vec in (slow, fast)]
+    what = ("observation", "reward", "terminated", "truncated")
+    for t in range(steps):
+        actions = np.where(rng.random(2) < 0.3, rng.integers(0, n, 2), n // 2)
+        a, b = slow.step(actions), fast.step(actions)
+        for name, x, y in zip(what, a, b):
+            if not np.array_equal(x, y):
+                return f"the {name} of step {t + 1}"
+        if not np.array_equal(a[4].get("stalled"), b[4].get("stalled")):
+            return f"the stall rule at step {t + 1}"
+    for x, y in zip(slow.envs, fast.envs):
+        if pickle.dumps(_state(x)) != pickle.dumps(_state(y)):
+            return "the state handed back to the env"
+    return None
+
+
+def _state(env) -> tuple:
+    return (env.pose, env.steps, env._fractions, env._potential, env._turn_fraction, env._reset_needed, env._distance)

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import collections
 import math
-import pickle
-import warnings
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -28,14 +26,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _fast
-from .robot_env import DEFAULT_ACTIONS, DEFAULT_SENSOR_ANGLES, RobotEnv
+from .robot_env import RobotEnv
 from .tasks import AvoidanceEnv, GoalSeekingEnv, NavigationEnv
 
 __all__ = ["AvoidanceVectorEnv", "GoalSeekingVectorEnv", "NavigationVectorEnv", "RobotVectorEnv"]
-
-_CHECKED: dict[str, bool] = {}
-"""config_key -> whether the C step agreed with the Python step on that configuration (this process)."""
-
 
 class RobotVectorEnv(VectorEnv):
     """N robot environments as one gymnasium ``VectorEnv``, stepped in C where it applies.
@@ -63,6 +57,8 @@ class RobotVectorEnv(VectorEnv):
             ``window`` steps is under ``min_displacement`` map units is stalled (spinning on the
             spot): its episode is truncated and ``infos["stalled"]`` marks it.
         compiled: take the C step where it is built and agrees (default), or always the Python one.
+        copy: ``step`` returns copies of its arrays (default), or (False) its own buffers, which the
+            next ``step`` or ``reset`` overwrites (as ``SyncVectorEnv``'s ``copy``).
         env_kwargs: options of each copy, as for ``gymnasium.make`` (only with ``num_envs``).
 
     Examples:
@@ -85,7 +81,7 @@ class RobotVectorEnv(VectorEnv):
     def __init__(self, num_envs: int | None = None, *, envs: Sequence[RobotEnv] | None = None,
                  max_episode_steps: int | None = None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  info_keys: Sequence[str] = (), stall_rule: tuple[int, float] | None = None, compiled: bool = True,
-                 **env_kwargs: Any) -> None:
+                 copy: bool = True, **env_kwargs: Any) -> None:
         if envs is None:
             if self.env_class is None:
                 raise TypeError("RobotVectorEnv needs envs=[...] (or use a task's class, e.g. AvoidanceVectorEnv)")
@@ -115,12 +111,12 @@ class RobotVectorEnv(VectorEnv):
             stall_rule = (int(window), float(min_displacement))
         self.stall_rule = stall_rule
         self.info_keys = tuple(info_keys)
+        self.copy = bool(copy)
         self._envs = envs
         n = self.num_envs = len(envs)
         self.single_observation_space = envs[0].observation_space
         self.single_action_space = envs[0].action_space
-        self.observation_space = batch_space(self.single_observation_space, n)
-        self.action_space = batch_space(self.single_action_space, n)
+        self._batched_spaces = None  # (observation_space, action_space), made on first use
         self.render_mode = None
         self._discrete = not envs[0].continuous
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=self.single_observation_space.dtype)
@@ -130,7 +126,10 @@ class RobotVectorEnv(VectorEnv):
         self._ended = np.ones(n, dtype=bool)  # no episode to step (before the first reset, or over)
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._flags = np.zeros(n, dtype=np.uint8)  # of each copy's last C step: its env's own ends
-        self._stale = np.zeros(n, dtype=bool)  # copies whose episode is in their core only
+        self._stale = np.zeros(n, dtype=bool)  # copies whose episode their core holds (since their reset)
+        self._subsets: dict = {}  # live copies -> (their cores, obs, rewards and flags buffers, their mask)
+        self._every = np.ones(n, dtype=bool)
+        self._live: dict = {}  # the ended mask's bytes -> the copies still running (DISABLED autoreset)
         self._rings = [collections.deque(maxlen=stall_rule[0] + 1) if stall_rule else None for _ in envs]
         self._cores = self._c_cores(envs) if compiled and not self.info_keys else None
         if self._cores is not None and stall_rule is not None:
@@ -149,9 +148,29 @@ class RobotVectorEnv(VectorEnv):
         cores = [_fast.core_for(env) for env in envs]
         if not all(core is not None for core in cores):
             return None
-        if check and not all(_agrees(env) for env in {_fast.config_key(e): e for e in envs}.values()):
-            return None
+        if check:
+            configurations = {}
+            for env in envs:
+                configurations.setdefault(_fast.config_key(env), env)
+            if not all(_fast.agrees(key, env) for key, env in configurations.items()):
+                return None
         return cores
+
+    @property
+    def observation_space(self):
+        """The batched observation space, ``gymnasium.vector.utils.batch_space`` of the copies'."""
+        return self._spaces()[0]
+
+    @property
+    def action_space(self):
+        """The batched action space (``MultiDiscrete`` of N discrete actions, or N wheel-speed boxes)."""
+        return self._spaces()[1]
+
+    def _spaces(self) -> tuple:
+        if self._batched_spaces is None:  # batch_space deep-copies: not for every lockstep evaluation
+            self._batched_spaces = (batch_space(self.single_observation_space, self.num_envs),
+                                    batch_space(self.single_action_space, self.num_envs))
+        return self._batched_spaces
 
     @property
     def compiled(self) -> bool:
@@ -165,18 +184,18 @@ class RobotVectorEnv(VectorEnv):
         return self._envs
 
     def _sync(self, indices) -> None:
-        """Hand the episodes of copies ``indices`` back from their C cores to the envs."""
+        """Hand the episodes of copies ``indices`` back from their C cores to the envs (idempotent)."""
         for i in indices:
             if self._stale[i]:
                 flag = int(self._flags[i])
                 _fast.store(self._cores[i], self._envs[i], bool(flag & _fast._core.TERMINATED),
                             bool(flag & _fast._core.TRUNCATED))
-                self._stale[i] = False
 
     def copy_info(self, index: int) -> dict:
         """The ``info`` dict that copy ``index``'s last step (or reset) returned, as its env's ``step`` gives it."""
         self._sync([index])
-        return self._envs[index]._info(bool(self._collided[index]))
+        collided = self._flags[index] & _fast._core.TERMINATED if self._cores is not None else self._collided[index]
+        return self._envs[index]._info(bool(collided))
 
     # ------------------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: Mapping | None = None):
@@ -200,83 +219,110 @@ class RobotVectorEnv(VectorEnv):
             if len(seeds) != n:
                 raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(seeds)}")
         indices = np.flatnonzero(mask).tolist()
-        self._stale[indices] = False  # reset replaces the whole episode state
+        self._sync(indices)  # what reset keeps (the last turn fraction) is the env's own
         infos: dict = {}
         for i in indices:
             env = self._envs[i]
             self._obs[i], info = env.reset(seed=seeds[i], options=options or None)
             self._ended[i] = self._terminated[i] = self._truncated[i] = self._collided[i] = self._stalled[i] = False
+            self._flags[i] = 0
             self._elapsed[i] = 0
             if self._rings[i] is not None:
                 self._rings[i].clear()
             if self._cores is not None:
                 _fast.load(self._cores[i], env)
+                self._stale[i] = True  # the core holds the episode from now on (the same state, until it steps)
             if self.info_keys:
                 infos = self._add_info(infos, {k: info[k] for k in self.info_keys}, i)
-        return self._obs.copy(), infos
+        return (self._obs.copy() if self.copy else self._obs), infos
 
     def step(self, actions):
         """Step every running copy with its action: ``(obs, rewards, terminated, truncated, infos)``."""
         actions = np.asarray(actions)
-        space = self.single_action_space
-        if actions.shape != self.action_space.shape or (
-                actions.dtype.kind not in "iu" or actions.min() < 0 or actions.max() >= space.n
+        if actions.shape != ((self.num_envs,) if self._discrete else (self.num_envs, 2)) or (
+                actions.dtype.kind not in "iu" or (self._cores is None and (
+                    actions.min() < 0 or actions.max() >= self.single_action_space.n))
                 if self._discrete else not np.isfinite(actions).all()):
-            # checked before any copy steps, so a bad action leaves every copy as it was
+            # checked before any copy steps (the C step checks the range itself), so a bad action
+            # leaves every copy as it was
             raise ValueError(f"RobotVectorEnv.step: actions must lie in {self.action_space}, got {actions!r}")
-        mode = self.autoreset_mode
-        if mode == AutoresetMode.NEXT_STEP and self._ended.any():
-            done = self._ended.copy()
-            self.reset(options={"reset_mask": done})
-            self._rewards[done] = 0.0
-            live = np.flatnonzero(~done)
-        elif mode == AutoresetMode.DISABLED:
-            live = np.flatnonzero(~self._ended)
-            self._rewards[self._ended] = 0.0
-        elif self._ended.any():
-            raise RuntimeError(f"RobotVectorEnv: copies {np.flatnonzero(self._ended).tolist()} were never reset")
-        else:
-            live = np.arange(self.num_envs)
-        infos: dict = {}
-        if live.size:
-            infos = self._advance(live, actions[live])
-        if mode == AutoresetMode.SAME_STEP and self._ended.any():
-            ended = self._ended.copy()
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            final_obs[ended] = list(self._obs[ended])
-            final_info = {k: v for k, v in infos.items()}
-            _, reset_infos = self.reset(options={"reset_mask": ended})
-            infos = {**reset_infos, "final_obs": final_obs, "_final_obs": ended,
-                     "final_info": final_info, "_final_info": ended}
+        mode, ended = self.autoreset_mode, self._ended
+        live, infos = None, {}  # None: every copy steps
+        if ended.any():
+            if mode == AutoresetMode.NEXT_STEP:
+                done = ended.copy()
+                _, infos = self.reset(options={"reset_mask": done})
+                self._rewards[done] = 0.0
+                live = np.flatnonzero(~done)
+            elif mode == AutoresetMode.DISABLED:
+                live = self._live.get(ended.tobytes())
+                if live is None:
+                    if len(self._live) > 16:
+                        self._live.clear()
+                    live = self._live[ended.tobytes()] = np.flatnonzero(~ended)
+                self._rewards[ended] = 0.0
+            else:
+                raise RuntimeError(f"RobotVectorEnv: copies {np.flatnonzero(ended).tolist()} were never reset")
+        if live is None or live.size:
+            infos = self._advance(live, actions, infos)
+        if mode == AutoresetMode.SAME_STEP and ended.any():  # as SyncVectorEnv: final_obs, final_info, then reset
+            mask = ended.copy()
+            ends = self._terminated.copy(), self._truncated.copy()
+            finals = [(i, self._obs[i].copy(), {k: np.copy(infos[k][i]) if infos[k].dtype != object else infos[k][i]
+                                                for k in self.info_keys}) for i in np.flatnonzero(mask)]
+            _, reset_infos = self.reset(options={"reset_mask": mask})
+            for key in self.info_keys:
+                infos[key][mask] = reset_infos[key][mask]
+            for i, final_obs, final_info in finals:
+                infos = self._add_info(infos, {"final_obs": final_obs, "final_info": final_info}, i)
+            return self._obs.copy(), self._rewards.copy(), *ends, infos  # the reset copies' obs, their step's ends
+        if not self.copy:
+            return self._obs, self._rewards, self._terminated, self._truncated, infos
         return self._obs.copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos
 
-    def _advance(self, live: np.ndarray, actions: np.ndarray) -> dict:
-        """One step of the copies ``live`` (their C step, else their own), into the buffers."""
+    def _advance(self, live: np.ndarray | None, actions: np.ndarray, infos: dict) -> dict:
+        """One step of the copies ``live`` (None: all; their C step, else their own), into the buffers.
+
+        The copies that step were running, so their ends were all false before it: where no C flag
+        is set (most steps), nothing but the observations and rewards changes.
+        """
         terminated, truncated, stalled, collided = self._terminated, self._truncated, self._stalled, self._collided
-        every = live.size == self.num_envs
-        sel = slice(None) if every else live  # a view where every copy steps: the common case, kept cheap
-        infos: dict = {}
+        sel = slice(None) if live is None else live  # a view where every copy steps: the common case, kept cheap
+        if live is None:
+            stepped = self._every
+        else:  # the same few subsets step for many steps (lockstep runs that have ended): keep their buffers
+            subset = self._subsets.get(live.tobytes())
+            if subset is None:
+                if len(self._subsets) > 16:
+                    self._subsets.clear()
+                m = live.size
+                subset = self._subsets[live.tobytes()] = (
+                    None if self._cores is None else [self._cores[i] for i in live],
+                    np.empty((m, *self._obs.shape[1:]), self._obs.dtype), np.empty(m), np.empty(m, np.uint8),
+                    np.isin(np.arange(self.num_envs), live))
+            stepped = subset[4]
+        changed = True
         if self._cores is not None:
             c = _fast._core
-            cores = self._cores if every else [self._cores[i] for i in live]
-            obs = self._obs if every else np.empty((live.size, *self._obs.shape[1:]), self._obs.dtype)
-            rewards = self._rewards if every else np.empty(live.size)
-            flags = self._flags if every else np.empty(live.size, np.uint8)
-            c.advance(cores, np.ascontiguousarray(actions, dtype=np.int64), obs, rewards, flags)
-            if not every:
+            cores, obs, rewards, flags = ((self._cores, self._obs, self._rewards, self._flags) if live is None
+                                          else subset[:4])
+            changed = c.advance(cores, np.ascontiguousarray(actions[sel], dtype=np.int64), obs, rewards, flags) > 0
+            if live is not None:
                 self._obs[live], self._rewards[live], self._flags[live] = obs, rewards, flags
-            self._stale[sel] = True
-            collided[sel] = terminated[sel] = flags & c.TERMINATED != 0
-            truncated[sel] = flags & c.TRUNCATED != 0
-            if self.stall_rule is not None:
-                stalled[sel] = flags & c.STALLED != 0
-                for i in live[flags & c.STALL_NEAR != 0]:  # within 1e-9 of the threshold: math.hypot decides
-                    x0, y0, x1, y1 = self._cores[i].stall_ends()
-                    stalled[i] = math.hypot(x1 - x0, y1 - y0) < self.stall_rule[1]
+            if changed:
+                terminated[sel] = flags & c.TERMINATED != 0
+                truncated[sel] = flags & c.TRUNCATED != 0
+                if self.stall_rule is not None:
+                    stalled[sel] = flags & c.STALLED != 0
+                    near = np.flatnonzero(flags & c.STALL_NEAR)
+                    for i in (near if live is None else live[near]).tolist():  # within 1e-9: math.hypot decides
+                        x0, y0, x1, y1 = self._cores[i].stall_ends()
+                        stalled[i] = math.hypot(x1 - x0, y1 - y0) < self.stall_rule[1]
         else:
             envs, rings, keys = self._envs, self._rings, self.info_keys
+            indices = range(self.num_envs) if live is None else live.tolist()
             results = []
-            for i, action in zip(live.tolist(), actions.tolist() if actions.ndim == 1 else list(actions)):
+            for i, action in zip(indices, actions[sel].tolist() if self._discrete else list(actions[sel])):
                 env = envs[i]
                 res = env._advance(action)  # (obs, reward, terminated, truncated, collided)
                 results.append(res)
@@ -296,14 +342,20 @@ class RobotVectorEnv(VectorEnv):
             truncated[sel] = [res[3] for res in results]
             collided[sel] = [res[4] for res in results]
         if self.stall_rule is not None:
-            truncated[sel] |= stalled[sel]
-            stepped = np.zeros(self.num_envs, dtype=bool)
-            stepped[sel] = True
-            infos["stalled"], infos["_stalled"] = stalled.copy(), stepped
+            if changed:
+                truncated[sel] |= stalled[sel]
+            infos["stalled"], infos["_stalled"] = (stalled.copy(), stepped.copy()) if self.copy else (stalled, stepped)
         if self.max_episode_steps is not None:
             self._elapsed[sel] += 1
-            truncated[sel] |= self._elapsed[sel] >= self.max_episode_steps
-        self._ended[sel] = terminated[sel] | truncated[sel]
+            limit = self._elapsed[sel] >= self.max_episode_steps
+            if limit.any():
+                truncated[sel] |= limit
+                changed = True
+        if changed:
+            if live is None:
+                np.logical_or(terminated, truncated, out=self._ended)
+            else:
+                self._ended[live] = terminated[live] | truncated[live]
         return infos
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -332,71 +384,3 @@ class NavigationVectorEnv(RobotVectorEnv):
     """``RNQL/Navigation-v0``'s vector env (the Python step): copies of :class:`~rnql_envs.NavigationEnv`."""
 
     env_class = NavigationEnv
-
-
-# ------------------------------------------------------------------------------ the self-check
-_DEFAULTS = {"sensor_angles": DEFAULT_SENSOR_ANGLES, "sensor_range": 40.0, "sensor_beam_radius": 0.0, "speed": 2.0,
-             "actions": DEFAULT_ACTIONS, "repulsive_gain": 100.0, "repulsive_mode": "penalty", "forward_reward": 0.1,
-             "max_episode_steps": None}
-
-
-def describe(env: RobotEnv) -> str:
-    """``env``'s task, world and the step options that differ from the defaults, e.g.
-    ``"AvoidanceEnv('simple', sensor_beam_radius=1.5)"`` (what the self-check's warning names)."""
-    values = {"sensor_angles": env.sensor.angles_deg, "sensor_range": env.sensor_range,
-              "sensor_beam_radius": env.sensor.beam_radius, "speed": env.speed, "actions": env.actions_deg,
-              "repulsive_gain": env.repulsive_gain, "repulsive_mode": env.repulsive_mode,
-              "forward_reward": env.forward_reward, "max_episode_steps": env.max_episode_steps}
-    options = [f"{k}={v!r}" for k, v in values.items() if v != _DEFAULTS[k]]
-    if env.influence_distance != env.sensor_range:
-        options.append(f"influence_distance={env.influence_distance!r}")
-    return f"{type(env).__name__}({', '.join([repr(env.world.name), *options])})"
-
-
-def _agrees(env: RobotEnv, steps: int = 400) -> bool:
-    """Whether the C step of ``env``'s configuration gives the Python step's values, bit for bit.
-
-    Checked once per configuration (:func:`rnql_envs._fast.config_key`) and process: two copies of
-    ``env`` each way, mostly straight ahead (so that episodes last and reach the obstacles), with a
-    short stall rule and resets, comparing every observation, reward, end and the envs' states. A
-    disagreement warns, naming what disagrees and :func:`describe` of the configuration.
-    """
-    key = _fast.config_key(env)
-    if key not in _CHECKED:
-        problem = _compare(env, steps)
-        if problem is not None:
-            warnings.warn(f"rnql_envs: the C step disagrees with the Python step on {problem} for {describe(env)}; "
-                          "these envs take the Python step", RuntimeWarning, stacklevel=4)
-        _CHECKED[key] = problem is None
-    return _CHECKED[key]
-
-
-def _compare(env: RobotEnv, steps: int) -> str | None:
-    blob = pickle.dumps(env)
-    twins = [[pickle.loads(blob) for _ in range(2)] for _ in range(2)]
-    rule = (5, 4.0 * env.speed)
-    slow = RobotVectorEnv(envs=twins[0], stall_rule=rule, compiled=False)
-    fast = RobotVectorEnv(envs=twins[1], stall_rule=rule, compiled=False)
-    fast._cores = RobotVectorEnv._c_cores(twins[1], check=False)
-    for core in fast._cores:
-        core.set_stall(*rule)
-    rng = np.random.default_rng(0)
-    n = env.action_space.n
-    outputs = [vec.reset(seed=[0, 1])[0] for vec in (slow, fast)]
-    what = ("observation", "reward", "terminated", "truncated")
-    for t in range(steps):
-        actions = np.where(rng.random(2) < 0.3, rng.integers(0, n, 2), n // 2)
-        a, b = slow.step(actions), fast.step(actions)
-        for name, x, y in zip(what, a, b):
-            if not np.array_equal(x, y):
-                return f"the {name} of step {t + 1}"
-        if not np.array_equal(a[4]["stalled"], b[4]["stalled"]):
-            return f"the stall rule at step {t + 1}"
-    for x, y in zip(slow.envs, fast.envs):
-        if pickle.dumps(_state(x)) != pickle.dumps(_state(y)):
-            return "the state handed back to the env"
-    return None
-
-
-def _state(env: RobotEnv) -> tuple:
-    return (env.pose, env.steps, env._fractions, env._potential, env._turn_fraction, env._reset_needed, env._distance)

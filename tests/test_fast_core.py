@@ -50,7 +50,7 @@ def test_the_extension_is_built_and_agrees():
     assert _fast._core is not None, ("rnql_envs._core is not built: build it (pip install -e . with a C compiler) "
                                      "or set RNQL_NO_C_EXTENSION=1 to skip these tests on purpose")
     assert _fast.available()
-    assert vector._compare(rnql_envs.AvoidanceEnv("simple"), steps=2000) is None
+    assert _fast._compare(rnql_envs.AvoidanceEnv("simple"), steps=2000) is None
 
 
 def test_an_environment_variable_turns_it_off():
@@ -225,3 +225,80 @@ def test_batched_training_learns_the_same_with_and_without_it(tmp_path, monkeypa
     monkeypatch.setattr(_fast, "core_for", lambda env: None)
     slow = [r.net.beta.clone() for r in train_batch(cfgs, tmp_path / "py")]
     assert all(torch.equal(a, b) for a, b in zip(fast, slow))
+
+
+@pytest.mark.parametrize("world", ["simple", "maze"])
+@pytest.mark.parametrize("options", OPTIONS, ids=lambda o: ",".join(o) or "defaults")
+def test_the_self_check_runs_for_every_configuration_served(world, options, monkeypatch):
+    monkeypatch.setattr(_fast, "_CHECKED", {})
+    envs = vector.AvoidanceVectorEnv(2, world=world, **options)
+    assert envs.compiled and list(_fast._CHECKED.values()) == [True]
+    assert next(iter(_fast._CHECKED)) == _fast.config_key(envs.envs[0])
+    vector.AvoidanceVectorEnv(3, world=world, **options)  # checked once per configuration and process
+    assert len(_fast._CHECKED) == 1
+
+
+def _edited_reward(monkeypatch):
+    real = rnql_envs.tasks.avoidance_reward
+    monkeypatch.setattr(rnql_envs.tasks, "avoidance_reward", lambda *a, **k: real(*a, **k) * (1 + 1e-12))
+
+
+def _edited_sensor(monkeypatch):
+    real = rnql_envs.RangeSensor.read_fractions
+    monkeypatch.setattr(rnql_envs.RangeSensor, "read_fractions",
+                        lambda self, *a: [min(f * 1.001, 1.0) for f in real(self, *a)])
+
+
+@pytest.mark.parametrize("edit, what", [(_edited_reward, "the reward"), (_edited_sensor, "the observation")])
+def test_an_edited_reward_or_sensor_is_caught_loudly(edit, what, monkeypatch):
+    monkeypatch.setattr(_fast, "_CHECKED", {})
+    edit(monkeypatch)
+    with pytest.warns(RuntimeWarning, match=rf"disagrees .* on {what} of step \d+ for "
+                                            r"AvoidanceEnv\('complex', sensor_beam_radius=1.5\)"):
+        envs = vector.AvoidanceVectorEnv(3, world="complex", sensor_beam_radius=1.5)
+    assert not envs.compiled
+    single = rnql_envs.AvoidanceEnv("complex", sensor_beam_radius=1.5)  # the edited Python step
+    obs, _ = envs.reset(seed=[5, 6, 7])
+    assert np.array_equal(obs[0], single.reset(seed=5)[0])
+    for _ in range(20):
+        obs, reward, *_ = envs.step(np.array([2, 2, 2]))
+        o, r, *_ = single.step(2)
+        assert np.array_equal(obs[0], o) and reward[0] == r
+
+
+def test_a_robot_vector_env_in_c_equals_its_python_step_in_every_mode():
+    from gymnasium.vector import AutoresetMode
+
+    cases = [(w, s) for w in ("simple", "complex", "maze") for s in ("nav_1", "nav_3")]
+    for mode in AutoresetMode:
+        pair = [vector.RobotVectorEnv(envs=[rnql_envs.AvoidanceEnv(w, start=s) for w, s in cases], autoreset_mode=mode,
+                                      stall_rule=(30, 10.0), max_episode_steps=150, compiled=c) for c in (True, False)]
+        assert [v.compiled for v in pair] == [True, False]
+        rng = np.random.default_rng(1)
+        outs = [v.reset(seed=0)[0] for v in pair]
+        assert np.array_equal(*outs)
+        for t in range(600):
+            actions = np.where(rng.random(len(cases)) < 0.2, rng.integers(0, 5, len(cases)), 2 + (t // 50) % 3)
+            a, b = (v.step(actions) for v in pair)
+            for x, y in zip(a[:4], b[:4]):
+                assert np.array_equal(x, y), (mode, t)
+            assert _equal_infos(a[4], b[4]), (mode, t)
+            if mode == AutoresetMode.DISABLED and a[2].any() and t % 7 == 0:  # a few copies stay ended a while
+                for v in pair:
+                    v.reset(options={"reset_mask": a[2] | a[3]})
+            assert [_state(e) for e in pair[0].envs] == [_state(e) for e in pair[1].envs], (mode, t)
+
+
+def _equal_infos(a, b):
+    return set(a) == set(b) and all(
+        _equal_infos(a[k], b[k]) if isinstance(a[k], dict) else
+        all(np.array_equal(x, y) for x, y in zip(a[k], b[k])) if a[k].dtype == object else np.array_equal(a[k], b[k])
+        for k in a)
+
+
+def test_lockstep_rollouts_take_the_c_step(monkeypatch):
+    calls = []
+    real = _fast._core.advance
+    monkeypatch.setattr(_fast._core, "advance", lambda *a: calls.append(len(a[0])) or real(*a))
+    _runs(_policies()[0], True, max_steps=50)
+    assert calls and calls[0] == 12

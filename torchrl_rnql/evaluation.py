@@ -283,7 +283,7 @@ def _robot_vector_env(envs, rules) -> Optional[Any]:
     if not all(RobotVectorEnv.accepts(env) for env in envs):
         return None
     window, min_displacement = rules[0]
-    return RobotVectorEnv(envs=envs, autoreset_mode=AutoresetMode.DISABLED,
+    return RobotVectorEnv(envs=envs, autoreset_mode=AutoresetMode.DISABLED, copy=False,
                           stall_rule=(window, min_displacement) if window else None)
 
 
@@ -296,30 +296,35 @@ def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Ro
         mask = np.zeros(n, dtype=bool)
         mask[k] = True
         obs[k] = vec.reset(options={**(option or {}), "reset_mask": mask})[0][k]
-    totals = [0.0] * n
+    totals = np.zeros(n)  # float64 sums in step order: the same values as a Python float's
     out: list[Optional[Rollout]] = [None] * n
-    running, steps, stop = list(range(n)), 0, False
+    running, steps, stop = np.arange(n), 0, False
     actions = np.zeros(n, dtype=np.int64)
-    while running and not stop and steps < max_steps:
+    done = 0  # runs ended so far
+    while running.size and not stop and steps < max_steps:
         steps += 1
-        actions[running] = batch(obs[running])
+        if running.size == n:
+            actions = batch(obs)
+        else:
+            actions[running] = batch(obs[running])
         obs, rewards, terminated, truncated, infos = vec.step(actions)
+        totals += rewards  # an ended run's reward is 0 (DISABLED autoreset) and its total already taken
+        ends = terminated | truncated
+        if np.count_nonzero(ends) == done:
+            continue
+        ended = ends[running]
+        done += int(np.count_nonzero(ended))
         stalled = infos.get("stalled")
-        still = []
-        for k in running:
-            totals[k] += float(rewards[k])
-            if not (terminated[k] or truncated[k]):
-                still.append(k)
-                continue
+        for k in running[ended].tolist():
             stopped = stalled is not None and bool(stalled[k]) and not terminated[k]
-            ended = bool(terminated[k]) or stopped
-            out[k] = Rollout(steps=steps, terminated=ended, truncated=bool(truncated[k]) and not ended,
-                             total_reward=totals[k], info=vec.copy_info(k), stopped=stopped)
+            end = bool(terminated[k]) or stopped
+            out[k] = Rollout(steps=steps, terminated=end, truncated=bool(truncated[k]) and not end,
+                             total_reward=float(totals[k]), info=vec.copy_info(k), stopped=stopped)
             stop = stop or (failed is not None and failed(out[k]))
-        running = still
+        running = running[~ended]
     if not stop:
-        for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
-            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=totals[k],
+        for k in running.tolist():  # the cap, as greedy_rollout ends a run that reaches max_steps
+            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=float(totals[k]),
                              info=vec.copy_info(k))
     vec.envs  # hands every env its state back  # noqa: B018
     return out

@@ -64,7 +64,7 @@ def _robot_vector_env(env_id: str, n: int, env_kwargs: dict) -> Any:
     from gymnasium.vector import AutoresetMode
 
     return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=None,
-                        autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+                        autoreset_mode=AutoresetMode.DISABLED, copy=False, **env_kwargs)
 
 
 def seed_chain(seed: int, n: int) -> list[int]:
@@ -202,10 +202,10 @@ class SeededVectorEnv(EnvBase):
         self._truncated = np.zeros((n, 1), dtype=bool)
         self._elapsed = np.zeros((n, 1), dtype=np.int64)
         self._needs_reset = np.ones(n, dtype=bool)
-        self._info = {key: np.zeros((n, *shape), dtype=dtype) for key, (shape, dtype) in self._probe_info().items()}
+        self._info_bufs = {key: np.zeros((n, *shape), dtype=dtype) for key, (shape, dtype) in self._probe_info().items()}
 
         obs_specs = {"observation": _box_spec(obs_space, batch)}
-        for key, buf in self._info.items():
+        for key, buf in self._info_bufs.items():
             shape = torch.Size([n, *buf.shape[1:]])
             obs_specs[key] = (Categorical(2, shape=shape, dtype=torch.bool) if buf.dtype == bool
                               else Unbounded(shape=shape, dtype=torch.from_numpy(buf[:0]).dtype))
@@ -289,7 +289,7 @@ class SeededVectorEnv(EnvBase):
 
     def _reset_copies(self, indices, options: Mapping | None = None) -> None:
         """Reset the copies ``indices``, each with its pending seed (if any), into the buffers."""
-        envs, pending, obs, info_bufs = self._envs, self._pending_seeds, self._obs, self._info
+        envs, pending, obs, info_bufs = self._envs, self._pending_seeds, self._obs, self._info_bufs
         if self._vec is not None:
             indices = list(indices)
             if not indices:
@@ -363,7 +363,7 @@ class SeededVectorEnv(EnvBase):
         if self._vec is not None:  # every copy in one call (in C where it applies), the same values bit for bit
             obs[:], reward[:, 0], terminated[:, 0], truncated[:, 0], infos = self._vec.step(
                 np.asarray(actions, dtype=np.int64))
-            for key, buf in self._info.items():
+            for key, buf in self._info_bufs.items():
                 buf[:] = infos[key]
         else:
             lean = self._steps_without_info
@@ -374,7 +374,7 @@ class SeededVectorEnv(EnvBase):
             reward[:, 0] = [res[1] for res in results]
             terminated[:, 0] = [res[2] for res in results]
             truncated[:, 0] = [res[3] for res in results]
-            for key, buf in self._info.items():
+            for key, buf in self._info_bufs.items():
                 buf[:] = [res[4][key] for res in results]
         if self._use_unwrapped and self.max_episode_steps is not None:
             self._elapsed += 1
@@ -394,7 +394,7 @@ class SeededVectorEnv(EnvBase):
     def _output(self, *, reset: bool = False, done: np.ndarray | None = None) -> TensorDictBase:
         n = self.batch_size[0]
         source = {"observation": torch.from_numpy(self._obs.copy())}
-        for key, buf in self._info.items():
+        for key, buf in self._info_bufs.items():
             source[key] = torch.from_numpy(buf.copy())
         if reset:
             false = torch.zeros((n, 1), dtype=torch.bool)
