@@ -10,7 +10,10 @@ back, so that the env is left exactly as its own steps would have left it.
 
 The extension is optional: a build without a C compiler, another pymunk build, a continuous or
 rendering env, or a subclass that changes the step gets ``None`` from :func:`core_for`, and the
-callers take the Python step. docs/performance.md ("Greedy evaluation path") has the figures.
+callers take the Python step. Its caller in the package is :class:`rnql_envs.vector.RobotVectorEnv`, which
+asks :func:`agrees` first: the self-check of each configuration it serves (:func:`config_key`),
+warning with :func:`describe` of the configuration where the two steps disagree (docs/worlds.md,
+"The avoidance step in C"). docs/performance.md ("Greedy evaluation path") has the figures.
 """
 from __future__ import annotations
 
@@ -179,6 +182,9 @@ def agrees(key: tuple, env, steps: int = 400) -> bool:
 
 def _compare(env, steps: int) -> str | None:
     from .vector import RobotVectorEnv  # the comparison runs both steps behind the vector env
+
+    if not available():
+        raise RuntimeError("the C step is not available (not built, not bound, or RNQL_PYTHON_STEP is set)")
 
     blob = pickle.dumps(env)
     twins = [[pickle.loads(blob) for _ in range(2)] for _ in range(2)]

@@ -10,7 +10,7 @@ options; elsewhere each copy takes its own Python step. Both give the same value
 before it serves a configuration (task, world, sensors, actions, rewards, step limit) for the first
 time in a process, the vector env runs a few hundred steps of that configuration both ways and
 compares them; a disagreement warns, naming what disagrees and the configuration's options, and
-those copies take the Python step. docs/worlds.md, "Vectorised environments", shows the API.
+those copies take the Python step. docs/worlds.md ("The robot's own vector env") shows the API.
 
 Each copy is the very env object it holds (:attr:`RobotVectorEnv.envs`): reading it gives the state
 its own steps would have left it in (the C step hands the state back on each read).
@@ -69,8 +69,11 @@ class RobotVectorEnv(VectorEnv):
         >>> obs.shape, envs.metadata["autoreset_mode"].name
         ((3, 5), 'NEXT_STEP')
         >>> obs, rewards, terminated, truncated, infos = envs.step(np.array([2, 2, 2]))
-        >>> bool((obs[1] == gym.make("RNQL/Avoidance-v0").unwrapped.reset(seed=1)[0]).all())
-        False
+        >>> single = gym.make("RNQL/Avoidance-v0").unwrapped  # copy 1 is this env, reset with seed 1
+        >>> _ = single.reset(seed=1)
+        >>> o, r, *_ = single.step(2)
+        >>> bool((obs[1] == o).all() and rewards[1] == r)
+        True
         >>> envs.close()
     """
 
@@ -119,6 +122,7 @@ class RobotVectorEnv(VectorEnv):
         self._batched_spaces = None  # (observation_space, action_space), made on first use
         self.render_mode = None
         self._discrete = not envs[0].continuous
+        self._action_shape = (n,) if self._discrete else (n, 2)
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=self.single_observation_space.dtype)
         self._rewards = np.zeros(n)
         self._terminated, self._truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
@@ -219,6 +223,7 @@ class RobotVectorEnv(VectorEnv):
             if len(seeds) != n:
                 raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(seeds)}")
         indices = np.flatnonzero(mask).tolist()
+        self._live.clear()
         self._sync(indices)  # what reset keeps (the last turn fraction) is the env's own
         infos: dict = {}
         for i in indices:
@@ -239,7 +244,7 @@ class RobotVectorEnv(VectorEnv):
     def step(self, actions):
         """Step every running copy with its action: ``(obs, rewards, terminated, truncated, infos)``."""
         actions = np.asarray(actions)
-        if actions.shape != ((self.num_envs,) if self._discrete else (self.num_envs, 2)) or (
+        if actions.shape != self._action_shape or (
                 actions.dtype.kind not in "iu" or (self._cores is None and (
                     actions.min() < 0 or actions.max() >= self.single_action_space.n))
                 if self._discrete else not np.isfinite(actions).all()):
@@ -260,7 +265,9 @@ class RobotVectorEnv(VectorEnv):
                     if len(self._live) > 16:
                         self._live.clear()
                     live = self._live[ended.tobytes()] = np.flatnonzero(~ended)
-                self._rewards[ended] = 0.0
+                    # ended copies only grow between resets (which clear this cache), so a new key
+                    # is the first step after some copies ended: their rewards become 0 from now on
+                    self._rewards[ended] = 0.0
             else:
                 raise RuntimeError(f"RobotVectorEnv: copies {np.flatnonzero(ended).tolist()} were never reset")
         if live is None or live.size:
@@ -306,9 +313,12 @@ class RobotVectorEnv(VectorEnv):
             c = _fast._core
             cores, obs, rewards, flags = ((self._cores, self._obs, self._rewards, self._flags) if live is None
                                           else subset[:4])
-            changed = c.advance(cores, np.ascontiguousarray(actions[sel], dtype=np.int64), obs, rewards, flags) > 0
-            if live is not None:
-                self._obs[live], self._rewards[live], self._flags[live] = obs, rewards, flags
+            acts = np.ascontiguousarray(actions if live is None else actions[live], dtype=np.int64)
+            changed = c.advance(cores, acts, obs, rewards, flags) > 0
+            if live is not None:  # (a running copy's end flags were 0: its flags change only if one is set)
+                self._obs[live], self._rewards[live] = obs, rewards
+                if changed:
+                    self._flags[live] = flags
             if changed:
                 terminated[sel] = flags & c.TERMINATED != 0
                 truncated[sel] = flags & c.TRUNCATED != 0

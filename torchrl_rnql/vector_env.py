@@ -27,8 +27,8 @@ Semantics, per copy ``i`` (``tests/test_vector_env.py`` checks them against ``Gy
   ``vector_entry_point`` is in :mod:`rnql_envs.vector`) are the copies of one
   ``gymnasium.make_vec(env_id, vectorization_mode="vector_entry_point", autoreset_mode=DISABLED)``,
   reset through its ``reset_mask`` with per-copy seeds and stepped together; it takes the avoidance
-  step in C where that is built, with the same values bit for bit (docs/worlds.md, "Vectorised
-  environments").
+  step in C where that is built, with the same values bit for bit (docs/worlds.md, "The robot's
+  own vector env").
 
 Keys, as ``GymEnv``: ``observation`` ``[N, *obs_shape]``, ``reward`` ``[N, 1]`` float32,
 ``done``/``terminated``/``truncated`` ``[N, 1]`` bool, ``action`` ``[N]`` int64 (or one-hot
