@@ -84,7 +84,7 @@ def main() -> None:
     parser.add_argument("--without_memo", action="store_true",
                         help="the policy computes h(s) itself (no BatchedOSELMQNet.remember_features): for an A/B")
     parser.add_argument("--python_step", action="store_true",
-                        help="the env copies step in Python (not rnql_envs._fast's C step): for an A/B")
+                        help="the env copies step in Python (RNQL_PYTHON_STEP=1, not the robot vector env's C step): for an A/B")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.python_step:
