@@ -10,23 +10,34 @@ back, so that the env is left exactly as its own steps would have left it.
 
 The extension is optional: a build without a C compiler, another pymunk build, a continuous or
 rendering env, or a subclass that changes the step gets ``None`` from :func:`core_for`, and the
-callers take the Python step. docs/performance.md ("Greedy evaluation path") has the figures.
+callers take the Python step. Its caller in the package is :class:`rnql_envs.vector.RobotVectorEnv`, which
+asks :func:`agrees` first: the self-check of each configuration it serves (:func:`config_key`),
+warning with :func:`describe` of the configuration where the two steps disagree (docs/worlds.md,
+"The avoidance step in C"). docs/performance.md ("Greedy evaluation path") has the figures.
 """
 from __future__ import annotations
 
+import inspect
 import math
 import os
+import pickle
+import warnings
+import weakref
+
+import numpy as np
 
 from .robot import OBSTACLE_FILTER
+from .robot_env import DEFAULT_SENSOR_ANGLES, RobotEnv
 
 try:
     from . import _core
 except ImportError:  # pragma: no cover - built without a C compiler
     _core = None
 
-__all__ = ["available", "core_for", "cores_for", "load", "store"]
+__all__ = ["agrees", "available", "config_key", "core_for", "describe", "load", "store"]
 
 _AVAILABLE: bool | None = None
+_LAYOUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # World -> repr of its layout (worlds are immutable)
 
 
 def _bind() -> bool:
@@ -41,48 +52,13 @@ def _bind() -> bool:
     return True
 
 
-def _self_check(steps: int = 300) -> bool:
-    """Random actions in two fresh envs, the Python step against the C step: equal bit for bit."""
-    import random
-
-    import numpy as np
-
-    from .tasks import AvoidanceEnv
-
-    env, twin = AvoidanceEnv("simple"), AvoidanceEnv("simple")
-    core = _make_core(twin)
-    rng = random.Random(0)
-    obs, reward, flags = np.empty((1, len(twin.sensor)), dtype=np.float32), np.empty(1), np.zeros(1, dtype=np.uint8)
-    env.reset(seed=0)
-    twin.reset(seed=0)
-    load(core, twin)
-    for _ in range(steps):
-        action = rng.randrange(env.action_space.n)
-        o, r, terminated, truncated = env.step_without_info(action)
-        _core.advance([core], np.array([action], dtype=np.int64), obs, reward, flags)
-        if not (np.array_equal(o, obs[0]) and r == reward[0] and terminated == bool(flags[0] & _core.TERMINATED)
-                and truncated == bool(flags[0] & _core.TRUNCATED)):
-            return False
-        if terminated or truncated:
-            env.reset()
-            twin.reset()
-            load(core, twin)
-    return True
-
-
 def available() -> bool:
-    """Whether the C step is built, bound to this pymunk and agrees with the Python step (checked
-    once per process on a few hundred random steps; a disagreement warns and turns it off).
-    ``RNQL_PYTHON_STEP=1`` in the environment turns it off (for an A/B; spawned workers inherit it)."""
+    """Whether the C step is built and bound to this pymunk. ``RNQL_PYTHON_STEP=1`` in the
+    environment turns it off (for an A/B; spawned workers inherit it). Whether it agrees with the
+    Python step is checked per configuration, where it is used (:mod:`rnql_envs.vector`)."""
     global _AVAILABLE
     if _AVAILABLE is None:
         _AVAILABLE = _core is not None and os.environ.get("RNQL_PYTHON_STEP", "") in ("", "0") and _bind()
-        if _AVAILABLE and not _self_check():  # pragma: no cover - a build that rounds differently
-            import warnings
-
-            warnings.warn("rnql_envs._core disagrees with the Python step on this build; using the Python step",
-                          RuntimeWarning, stacklevel=2)
-            _AVAILABLE = False
     return _AVAILABLE
 
 
@@ -110,21 +86,32 @@ def core_for(env):
     return _make_core(env)
 
 
-def cores_for(envs):
-    """A ``Core`` for each of ``envs``, or None unless the C step applies to every one of them."""
-    cores = [core_for(env) for env in envs]
-    return cores if cores and all(core is not None for core in cores) else None
+def _constants(env) -> tuple:
+    """What a core copies from ``env``, after the pointers: its whole configuration but the world."""
+    sensor = env.sensor
+    actions = [(v, w, tf) for (v, w), tf in zip(env._action_table, env._turn_fraction_table)]
+    return (tuple(OBSTACLE_FILTER), list(sensor._rays), sensor.max_range, sensor.beam_radius,
+            float(env.world.width), float(env.world.height), env.drive.dt, actions, env.repulsive_gain,
+            env.influence_distance, env.forward_reward, env.repulsive_mode == "difference",
+            -1 if env.max_episode_steps is None else env.max_episode_steps)
+
+
+def config_key(env) -> tuple:
+    """A key equal for two envs exactly when their C steps compute the same thing: the core's
+    constants, the world's layout and the task class (the self-check of :mod:`rnql_envs.vector`
+    runs once per key)."""
+    world = env.world
+    layout = _LAYOUTS.get(world)
+    if layout is None:
+        layout = _LAYOUTS[world] = repr((world.width, world.height, world.walls, world.obstacles))
+    flt, rays, *numbers, actions, gain, d0, forward, difference, max_steps = _constants(env)
+    return (type(env).__qualname__, flt, tuple(rays), *numbers, tuple(actions), gain, d0, forward, difference,
+            max_steps, layout)
 
 
 def _make_core(env):
-    sensor = env.sensor
-    actions = [(v, w, tf) for (v, w), tf in zip(env._action_table, env._turn_fraction_table)]
-    return _core.Core(
-        env, _pointer(env.space._space), _pointer(env.body.body._body), _pointer(env.body.shape._shape),
-        tuple(OBSTACLE_FILTER), list(sensor._rays), sensor.max_range, sensor.beam_radius,
-        float(env.world.width), float(env.world.height), env.drive.dt, actions, env.repulsive_gain,
-        env.influence_distance, env.forward_reward, env.repulsive_mode == "difference",
-        -1 if env.max_episode_steps is None else env.max_episode_steps)
+    return _core.Core(env, _pointer(env.space._space), _pointer(env.body.body._body), _pointer(env.body.shape._shape),
+                      *_constants(env))
 
 
 def _rebuild_core(env, state, window: int, min_displacement: float):
@@ -155,3 +142,75 @@ def store(core, env, terminated: bool = False, truncated: bool = False) -> float
         env._distance = math.hypot(env.goal[0] - x, env.goal[1] - y)
     env._end_episode(terminated, truncated, collided=terminated)
     return total
+
+
+# ------------------------------------------------------------------------------ the self-check
+_CHECKED: dict[tuple, bool] = {}
+"""config_key -> whether the C step agreed with the Python step on that configuration (this process)."""
+
+def describe(env) -> str:
+    """``env``'s task, world and the step options that differ from the defaults, e.g.
+    ``"AvoidanceEnv('simple', sensor_beam_radius=1.5)"`` (what the self-check's warning names)."""
+    defaults = {name: p.default for name, p in inspect.signature(RobotEnv.__init__).parameters.items()}
+    defaults["sensor_angles"] = DEFAULT_SENSOR_ANGLES
+    values = {"sensor_angles": env.sensor.angles_deg, "sensor_range": env.sensor_range,
+              "sensor_beam_radius": env.sensor.beam_radius, "speed": env.speed, "actions": env.actions_deg,
+              "repulsive_gain": env.repulsive_gain, "repulsive_mode": env.repulsive_mode,
+              "forward_reward": env.forward_reward, "max_episode_steps": env.max_episode_steps}
+    options = [f"{k}={v!r}" for k, v in values.items() if v != defaults[k]]
+    if env.influence_distance != env.sensor_range:
+        options.append(f"influence_distance={env.influence_distance!r}")
+    return f"{type(env).__name__}({', '.join([repr(env.world.name), *options])})"
+
+
+def agrees(key: tuple, env, steps: int = 400) -> bool:
+    """Whether the C step of ``env``'s configuration gives the Python step's values, bit for bit.
+
+    Checked once per configuration (:func:`config_key`) and process: two copies of
+    ``env`` each way, mostly straight ahead (so that episodes last and reach the obstacles), with a
+    short stall rule and resets, comparing every observation, reward, end and the envs' states. A
+    disagreement warns, naming what disagrees and :func:`describe` of the configuration.
+    """
+    if key not in _CHECKED:
+        problem = _compare(env, steps)
+        if problem is not None:
+            warnings.warn(f"rnql_envs: the C step disagrees with the Python step on {problem} for {describe(env)}; "
+                          "these envs take the Python step", RuntimeWarning, stacklevel=4)
+        _CHECKED[key] = problem is None
+    return _CHECKED[key]
+
+
+def _compare(env, steps: int) -> str | None:
+    from .vector import RobotVectorEnv  # the comparison runs both steps behind the vector env
+
+    if not available():
+        raise RuntimeError("the C step is not available (not built, not bound, or RNQL_PYTHON_STEP is set)")
+
+    blob = pickle.dumps(env)
+    twins = [[pickle.loads(blob) for _ in range(2)] for _ in range(2)]
+    rule = (5, 4.0 * env.speed)
+    slow = RobotVectorEnv(envs=twins[0], stall_rule=rule, compiled=False)
+    fast = RobotVectorEnv(envs=twins[1], stall_rule=rule, compiled=False)
+    fast._cores = [_make_core(twin) for twin in twins[1]]
+    for core in fast._cores:
+        core.set_stall(*rule)
+    rng = np.random.default_rng(0)
+    n = env.action_space.n
+    outputs = [vec.reset(seed=[0, 1])[0] for vec in (slow, fast)]
+    what = ("observation", "reward", "terminated", "truncated")
+    for t in range(steps):
+        actions = np.where(rng.random(2) < 0.3, rng.integers(0, n, 2), n // 2)
+        a, b = slow.step(actions), fast.step(actions)
+        for name, x, y in zip(what, a, b):
+            if not np.array_equal(x, y):
+                return f"the {name} of step {t + 1}"
+        if not np.array_equal(a[4].get("stalled"), b[4].get("stalled")):
+            return f"the stall rule at step {t + 1}"
+    for x, y in zip(slow.envs, fast.envs):
+        if pickle.dumps(_state(x)) != pickle.dumps(_state(y)):
+            return "the state handed back to the env"
+    return None
+
+
+def _state(env) -> tuple:
+    return (env.pose, env.steps, env._fractions, env._potential, env._turn_fraction, env._reset_needed, env._distance)
