@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     obs = obs[:-1]
     act, reward = torch.randint(0, A, (n,), generator=g), -torch.ones(n, dtype=torch.float64)
     cont = torch.full((n,), 0.99, dtype=torch.float64)
-    print(f"| L | feature pass s | h(s') by next_features s | 3 sweeps s | refit s | refits of a 100k-frame run, every 100 frames, s |")
+    print("| L | feature pass s | h(s') by next_features s | 3 sweeps s | refit s | refits of a 100k-frame run, every 100 frames, s |")
     print("|---|---|---|---|---|---|")
     for L in ns.hidden:
         W = torch.rand(L, d, generator=g, dtype=torch.float64) * 8 - 4
@@ -47,11 +47,16 @@ def main(argv=None) -> int:
         gram = torch.stack([H[act == a].T @ H[act == a] for a in range(A)])
         beta0 = torch.zeros(L, A, dtype=torch.float64)
         times = {"feat": [], "next": [], "sweeps": []}
+        def timed(key, fn):
+            t = time.perf_counter()
+            out = fn()
+            times[key].append(time.perf_counter() - t)
+            return out
+
         for _ in range(ns.repeats):
-            t = time.perf_counter(); H = feats(obs); times["feat"].append(time.perf_counter() - t)
-            t = time.perf_counter(); Hn = next_features(H, obs, nxt, feats); times["next"].append(time.perf_counter() - t)
-            t = time.perf_counter(); fitted_q_sweeps(H, Hn, act, reward, cont, gram, 1.0, beta0, 3)
-            times["sweeps"].append(time.perf_counter() - t)
+            H = timed("feat", lambda: feats(obs))
+            Hn = timed("next", lambda: next_features(H, obs, nxt, feats))
+            timed("sweeps", lambda: fitted_q_sweeps(H, Hn, act, reward, cont, gram, 1.0, beta0, 3))
         f, nx, sw = (statistics.median(times[k]) for k in ("feat", "next", "sweeps"))
         refit = f + nx + sw
         rows = sum(range(100, 100_001, 100))  # the replay sizes at the refits of a 100,000-frame run

@@ -12,7 +12,7 @@ import importlib.util
 import os
 from pathlib import Path
 
-__all__ = ["build_py"]
+__all__ = ["build_py"]  # noqa: F822 (made by the module __getattr__ below)
 
 
 def _pth_file() -> tuple[str, str]:

@@ -196,7 +196,8 @@ def _compare(env, steps: int) -> str | None:
         core.set_stall(*rule)
     rng = np.random.default_rng(0)
     n = env.action_space.n
-    outputs = [vec.reset(seed=[0, 1])[0] for vec in (slow, fast)]
+    for vec in (slow, fast):
+        vec.reset(seed=[0, 1])
     what = ("observation", "reward", "terminated", "truncated")
     for t in range(steps):
         actions = np.where(rng.random(2) < 0.3, rng.integers(0, n, 2), n // 2)
