@@ -117,7 +117,7 @@ def test_navigate_main_job_writes_a_figure(tmp_path, capsys):
 @pytest.mark.integration
 def test_entry_points_are_installed_and_exit_2_on_user_error(tmp_path):
     bindir = os.path.dirname(sys.executable)
-    for name in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):
+    for name in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep", "rnql-bench"):
         exe = os.path.join(bindir, name)
         assert os.path.isfile(exe), f"{name} is not installed; pip install -e . again"
     proc = subprocess.run([os.path.join(bindir, "rnql-navigate"), "--world", "nowhere"], capture_output=True,

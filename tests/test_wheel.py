@@ -1,4 +1,5 @@
 """The package as a pip user gets it: a non-editable wheel, run from a directory outside the repository."""
+import json
 import os
 import pathlib
 import site
@@ -51,7 +52,7 @@ def test_the_wheel_holds_the_shipped_modules_worlds_and_entry_points(wheel_env):
     assert any(n.startswith("rnql_envs/_core.") and n.endswith((".so", ".pyd")) for n in names), names
     entry_points = zipfile.ZipFile(wheel).read(
         next(n for n in names if n.endswith("entry_points.txt"))).decode()
-    for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep"):
+    for command in ("rnql-train", "rnql-navigate", "rnql-reproduce", "rnql-swap-dqn", "rnql-sweep", "rnql-bench"):
         assert command in entry_points
 
 
@@ -75,3 +76,19 @@ def test_main_job_and_training_run_from_the_wheel_outside_the_repo(wheel_env):
     assert train.returncode == 0, train.stderr
     assert (workdir / "outputs" / "train" / "avoidance_rnql_lsqi_seed0.pt").is_file()
     assert sorted(p.name for p in workdir.iterdir()) == ["outputs"]
+
+
+def test_the_suite_runs_a_two_seed_cartpole_cell_from_the_wheel(wheel_env):
+    """rnql-bench is package code: a wheel user runs a suite cell and gets its records and its page."""
+    _, bindir, workdir = wheel_env
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    run = subprocess.run([str(bindir / "rnql-bench"), "run", "--tasks", "CartPole-v1", "--algos", "rnql-robust",
+                          "--seeds", "0", "1", "--frames", "1000", "--eval_every", "500", "--records", "cell.jsonl",
+                          "--page", "cell.md", "--progress", "false"], capture_output=True, text=True, cwd=workdir,
+                         env=env)
+    assert run.returncode == 0, run.stderr
+    records = [json.loads(line) for line in (workdir / "cell.jsonl").read_text().splitlines()]
+    assert sorted(r["seed"] for r in records) == [0, 1] and {r["task"] for r in records} == {"CartPole-v1"}
+    assert "CartPole-v1" in (workdir / "cell.md").read_text()
+    for name in ("cell.jsonl", "cell.md"):
+        (workdir / name).unlink()
