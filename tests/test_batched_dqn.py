@@ -123,6 +123,22 @@ def test_frozen_learners_are_unchanged_bit_for_bit():
     assert upd.grad_steps[1] == 40 - OPTS["batch_size"] + 1
 
 
+def test_learners_at_different_adam_step_counts_each_follow_their_own_run():
+    """torch.optim.Adam over the stacked parameters has one step count per tensor: a learner that
+    started later is stepped with its own count (bias corrections), as it would be alone."""
+    steps, late = 90, 13
+    streams = _transitions(3, steps, seed=3)
+    batch = _run_batch([0, 1, 2], streams, steps, active=lambda t: torch.tensor([True, t >= late, True]))
+    assert batch.updater.grad_steps.tolist() == [steps - 15, steps - late - 15, steps - 15]
+    shifted = {k: v[late:] for k, v in streams[1].items()}  # learner 1 saw only these transitions
+    for i, stream, n in ((1, shifted, steps - late), (2, streams[2], steps)):
+        alone = _run_batch([i], [stream], n)
+        for mine, theirs in zip(batch.net.learner(i).parameters(), alone.net.learner(0).parameters()):
+            torch.testing.assert_close(mine, theirs, rtol=0, atol=1e-6)
+    mixed = _run_batch([0, 1, 2], streams, steps)  # the same learners all at one count: learner 1 differs
+    assert not torch.equal(mixed.net.params[0][1], batch.net.params[0][1])
+
+
 def test_bad_input_raises_and_changes_nothing():
     learner = make_batched_learner("dqn", 3, 2, [0, 1], dqn_cells=(4,), batch_size=1, replay_size=4)
     upd = learner.updater

@@ -29,7 +29,7 @@ from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
 from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
-                                        batched_q_values, slfn_gradient_step)
+                                        batched_q_values)
 
 __all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
            "BatchedOSELMQNet", "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
@@ -353,14 +353,16 @@ class BatchedRNQLUpdater(_BatchedUpdater):
 
 
 class BatchedBPQLUpdater(_BatchedUpdater):
-    """BPQL for ``N`` learners: one SGD step per transition on ``0.5 (y - Q(s, a))^2`` (the paper's baseline).
+    """BPQL for ``N`` learners: :func:`make_bpql`'s step (DQNLoss ``"l2"``, SGD at ``lr / 2``) for each learner.
 
-    The network must have trainable hidden weights (``trainable_hidden=True``). With the eq. 14 target
-    ``y`` from the online network (no gradient through it), ``delta = y - Q(s, a)`` and the
-    pre-step weights, every learner steps ``theta <- theta + lr delta dQ(s, a)/dtheta`` on ``beta``'s
-    taken column and on the hidden weights and biases, with the exact derivatives of this
-    single-hidden-layer network (sigmoid, tanh or RBF nodes). That is :func:`make_bpql`'s step
-    (DQNLoss ``"l2"`` and SGD at ``lr / 2``) for each learner.
+    The network must have trainable hidden weights (``trainable_hidden=True``). Per learner and
+    transition, with the eq. 14 target ``y = r + gamma (1 - terminated) max_a' Q(s', a')`` from the
+    online network (no gradient through it) and ``delta = y - Q(s, a)``: autograd takes the
+    gradient of ``delta^2`` (DQNLoss's ``"l2"``) in the hidden weights, biases and ``beta`` through
+    the batched forward (the sum of the learners' losses, whose gradient in learner ``i``'s weights
+    is its own), and ``torch.optim.SGD`` at ``lr / 2`` over the stacked parameters steps them: the
+    paper's ``theta <- theta + lr delta dQ(s, a)/dtheta``. An inactive learner's gradient rows are
+    zero, so its weights stay unchanged bit for bit.
 
     Args:
         net (BatchedOSELMQNet): built with ``trainable_hidden=True``.
@@ -375,16 +377,22 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         if not net.trainable_hidden or not lr > 0:
             raise ValueError(f"BPQL trains the hidden layer too (build the net with trainable_hidden=True) with lr > 0, got {lr}")
         self.lr = float(lr)
+        # SGD is elementwise, so learner i's step is its own; lr / 2 on (y - Q)^2 as make_bpql
+        self.optimizer = torch.optim.SGD([net.hidden.weight, net.hidden.bias, net.beta], lr=self.lr / 2)
 
     def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
         net, hidden = self.net, self.net.hidden
-        H, Q, Qn = self._forward_both(obs, nxt)
-        q, delta = self._td(Q, Qn, a, r, term)
-        weights = (hidden.weight.data, hidden.bias.data, net.beta.data)
-        new = slfn_gradient_step(obs, H, *weights, a, self.lr * delta, hidden.activation)
-        for old, value in zip(weights, new):
-            old.copy_(value if active is None else torch.where(active.view(-1, *[1] * (old.ndim - 1)), value, old))
-        return TensorDict(td_error=delta, q_value=q, batch_size=[net.num_learners])
+        params = self.optimizer.param_groups[0]["params"]
+        with torch.enable_grad():  # h([s, s']) in one pass, as _forward_both; only Q(s, a) carries a gradient
+            Q2 = batched_q_values(batched_hidden_features(torch.stack([obs, nxt], 1), hidden.weight, hidden.bias,
+                                                          hidden.activation), net.beta)
+            q, delta = self._td(Q2[:, 0].to(torch.float64), Q2[:, 1].detach().to(torch.float64), a, r, term)
+            grads = torch.autograd.grad(delta.pow(2).sum(), params)
+        for p, g in zip(params, grads):  # an inactive learner's rows may hold anything: its gradient is zero
+            p.grad = g if active is None else torch.where(active.view(-1, *[1] * (g.ndim - 1)), g, 0.0)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        return TensorDict(td_error=delta.detach(), q_value=q.detach(), batch_size=[net.num_learners])
 
 
 @dataclasses.dataclass

@@ -5,9 +5,11 @@ Learner ``i`` is what TorchRL's single DQN computes: ``DQNLoss(delay_value=True)
 loss, mean over the minibatch) on a ``torchrl.modules.MLP``, ``torch.optim.Adam``,
 ``clip_grad_norm_`` and a ``HardUpdate`` of the target network, fed from its own replay buffer.
 :class:`BatchedMLPQNet` holds the ``N`` networks as stacked parameters and evaluates them with
-batched matrix products (``baddbmm``), which measured faster than ``torch.func.vmap`` over
-``functional_call`` (docs/batched.md); :class:`BatchedDQNUpdater` holds the replay buffers, the
-target networks, the per-learner Adam state and the replay-sampling generators.
+batched matrix products (``baddbmm``), autograd takes the gradients through them, and one
+``torch.optim.Adam`` over the stacked parameters steps every learner (Adam is elementwise);
+:class:`BatchedDQNUpdater` holds the replay rings, the target networks, Adam's moments and the
+replay-sampling generators. The products and the rings are the package's own where torch.func and
+TorchRL's ``ReplayBuffer`` measured slower end to end (``benchmarks/batched_dqn.py``, docs/performance.md).
 """
 from __future__ import annotations
 
@@ -127,11 +129,12 @@ class BatchedDQNUpdater(nn.Module):
     generator (seeded with :func:`~torchrl_rnql.batched_common.replay_seed` of its seed, so its
     stream does not depend on ``N``), and takes one gradient step on TorchRL's default
     ``DQNLoss``: ``mean_b (Q(s_b, a_b) - y_b)^2`` with ``y = r + gamma (1 - terminated) max_a'
-    Q_target(s', a')`` (``gamma`` a float32 tensor, as TorchRL's TD(0) estimator holds it). The
-    gradient is clipped to ``max_grad_norm`` (``clip_grad_norm_``'s rule, per learner), then Adam
-    steps with the learner's own step count; after every ``target_update``-th gradient step the
-    target network is copied from the online one (``HardUpdate``). An inactive learner stores
-    nothing, samples nothing and keeps its weights, target, Adam state and counters bit for bit.
+    Q_target(s', a')`` (``gamma`` a float32 tensor, as TorchRL's TD(0) estimator holds it); autograd
+    gives the gradient. It is clipped to ``max_grad_norm`` (``clip_grad_norm_``'s rule, per learner's
+    norm), then ``torch.optim.Adam`` (:attr:`optimizer`, over the stacked parameters) steps with the
+    learner's own step count; after every ``target_update``-th gradient step the target network is
+    copied from the online one (``HardUpdate``). An inactive learner stores nothing, samples nothing
+    and keeps its weights, target, Adam moments and counters bit for bit.
 
     Args:
         net (BatchedMLPQNet): the learners' online networks.
@@ -179,6 +182,8 @@ class BatchedDQNUpdater(nn.Module):
             self.register_buffer(f"exp_avg_{j}", torch.zeros_like(p.detach()))
             self.register_buffer(f"exp_avg_sq_{j}", torch.zeros_like(p.detach()))
         self.generators = [torch.Generator().manual_seed(replay_seed(s)) for s in net.seeds]
+        # Adam is elementwise: over the stacked parameters, learner i's rows are its own (see _adam_step)
+        self.optimizer = torch.optim.Adam(list(net.params), lr=self.lr, betas=self.betas, eps=self.eps)
 
     def _stacked(self, prefix: str) -> list[Tensor]:
         return [getattr(self, f"{prefix}_{j}") for j in range(len(self.net.params))]
@@ -225,12 +230,7 @@ class BatchedDQNUpdater(nn.Module):
         y = r + self.gamma_tensor * (~term).int() * next_q
         who = torch.arange(N, device=obs.device) if active is None else active.nonzero().flatten()
         if who.numel():
-            c = self.replay_cursor[who]
-            for buf, value in ((self.replay_observation, obs), (self.replay_next_observation, nxt),
-                               (self.replay_action, a), (self.replay_reward, r), (self.replay_terminated, term)):
-                buf[who, c] = value[who]
-            self.replay_cursor[who] = (c + 1) % self.replay_size
-            self.replay_count[who] = (self.replay_count[who] + 1).clamp_max(self.replay_size)
+            self._store(who, (obs, nxt, a, r, term))
         learning = self.initialized if active is None else self.initialized & active
         loss = torch.full((N,), math.nan, dtype=torch.float64, device=obs.device)
         if bool(learning.any()):
@@ -238,6 +238,27 @@ class BatchedDQNUpdater(nn.Module):
             loss[who] = self._learn(who, full=who.numel() == N).to(torch.float64)
         return TensorDict(td_error=(y - q).to(torch.float64), q_value=q.to(torch.float64), loss=loss,
                           initialized=self.initialized.clone(), batch_size=[N])
+
+    def _store(self, who: Tensor, transition: tuple[Tensor, ...]) -> None:
+        """Write ``transition = (obs, next_obs, action, reward, terminated)`` rows ``who`` into their learners'
+        rings, at each learner's cursor."""
+        c = self.replay_cursor[who]
+        for buf, value in zip(self._replay(), transition):
+            buf[who, c] = value[who]
+        self.replay_cursor[who] = (c + 1) % self.replay_size
+        self.replay_count[who] = (self.replay_count[who] + 1).clamp_max(self.replay_size)
+
+    def _sample(self, who: Tensor) -> list[Tensor]:
+        """A minibatch per learner of ``who``, ``(k, batch_size, ...)``: ``batch_size`` indices drawn uniformly
+        with replacement from what it stores, ``torch.randint(stored, (batch_size,), generator=g_i)``."""
+        sizes = self.replay_count[who].tolist()
+        idx = torch.stack([torch.randint(int(s), (self.batch_size,), generator=self.generators[i])
+                           for i, s in zip(who.tolist(), sizes)]).to(who.device)
+        return [buf[who.unsqueeze(1), idx] for buf in self._replay()]
+
+    def _replay(self) -> tuple[Tensor, ...]:
+        return (self.replay_observation, self.replay_next_observation, self.replay_action, self.replay_reward,
+                self.replay_terminated)
 
     def gradients(self, params: list[Tensor], targets: list[Tensor], obs: Tensor, action: Tensor, reward: Tensor,
                   next_obs: Tensor, terminated: Tensor) -> tuple[Tensor, list[Tensor]]:
@@ -258,45 +279,20 @@ class BatchedDQNUpdater(nn.Module):
 
     def _learn(self, who: Tensor, full: bool) -> Tensor:
         """One gradient step, clip and Adam step for learners ``who``; returns their minibatch losses."""
-        B, dev = self.batch_size, who.device
-        ids = who.tolist()
-        sizes = self.replay_count[who].tolist()
-        idx = torch.stack([torch.randint(int(s), (B,), generator=self.generators[i]) for i, s in zip(ids, sizes)]).to(dev)
-        rows = who.unsqueeze(1)
-        o, o2 = self.replay_observation[rows, idx], self.replay_next_observation[rows, idx]
-        act, rew, ter = self.replay_action[rows, idx], self.replay_reward[rows, idx], self.replay_terminated[rows, idx]
+        o, o2, act, rew, ter = self._sample(who)
 
         def take(t: Tensor) -> Tensor:  # every learner: the tensor itself; some: a copy of their rows
             return t if full else t[who]
 
-        def put(t: Tensor, value: Tensor) -> None:  # write back what take() copied and was updated in place
-            if not full:
-                t[who] = value
-
         params = [take(p.detach()) for p in self.net.params]
         loss, grads = self.gradients(params, [take(t) for t in self._stacked("target")], o, act, rew, o2, ter)
-        k = len(ids)
-
-        def per(v: Tensor, g: Tensor) -> Tensor:  # a (k,) value broadcast over a (k, ...) tensor
-            return v.view(k, *[1] * (g.ndim - 1))
-
-        if self.max_grad_norm is not None:  # torch.nn.utils.clip_grad_norm_, per learner
+        k = who.numel()
+        if self.max_grad_norm is not None:  # torch.nn.utils.clip_grad_norm_'s rule, per learner
             total = torch.stack([torch.linalg.vector_norm(g.flatten(1), 2, dim=1) for g in grads], 1)
-            total = torch.linalg.vector_norm(total, 2, dim=1)
-            coef = (self.max_grad_norm / (total + 1e-6)).clamp(max=1.0)
-            grads = [g * per(coef, g) for g in grads]
+            coef = (self.max_grad_norm / (torch.linalg.vector_norm(total, 2, dim=1) + 1e-6)).clamp(max=1.0)
+            grads = [g * coef.view(k, *[1] * (g.ndim - 1)) for g in grads]
         steps = take(self.grad_steps) + 1
-        (b1, b2), dt = self.betas, params[0].dtype
-        counts = steps.tolist()  # torch.optim.Adam's bias corrections, in double on the host as Adam does
-        neg_step = torch.tensor([-(self.lr / (1 - b1 ** t)) for t in counts], dtype=dt, device=dev)
-        bc2_sqrt = torch.tensor([(1 - b2 ** t) ** 0.5 for t in counts], dtype=dt, device=dev)
-        for p, g, m_buf, v_buf in zip(self.net.params, grads, self._stacked("exp_avg"), self._stacked("exp_avg_sq")):
-            m = take(m_buf).lerp_(g, 1 - b1)
-            v = take(v_buf).mul_(b2).addcmul_(g, g, value=1 - b2)
-            denom = (v.sqrt() / per(bc2_sqrt, v)).add_(self.eps)
-            put(m_buf, m)
-            put(v_buf, v)
-            put(p.data, take(p.data).add_(per(neg_step, m) * m / denom))
+        self._adam_step(who, grads, steps, full)
         if full:
             self.grad_steps.copy_(steps)
         else:
@@ -307,3 +303,41 @@ class BatchedDQNUpdater(nn.Module):
             for p, t in zip(self.net.params, self._stacked("target")):
                 t[learners] = p.data[learners]
         return loss
+
+    def _adam_step(self, who: Tensor, grads: list[Tensor], steps: Tensor, full: bool) -> None:
+        """``torch.optim.Adam`` on the stacked parameters for learners ``who``, each at its own step count.
+
+        Adam is elementwise, so learner ``i``'s rows of the parameters and moments are its own, but
+        a tensor has one step count for the bias corrections: the learners are stepped in groups of
+        equal count ``steps`` (one group unless they started or paused at different times), and the
+        rows of the others (zero gradients) are put back after each group's step. The moments are
+        this module's ``exp_avg_*`` and ``exp_avg_sq_*`` buffers, so a ``state_dict`` holds them.
+        """
+        params, N = list(self.net.params), self.net.num_learners
+        moments = self._stacked("exp_avg") + self._stacked("exp_avg_sq")
+        for j, p in enumerate(params):  # the buffers (they move with .to() and load in place) are Adam's state
+            state = self.optimizer.state[p]
+            state["exp_avg"], state["exp_avg_sq"] = moments[j], moments[len(params) + j]
+            state.setdefault("step", torch.tensor(0.0))
+        counts = steps.tolist()
+        for count in sorted(set(counts)):
+            sel = None if len(set(counts)) == 1 else steps == count
+            members = who if sel is None else who[sel]
+            for p, g in zip(params, grads):
+                if full and sel is None:
+                    p.grad = g
+                else:
+                    p.grad = torch.zeros_like(p).index_copy_(0, members, g if sel is None else g[sel])
+            rest = None
+            if members.numel() < N:
+                keep = torch.ones(N, dtype=torch.bool, device=who.device)
+                keep[members] = False
+                rest = keep.nonzero().flatten()
+                saved = [t.data[rest] for t in params + moments]
+            for p in params:
+                self.optimizer.state[p]["step"].fill_(count - 1)  # Adam adds one, then corrects with it
+            self.optimizer.step()
+            if rest is not None:
+                for t, value in zip(params + moments, saved):
+                    t.data[rest] = value
+        self.optimizer.zero_grad(set_to_none=True)

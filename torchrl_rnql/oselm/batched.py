@@ -19,7 +19,7 @@ See docs/batched.md.
 """
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -29,7 +29,7 @@ from torchrl_rnql.oselm.batched_rls import BatchedRLS  # noqa: F401 (re-exported
 from torchrl_rnql.oselm.hidden import ACTIVATIONS, RandomHiddenLayer
 
 __all__ = ["BatchedRLS", "BatchedRandomHiddenLayer", "batched_hidden_features", "batched_matvec",
-           "batched_q_values", "per_learner", "slfn_gradient_step"]
+           "batched_q_values", "per_learner"]
 
 def batched_hidden_features(x: Tensor, weight: Tensor, bias: Tensor, activation: str) -> Tensor:
     """``h(x)`` of eq. 10-11 per learner: ``x (N, in)`` or ``(N, B, in)`` -> ``(N, L)`` or ``(N, B, L)``.
@@ -51,31 +51,6 @@ def batched_q_values(H: Tensor, beta: Tensor) -> Tensor:
     if H.ndim == 3:
         beta = beta.unsqueeze(1)
     return (H.unsqueeze(-1) * beta).sum(-2)
-
-
-def slfn_gradient_step(x: Tensor, H: Tensor, weight: Tensor, bias: Tensor, beta: Tensor, actions: Tensor,
-                       step: Tensor, activation: str) -> Tuple[Tensor, Tensor, Tensor]:
-    """``theta + step_n dQ_n(x_n, a_n) / dtheta`` for every learner's weights (new tensors).
-
-    The exact derivatives of ``Q(x, a) = h(x) beta[:, a]`` (eq. 10-12) at ``x (N, in)`` with
-    ``H = h(x) (N, L)``: ``h`` for ``beta``'s taken column and, through ``c = beta[:, a]``,
-    ``c h (1 - h) x`` (sigmoid), ``c (1 - h^2) x`` (tanh) or, for RBF nodes ``exp(-b ||x - w||^2)``,
-    ``2 c b h (x - w)`` and ``-c h ||x - w||^2`` for the hidden weights and biases.
-    ``step (N,)`` is ``lr * delta`` for SGD on ``0.5 delta^2``. Returns ``(weight, bias, beta)``.
-    """
-    L = weight.shape[1]
-    step = step.to(weight.dtype).unsqueeze(-1)
-    taken = actions.reshape(-1, 1, 1).expand(-1, L, 1)
-    col = beta.gather(2, taken).squeeze(-1)  # (N, L) = dQ/dh
-    x, g = x.to(weight.dtype), step * col
-    if activation == "rbf":
-        diff = x.unsqueeze(1) - weight
-        gh = g * H
-        weight_new, bias_new = weight + (gh * 2 * bias).unsqueeze(-1) * diff, bias - gh * diff.pow(2).sum(-1)
-    else:
-        gz = g * (H * (1 - H) if activation == "sigmoid" else 1 - H * H)
-        weight_new, bias_new = weight + gz.unsqueeze(-1) * x.unsqueeze(1), bias + gz
-    return weight_new, bias_new, beta.scatter(2, taken, (col + step * H).unsqueeze(-1))
 
 
 class BatchedRandomHiddenLayer(nn.Module):
