@@ -1,35 +1,43 @@
-"""Batched DQN: explicit batched products against torch.func.vmap over functional_call, and one TorchRL DQN.
+"""Batched DQN end to end: the package's pieces against torch.func.vmap gradients and TorchRL's replay buffer.
 
-    python benchmarks/batched_dqn.py [--n 20] [--cells 64 64] [--batch 32] [--rounds 5] [--steps 200]
+    python benchmarks/batched_dqn.py [--n 20] [--cells 64 64] [--batch 32] [--steps 400] [--rounds 3]
 
-``BatchedDQNUpdater.update`` (one transition per learner, then one gradient step per learner:
-sampling, loss, gradients, clipping, Adam, target copy) at ``N`` learners, obs 5, actions 5, with
-its gradients computed two ways:
+A training run of ``N`` DQN learners on RNQL/Avoidance-v0, the loop of ``train_batch`` without its
+greedy checks: a ``SeededVectorEnv`` of ``N`` copies, the batched Q-values and ``BatchedBoltzmann``,
+``step_and_maybe_reset`` and ``updater.step`` (one transition per learner, then one gradient step
+per learner: sampling, loss, gradients, clipping, ``torch.optim.Adam``, target copy). Three
+updaters, which differ in one piece each:
 
-* explicit: ``baddbmm`` through the stacked parameters, autograd on the sum of the learners' losses
-  (what the package uses);
-* vmap: ``torch.func.vmap(torch.func.grad_and_value(loss))`` over ``functional_call`` on one MLP
-  (the parameters laid out as ``torch.func.stack_module_state`` lays them out).
+* package: ``BatchedDQNUpdater`` (gradients by autograd through ``baddbmm`` over the stacked
+  parameters; one ring per learner in stacked tensors);
+* vmap gradients: the gradients from ``torch.func.vmap(torch.func.grad_and_value(loss))`` over
+  ``functional_call`` on one ``MLP`` (the parameters laid out as ``torch.func.stack_module_state``
+  lays them out);
+* TorchRL replay: one ``torchrl.data.ReplayBuffer(LazyTensorStorage(replay_size))`` per learner,
+  sampled with the learner's own generator (the same indices as the rings: the run is the same
+  bit for bit, which the script checks).
 
-Both feed the same clip and Adam code, so the difference is the gradient (also timed alone, on
-one stacked minibatch). For scale, one TorchRL
-DQN step (DQNLoss(delay_value=True) on an MLP, Adam, clip_grad_norm_, HardUpdate) on one minibatch.
-The fastest of ``--rounds`` interleaved rounds of ``--steps`` steps, one torch thread.
+Trial-steps per second (``N * steps / seconds``, the fill of the first minibatch included), of wall
+time and of the process's CPU time (``time.process_time``: what the run itself used, the better
+figure on a machine other jobs share), rounds interleaved, one torch thread; the median of
+``--rounds`` per variant, and package / variant.
 """
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
 from torch.func import functional_call, grad_and_value, vmap
-from torchrl.data import Categorical
-from torchrl.modules import QValueActor
-from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.data import LazyTensorStorage, ReplayBuffer
 
-from torchrl_rnql.batched import make_batched_learner
+import rnql_envs  # noqa: F401  (registers RNQL/*)
+from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
 from torchrl_rnql.batched_dqn import BatchedDQNUpdater, seeded_mlp
+from torchrl_rnql.vector_env import SeededVectorEnv
 
 
 class VmapDQNUpdater(BatchedDQNUpdater):
@@ -55,9 +63,49 @@ class VmapDQNUpdater(BatchedDQNUpdater):
         return loss, list(grads)
 
 
-def _transitions(n: int, steps: int, g: torch.Generator):
-    return [(torch.randn(n, 5, generator=g), torch.randint(0, 5, (n,), generator=g), torch.randn(n, generator=g),
-             torch.randn(n, 5, generator=g), torch.rand(n, generator=g) < 0.05) for _ in range(steps)]
+class TorchRLReplayDQNUpdater(BatchedDQNUpdater):
+    """The same updater with one TorchRL ``ReplayBuffer`` per learner instead of the stacked rings."""
+
+    KEYS = ("observation", "next_observation", "action", "reward", "terminated")
+
+    def __init__(self, net, **kwargs) -> None:
+        super().__init__(net, **kwargs)
+        self.buffers = [ReplayBuffer(storage=LazyTensorStorage(self.replay_size), batch_size=self.batch_size,
+                                     generator=g) for g in self.generators]
+
+    def _store(self, who, transition) -> None:
+        for i in who.tolist():
+            self.buffers[i].add(TensorDict({k: v[i] for k, v in zip(self.KEYS, transition)}))
+        self.replay_count[who] = (self.replay_count[who] + 1).clamp_max(self.replay_size)
+
+    def _sample(self, who):
+        batch = torch.stack([self.buffers[i].sample() for i in who.tolist()])
+        return [batch[k] for k in self.KEYS]
+
+
+VARIANTS = {"package": BatchedDQNUpdater, "vmap gradients": VmapDQNUpdater, "TorchRL replay": TorchRLReplayDQNUpdater}
+
+
+def train(updater_cls, n: int, steps: int, cells, batch: int) -> tuple[float, float, list[torch.Tensor]]:
+    """A training run of ``n`` learners for ``steps`` steps: trial-steps per wall and per CPU second, final weights."""
+    seeds = list(range(1000, 1000 + n))
+    opts = dict(gamma=0.9, lr=1e-3, replay_size=10_000, batch_size=batch, target_update=500)
+    t, cpu = time.perf_counter(), time.process_time()
+    env = SeededVectorEnv("RNQL/Avoidance-v0", seeds, max_episode_steps=500, world="simple", start="random")
+    learner = make_batched_learner("dqn", 5, 5, seeds, dqn_cells=cells, **opts)
+    updater = updater_cls(learner.net, **opts)
+    policy = TensorDictSequential(learner.actor, BatchedBoltzmann(seeds, temperature=1.0, decay=0.998))
+    explore = policy[1]
+    td = env.reset()
+    for _ in range(steps):
+        with torch.no_grad():
+            td = policy(td)
+        transition, td = env.step_and_maybe_reset(td)
+        updater.step(transition)
+        explore.step(1)
+    env.close()
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return n * steps / wall, n * steps / cpu, [p.detach().clone() for p in learner.net.params]
 
 
 def main() -> None:
@@ -65,63 +113,28 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=20)
     parser.add_argument("--cells", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--batch", type=int, default=32)
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    g = torch.Generator().manual_seed(0)
-    opts = dict(gamma=0.9, lr=1e-3, replay_size=1000, batch_size=args.batch, target_update=100)
-    learners = {}
-    for name, cls in (("explicit", BatchedDQNUpdater), ("vmap", VmapDQNUpdater)):
-        learner = make_batched_learner("dqn", 5, 5, list(range(args.n)), dqn_cells=args.cells, **opts)
-        learner.updater = cls(learner.net, **opts)
-        for t in _transitions(args.n, args.batch, g):  # fill past batch_size: every later step learns
-            learner.updater.update(*t)
-        learners[name] = learner
-    # the two gradients agree
-    upd = learners["explicit"].updater
-    x = _transitions(args.n, args.batch, g)
-    mb = [torch.stack([t[j] for t in x], 1) for j in range(5)]
-    params, targets = [p.detach() for p in learners["explicit"].net.params], upd._stacked("target")
-    (l1, g1), (l2, g2) = (u.gradients(params, targets, *mb) for u in (upd, learners["vmap"].updater))
-    diff = max(float((a - b).abs().max()) for a, b in zip(g1 + [l1], g2 + [l2]))
-
-    mlp = seeded_mlp(5, 5, args.cells, 0)
-    loss = DQNLoss(QValueActor(mlp, spec=Categorical(5), in_keys=["observation"]), delay_value=True,
-                   action_space=Categorical(5))
-    loss.make_value_estimator(gamma=0.9)
-    optim, hard = torch.optim.Adam(loss.parameters(), lr=1e-3), HardUpdate(loss, value_network_update_interval=100)
-    B = args.batch
-    batch = TensorDict(observation=torch.randn(B, 5), action=torch.randint(0, 5, (B,)),
-                       next=TensorDict(observation=torch.randn(B, 5), reward=torch.randn(B, 1),
-                                       terminated=torch.zeros(B, 1, dtype=torch.bool),
-                                       done=torch.zeros(B, 1, dtype=torch.bool), batch_size=[B]), batch_size=[B])
-
-    def single_step(_):
-        optim.zero_grad()
-        loss(batch)["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(list(loss.parameters()), 10.0)
-        optim.step()
-        hard.step()
-
-    work = {name: (lambda t, u=lr.updater: u.update(*t)) for name, lr in learners.items()}
-    for name, lr in learners.items():
-        work[f"{name}, gradients only"] = lambda t, u=lr.updater: u.gradients(params, targets, *mb)
-    work["single TorchRL DQN"] = single_step
-    best = {name: float("inf") for name in work}
+    rates, cpu_rates, weights = {name: [] for name in VARIANTS}, {name: [] for name in VARIANTS}, {}
     for _ in range(args.rounds):
-        data = _transitions(args.n, args.steps, g)
-        for name, step in work.items():
-            t0 = time.perf_counter()
-            for t in data:
-                step(t)
-            best[name] = min(best[name], (time.perf_counter() - t0) / args.steps * 1e6)
-    print(f"N = {args.n}, cells {args.cells}, minibatch {B}; gradients agree within {diff:.1e}\n")
-    print("| variant | us per step | us per learner-step |")
-    print("|---|---:|---:|")
-    for name, us in best.items():
-        per = us if name.startswith("single") else us / args.n
-        print(f"| {name} | {us:,.0f} | {per:,.1f} |")
+        for name, cls in VARIANTS.items():
+            rate, cpu_rate, weights[name] = train(cls, args.n, args.steps, args.cells, args.batch)
+            rates[name].append(rate)
+            cpu_rates[name].append(cpu_rate)
+    same = all(torch.equal(a, b) for a, b in zip(weights["package"], weights["TorchRL replay"]))
+    close = max(float((a - b).abs().max()) for a, b in zip(weights["package"], weights["vmap gradients"]))
+    print(f"N = {args.n}, cells {args.cells}, minibatch {args.batch}, {args.steps} steps, {args.rounds} rounds; "
+          f"TorchRL replay learns the same bit for bit: {same}; vmap gradients within {close:.1e}\n")
+    print("| updater | trial-steps per CPU s (median) | each round | package / this "
+          "| trial-steps per wall s (median) | package / this |")
+    print("|---|---:|---|---:|---:|---:|")
+    base, wall_base = statistics.median(cpu_rates["package"]), statistics.median(rates["package"])
+    for name in VARIANTS:
+        cpu, wall = statistics.median(cpu_rates[name]), statistics.median(rates[name])
+        print(f"| {name} | {cpu:,.0f} | {', '.join(f'{v:,.0f}' for v in cpu_rates[name])} | {base / cpu:.2f}x "
+              f"| {wall:,.0f} | {wall_base / wall:.2f}x |")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Trial-steps per second of N learners in one pipeline against N sequential single runs, and the floor.
 
-    python benchmarks/batched_learners.py [--steps 500] [--ns 1 8 20 64] [--json PATH]
+    python benchmarks/batched_learners.py [--steps 500] [--ns 1 8 20 64] [--algos rnql bpql] [--batched_only] [--json PATH]
 
 For RNQL (per-action P, L = 50), BPQL and (with ``--algos dqn``) DQN (MLP 64x64, Adam at 1e-3,
 minibatch 32) on RNQL/Avoidance-v0, at each N:
@@ -8,7 +8,11 @@ minibatch 32) on RNQL/Avoidance-v0, at each N:
 * batched: ``train_batch`` on N seeds, ``--steps`` learning steps each (no greedy checks);
 * sequential: N single ``train`` runs of the same configuration, one after another (for DQN, which
   ``train`` does not run, N ``train_batch`` runs of one learner, as ``rnql-train --algo dqn`` does);
-* ratio = batched / sequential trial-steps per second.
+* ratio = batched / sequential trial-steps per second;
+* batched per CPU second: the batched run's trial-steps over the process's CPU time
+  (``time.process_time``, one torch thread), the steadier figure on a machine other jobs share.
+
+``--batched_only`` skips the sequential runs (their columns read nan).
 
 The floor, measured in the same run, is what one learner-step needs at least: one raw environment
 step (the unwrapped gymnasium env) plus one rank-1 recursive least-squares update
@@ -91,6 +95,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--ns", type=int, nargs="+", default=[1, 8, 20, 64])
     parser.add_argument("--algos", nargs="+", default=["rnql", "bpql"], choices=["rnql", "bpql", "dqn"])
+    parser.add_argument("--batched_only", action="store_true", help="skip the sequential runs")
     parser.add_argument("--json", default=None, help="write the records to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -100,28 +105,31 @@ def main() -> None:
     print(f"floor: one env step {env_us:.1f} us + one rank-1 update {rls_us:.1f} us = {floor:.1f} us per learner-step")
     print(f"floor with the C env step (64 envs a call): {c_env_us:.1f} us + {rls_us:.1f} us = {c_floor:.1f} us\n")
     print("| algo | N | batched trial-steps/s | sequential trial-steps/s | batched / sequential "
-          "| per-learner us (batched) | / floor | / floor with the C step |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| per-learner us (batched) | / floor | / floor with the C step | batched trial-steps per CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for algo in args.algos:
         for n in args.ns:
             base = dict(algo=algo, num_hidden=50, init_samples=100, max_train_steps=args.steps, check_every=10**9,
                         progress=False, tensorboard=False, checkpoint_every=0, **(dict(lr=1e-3) if algo == "dqn" else {}))
             cfgs = [make_config(**base, seed=1000 + i) for i in range(n)]
             with tempfile.TemporaryDirectory() as tmp:
-                t = time.perf_counter()
+                t, cpu = time.perf_counter(), time.process_time()
                 train_batch(cfgs, tmp)
                 batched = n * args.steps / (time.perf_counter() - t)
+                batched_cpu = n * args.steps / (time.process_time() - cpu)
                 t = time.perf_counter()
-                for cfg in cfgs:
+                for cfg in ([] if args.batched_only else cfgs):
                     train_batch([cfg], tmp) if algo == "dqn" else train(cfg, tmp)
-                sequential = n * args.steps / (time.perf_counter() - t)
+                sequential = n * args.steps / (time.perf_counter() - t) if not args.batched_only else float("nan")
             per_learner = 1e6 / batched
             records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),
                                 ratio=round(batched / sequential, 2), per_learner_us=round(per_learner, 1),
                                 floor_us=round(floor, 1), per_learner_over_floor=round(per_learner / floor, 2),
-                                c_floor_us=round(c_floor, 1), per_learner_over_c_floor=round(per_learner / c_floor, 2)))
+                                c_floor_us=round(c_floor, 1), per_learner_over_c_floor=round(per_learner / c_floor, 2),
+                                batched_cpu_sps=round(batched_cpu, 1)))
             print(f"| {algo} | {n} | {batched:,.0f} | {sequential:,.0f} | {batched / sequential:.1f}x | "
-                  f"{per_learner:.0f} | {per_learner / floor:.1f}x | {per_learner / c_floor:.1f}x |", flush=True)
+                  f"{per_learner:.0f} | {per_learner / floor:.1f}x | {per_learner / c_floor:.1f}x | {batched_cpu:,.0f} |",
+                  flush=True)
     if args.json:
         commit, dirty = git_state(pathlib.Path(__file__).resolve().parent)
         for r in records:  # what produced them: the learning steps and the code

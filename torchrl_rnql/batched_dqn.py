@@ -182,8 +182,9 @@ class BatchedDQNUpdater(nn.Module):
             self.register_buffer(f"exp_avg_{j}", torch.zeros_like(p.detach()))
             self.register_buffer(f"exp_avg_sq_{j}", torch.zeros_like(p.detach()))
         self.generators = [torch.Generator().manual_seed(replay_seed(s)) for s in net.seeds]
-        # Adam is elementwise: over the stacked parameters, learner i's rows are its own (see _adam_step)
-        self.optimizer = torch.optim.Adam(list(net.params), lr=self.lr, betas=self.betas, eps=self.eps)
+        # Adam is elementwise: over the stacked parameters, learner i's rows are its own (see _adam_step);
+        # foreach computes what the per-tensor loop computes (the same bits), in fewer calls
+        self.optimizer = torch.optim.Adam(list(net.params), lr=self.lr, betas=self.betas, eps=self.eps, foreach=True)
 
     def _stacked(self, prefix: str) -> list[Tensor]:
         return [getattr(self, f"{prefix}_{j}") for j in range(len(self.net.params))]
@@ -340,4 +341,4 @@ class BatchedDQNUpdater(nn.Module):
             if rest is not None:
                 for t, value in zip(params + moments, saved):
                     t.data[rest] = value
-        self.optimizer.zero_grad(set_to_none=True)
+        # p.grad keeps the last group's gradient until the next step replaces it
