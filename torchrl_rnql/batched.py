@@ -381,18 +381,16 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         self.optimizer = torch.optim.SGD([net.hidden.weight, net.hidden.bias, net.beta], lr=self.lr / 2)
 
     def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
-        net, hidden = self.net, self.net.hidden
-        params = self.optimizer.param_groups[0]["params"]
+        net, hidden, params = self.net, self.net.hidden, self.optimizer.param_groups[0]["params"]
+
         def q_values(x: Tensor) -> Tensor:  # h(x) alone equals its row of the stacked h([s, s']) bit for bit
             return batched_q_values(batched_hidden_features(x, hidden.weight, hidden.bias, hidden.activation), net.beta)
 
         Q_next = q_values(nxt).to(torch.float64)  # no graph: update runs without grad
         with torch.enable_grad():  # only Q(s, a) carries a gradient
-            Q = q_values(obs)
-            q, delta = self._td(Q.to(torch.float64), Q_next, a, r, term)
+            q, delta = self._td(q_values(obs).to(torch.float64), Q_next, a, r, term)
             grads = torch.autograd.grad(delta.pow(2).sum(), params)
-        if active is not None and bool(active.all()):
-            active = None
+        active = None if active is None or bool(active.all()) else active
         for p, g in zip(params, grads):  # an inactive learner's rows may hold anything: its gradient is zero
             p.grad = g if active is None else torch.where(active.view(-1, *[1] * (g.ndim - 1)), g, 0.0)
         self.optimizer.step()  # p.grad keeps the step's gradient until the next step replaces it
