@@ -13,24 +13,22 @@ learner's state stays unchanged bit for bit.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Optional, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-from torchrl.envs.utils import ExplorationType, exploration_type
 
-from torchrl_rnql.batched_common import UniformStreams, check_transitions, exploration_seed, read_transitions
+from torchrl_rnql.batched_common import check_transitions, exploration_seed, read_transitions
 from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
-from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
+from torchrl_rnql.defaults import LEARNERS, learner_defaults
+from torchrl_rnql.exploration import BatchedBoltzmann
 from torchrl_rnql.modules import OSELMQNet
-from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
-                                        batched_q_values, slfn_gradient_step)
+                                        batched_q_values)
 
 _RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
 __all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
@@ -114,107 +112,6 @@ class BatchedOSELMQNet(nn.Module):
         for mine, theirs in ((h.weight, net.hidden.weight), (h.bias, net.hidden.bias), (self.beta, net.beta)):
             theirs.copy_(mine[i])
         return net
-
-
-def _per_learner(value, n: int, name: str) -> Tensor:
-    t = torch.as_tensor(value, dtype=torch.float64).flatten()
-    if t.numel() not in (1, n):
-        raise ValueError(f"{name} must be a number or {n} numbers, got {t.numel()}")
-    return t.expand(n).clone()
-
-
-class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
-    """Boltzmann exploration (eq. 19-20) for ``N`` learners, each with its own schedule and generator.
-
-    Learner ``i`` samples from ``softmax(Q_i / T_i)`` with ``T_i = max(T_min_i, T0_i decay_i^t_i)``,
-    ``t_i`` its own frame count (:meth:`step`). Its action is the inverse CDF of one uniform from
-    its own CPU ``torch.Generator``, seeded with :func:`exploration_seed` of ``seeds[i]``, so its
-    samples do not depend on ``N`` or on the other learners. The uniforms are drawn ``block_size`` at
-    a time per generator (``torch.rand(block_size, dtype=float64)``) and used in order, one per
-    learner and call (``B`` for Q-values ``(N, B, A)``); the generators' states and the unused
-    uniforms are in the state_dict. In a mode other than ``RANDOM`` (or unset) it writes the greedy
-    action (the first maximum) and draws nothing. Actions are int64 indices ``(N,)``.
-
-    Args:
-        seeds: one seed per learner (``N = len(seeds)``).
-
-    Keyword Args:
-        temperature, temperature_min, decay: ``T0``, ``T_min`` and the per-frame decay, each one
-            number or ``N`` numbers (defaults 1.0, 0.02, 0.999, as :class:`BoltzmannModule`).
-        block_size: uniforms drawn per generator at a time.
-        action_value_key, action_key: where the Q-values are read and the action written.
-        device: device of the buffers.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from torchrl_rnql.batched import BatchedBoltzmann
-        >>> explore = BatchedBoltzmann([0, 1, 2], temperature=[1.0, 0.5, 0.1], decay=0.99)
-        >>> explore(TensorDict(action_value=torch.zeros(3, 4), batch_size=[3]))["action"].shape
-        torch.Size([3])
-        >>> explore.step(10, active=torch.tensor([True, False, True]))
-        >>> explore.frames.tolist()
-        [10, 0, 10]
-    """
-
-    _keep_dtype_buffers = ("temperature_init", "temperature_min", "decay", "_temperature", "_uniforms")
-
-    def __init__(self, seeds: Sequence[int], *, temperature=BOLTZMANN["temperature"],
-                 temperature_min=BOLTZMANN["temperature_min"], decay=BOLTZMANN["decay"],
-                 block_size: int = 256, action_value_key: NestedKey = "action_value",
-                 action_key: NestedKey = "action", device=None) -> None:
-        super().__init__()
-        seeds, n = [int(s) for s in seeds], len(seeds)
-        t0, tmin, dec = (_per_learner(v, n, k) for v, k in ((temperature, "temperature"),
-                                                            (temperature_min, "temperature_min"), (decay, "decay")))
-        if n < 1 or int(block_size) < 1:
-            raise ValueError(f"need at least one seed and block_size >= 1, got {n} seeds, block_size={block_size}")
-        if not bool(((tmin > 0) & (tmin <= t0) & (dec > 0) & (dec <= 1)).all()):
-            raise ValueError("temperatures must be > 0 with temperature_min <= temperature, and decay in (0, 1]")
-        self.num_learners, self.seeds, self.block_size = n, seeds, int(block_size)
-        self.in_keys, self.out_keys = [action_value_key], [action_key]
-        self.action_value_key, self.action_key = action_value_key, action_key
-        for name, value in (("temperature_init", t0), ("temperature_min", tmin), ("decay", dec), ("_temperature", t0)):
-            self.register_buffer(name, value.clone().to(device))
-        self.register_buffer("frames", torch.zeros(n, dtype=torch.int64, device=device))
-        self._init_streams(device)
-
-    @property
-    def temperature(self) -> Tensor:
-        """The current temperatures ``T_i``, ``(N,)`` float64."""
-        return self._temperature
-
-    def step(self, frames: int = 1, active: Optional[Tensor] = None) -> None:
-        """Advance the schedule of every learner (or of those with ``active[i]``) by ``frames`` frames."""
-        if active is None:
-            self.frames.add_(int(frames))
-        else:
-            self.frames.add_(active.to(self.frames.device), alpha=int(frames))
-        # T_i on the host, one scalar libm pow per learner: the same whatever N (no SIMD lanes), and
-        # about a tenth of the tensor ops' cost at N = 20 (docs/performance.md, "Batched learners")
-        temps = [max(t_min, t0 * math.pow(dec, float(t))) for t0, t_min, dec, t in
-                 zip(self.temperature_init.tolist(), self.temperature_min.tolist(), self.decay.tolist(),
-                     self.frames.tolist())]
-        self._temperature.copy_(torch.tensor(temps, dtype=torch.float64))
-
-    def probabilities(self, action_value: Tensor) -> Tensor:
-        """``softmax(Q_i / T_i)`` per learner (eq. 19), float64, the shape of ``action_value``."""
-        T = self._temperature.view(-1, *([1] * (action_value.ndim - 1)))
-        return torch.softmax(action_value.to(torch.float64) / T, dim=-1)
-
-    def sample(self, action_value: Tensor) -> Tensor:
-        """An action per learner (and row) from ``softmax(Q / T)``: the inverse CDF of its next uniform."""
-        if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
-            raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
-        cdf = self.probabilities(action_value).cumsum(-1)
-        u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
-        index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
-        return index.clamp_max(cdf.shape[-1] - 1)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        q = tensordict.get(self.action_value_key)
-        explore = exploration_type() in (ExplorationType.RANDOM, None)
-        return tensordict.set(self.action_key, self.sample(q) if explore else q.argmax(-1))
 
 
 class _BatchedUpdater(nn.Module):
@@ -358,14 +255,16 @@ class BatchedRNQLUpdater(_BatchedUpdater):
 
 
 class BatchedBPQLUpdater(_BatchedUpdater):
-    """BPQL for ``N`` learners: one SGD step per transition on ``0.5 (y - Q(s, a))^2`` (the paper's baseline).
+    """BPQL for ``N`` learners: :func:`make_bpql`'s step (DQNLoss ``"l2"``, SGD at ``lr / 2``) for each learner.
 
-    The network must have trainable hidden weights (``trainable_hidden=True``). With the eq. 14 target
-    ``y`` from the online network (no gradient through it), ``delta = y - Q(s, a)`` and the
-    pre-step weights, every learner steps ``theta <- theta + lr delta dQ(s, a)/dtheta`` on ``beta``'s
-    taken column and on the hidden weights and biases, with the exact derivatives of this
-    single-hidden-layer network (sigmoid, tanh or RBF nodes). That is :func:`make_bpql`'s step
-    (DQNLoss ``"l2"`` and SGD at ``lr / 2``) for each learner.
+    The network must have trainable hidden weights (``trainable_hidden=True``). Per learner and
+    transition, with the eq. 14 target ``y = r + gamma (1 - terminated) max_a' Q(s', a')`` from the
+    online network (no gradient through it) and ``delta = y - Q(s, a)``: autograd takes the
+    gradient of ``delta^2`` (DQNLoss's ``"l2"``) in the hidden weights, biases and ``beta`` through
+    the batched forward (the sum of the learners' losses, whose gradient in learner ``i``'s weights
+    is its own), and ``torch.optim.SGD`` at ``lr / 2`` over the stacked parameters steps them: the
+    paper's ``theta <- theta + lr delta dQ(s, a)/dtheta``. An inactive learner's gradient rows are
+    zero, so its weights stay unchanged bit for bit.
 
     Args:
         net (BatchedOSELMQNet): built with ``trainable_hidden=True``.
@@ -380,16 +279,24 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         if not net.trainable_hidden or not lr > 0:
             raise ValueError(f"BPQL trains the hidden layer too (build the net with trainable_hidden=True) with lr > 0, got {lr}")
         self.lr = float(lr)
+        # SGD is elementwise, so learner i's step is its own; lr / 2 on (y - Q)^2 as make_bpql
+        self.optimizer = torch.optim.SGD([net.hidden.weight, net.hidden.bias, net.beta], lr=self.lr / 2)
 
     def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
-        net, hidden = self.net, self.net.hidden
-        H, Q, Qn = self._forward_both(obs, nxt)
-        q, delta = self._td(Q, Qn, a, r, term)
-        weights = (hidden.weight.data, hidden.bias.data, net.beta.data)
-        new = slfn_gradient_step(obs, H, *weights, a, self.lr * delta, hidden.activation)
-        for old, value in zip(weights, new):
-            old.copy_(value if active is None else torch.where(active.view(-1, *[1] * (old.ndim - 1)), value, old))
-        return TensorDict(td_error=delta, q_value=q, batch_size=[net.num_learners])
+        net, hidden, params = self.net, self.net.hidden, self.optimizer.param_groups[0]["params"]
+
+        def q_values(x: Tensor) -> Tensor:  # h(x) alone equals its row of the stacked h([s, s']) bit for bit
+            return batched_q_values(batched_hidden_features(x, hidden.weight, hidden.bias, hidden.activation), net.beta)
+
+        Q_next = q_values(nxt).to(torch.float64)  # no graph: update runs without grad
+        with torch.enable_grad():  # only Q(s, a) carries a gradient
+            q, delta = self._td(q_values(obs).to(torch.float64), Q_next, a, r, term)
+            grads = torch.autograd.grad(delta.pow(2).sum(), params)
+        active = None if active is None or bool(active.all()) else active
+        for p, g in zip(params, grads):  # an inactive learner's rows may hold anything: its gradient is zero
+            p.grad = g if active is None else torch.where(active.view(-1, *[1] * (g.ndim - 1)), g, 0.0)
+        self.optimizer.step()  # p.grad keeps the step's gradient until the next step replaces it
+        return TensorDict(td_error=delta.detach(), q_value=q.detach(), batch_size=[net.num_learners])
 
 
 @dataclasses.dataclass

@@ -12,7 +12,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-__all__ = ["UniformStreams", "check_transitions", "exploration_seed", "read_transitions", "replay_seed"]
+__all__ = ["UniformStreams", "check_transitions", "exploration_seed", "per_learner_values", "read_transitions",
+           "replay_seed"]
 
 _M64 = (1 << 64) - 1
 
@@ -80,6 +81,14 @@ def check_transitions(N: int, d: int, A: int, device, observation, action, rewar
         raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
                          f"or inf, or an action is outside [0, {A}).")
     return observation, next_observation, action, reward, terminated, active
+
+
+def per_learner_values(value, n: int, name: str) -> Tensor:
+    """``value`` (a number or ``n`` numbers) as ``n`` float64 values, one per learner."""
+    t = torch.as_tensor(value, dtype=torch.float64).flatten()
+    if t.numel() not in (1, n):
+        raise ValueError(f"{name} must be a number or {n} numbers, got {t.numel()}")
+    return t.expand(n).clone()
 
 
 class UniformStreams:

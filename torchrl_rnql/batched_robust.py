@@ -22,8 +22,8 @@ from torch import Tensor
 
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdater, _per_learner
-from torchrl_rnql.batched_common import UniformStreams
+from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdater
+from torchrl_rnql.batched_common import UniformStreams, per_learner_values
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.robust import (ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, input_scale_tensor,
@@ -67,7 +67,7 @@ class BatchedEGreedy(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
                  action_key: NestedKey = "action", device=None) -> None:
         super().__init__()
         seeds, n = [int(s) for s in seeds], len(seeds)
-        e0, e1 = _per_learner(eps_init, n, "eps_init"), _per_learner(eps_end, n, "eps_end")
+        e0, e1 = per_learner_values(eps_init, n, "eps_init"), per_learner_values(eps_end, n, "eps_end")
         if n < 1 or int(block_size) < 1 or isinstance(eps_frames, bool) or int(eps_frames) != eps_frames \
                 or eps_frames < 1:
             raise ValueError(f"need at least one seed, block_size >= 1 and eps_frames a positive integer, got "

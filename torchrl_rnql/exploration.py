@@ -1,7 +1,12 @@
-"""Boltzmann (softmax) exploration over Q-values (paper eq. 19-20)."""
+"""Boltzmann (softmax) exploration over Q-values (paper eq. 19-20): one learner (:class:`BoltzmannModule`)
+and ``N`` learners with their own generators (:class:`BatchedBoltzmann`, also in :mod:`torchrl_rnql.batched`)."""
 from __future__ import annotations
 
+import math
+from typing import Optional, Sequence
+
 import torch
+from torch import Tensor
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
@@ -10,10 +15,11 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.data.utils import _find_action_space
 from torchrl.envs.utils import exploration_type, ExplorationType
 
+from torchrl_rnql.batched_common import UniformStreams, per_learner_values
 from torchrl_rnql.defaults import BOLTZMANN
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 
-__all__ = ["BoltzmannModule"]
+__all__ = ["BatchedBoltzmann", "BoltzmannModule"]
 
 
 class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
@@ -182,3 +188,99 @@ class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
                 action = index.reshape(*batch_shape, *self._spec.shape).to(self._spec.dtype)
         tensordict.set(self.action_key, action)
         return tensordict
+
+
+
+
+class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
+    """Boltzmann exploration (eq. 19-20) for ``N`` learners, each with its own schedule and generator.
+
+    Learner ``i`` samples from ``softmax(Q_i / T_i)`` with ``T_i = max(T_min_i, T0_i decay_i^t_i)``,
+    ``t_i`` its own frame count (:meth:`step`). Its action is the inverse CDF of one uniform from
+    its own CPU ``torch.Generator``, seeded with :func:`exploration_seed` of ``seeds[i]``, so its
+    samples do not depend on ``N`` or on the other learners. The uniforms are drawn ``block_size`` at
+    a time per generator (``torch.rand(block_size, dtype=float64)``) and used in order, one per
+    learner and call (``B`` for Q-values ``(N, B, A)``); the generators' states and the unused
+    uniforms are in the state_dict. In a mode other than ``RANDOM`` (or unset) it writes the greedy
+    action (the first maximum) and draws nothing. Actions are int64 indices ``(N,)``.
+
+    Args:
+        seeds: one seed per learner (``N = len(seeds)``).
+
+    Keyword Args:
+        temperature, temperature_min, decay: ``T0``, ``T_min`` and the per-frame decay, each one
+            number or ``N`` numbers (defaults 1.0, 0.02, 0.999, as :class:`BoltzmannModule`).
+        block_size: uniforms drawn per generator at a time.
+        action_value_key, action_key: where the Q-values are read and the action written.
+        device: device of the buffers.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_rnql.batched import BatchedBoltzmann
+        >>> explore = BatchedBoltzmann([0, 1, 2], temperature=[1.0, 0.5, 0.1], decay=0.99)
+        >>> explore(TensorDict(action_value=torch.zeros(3, 4), batch_size=[3]))["action"].shape
+        torch.Size([3])
+        >>> explore.step(10, active=torch.tensor([True, False, True]))
+        >>> explore.frames.tolist()
+        [10, 0, 10]
+    """
+
+    _keep_dtype_buffers = ("temperature_init", "temperature_min", "decay", "_temperature", "_uniforms")
+
+    def __init__(self, seeds: Sequence[int], *, temperature=BOLTZMANN["temperature"],
+                 temperature_min=BOLTZMANN["temperature_min"], decay=BOLTZMANN["decay"],
+                 block_size: int = 256, action_value_key: NestedKey = "action_value",
+                 action_key: NestedKey = "action", device=None) -> None:
+        super().__init__()
+        seeds, n = [int(s) for s in seeds], len(seeds)
+        t0, tmin, dec = (per_learner_values(v, n, k) for v, k in ((temperature, "temperature"),
+                                                            (temperature_min, "temperature_min"), (decay, "decay")))
+        if n < 1 or int(block_size) < 1:
+            raise ValueError(f"need at least one seed and block_size >= 1, got {n} seeds, block_size={block_size}")
+        if not bool(((tmin > 0) & (tmin <= t0) & (dec > 0) & (dec <= 1)).all()):
+            raise ValueError("temperatures must be > 0 with temperature_min <= temperature, and decay in (0, 1]")
+        self.num_learners, self.seeds, self.block_size = n, seeds, int(block_size)
+        self.in_keys, self.out_keys = [action_value_key], [action_key]
+        self.action_value_key, self.action_key = action_value_key, action_key
+        for name, value in (("temperature_init", t0), ("temperature_min", tmin), ("decay", dec), ("_temperature", t0)):
+            self.register_buffer(name, value.clone().to(device))
+        self.register_buffer("frames", torch.zeros(n, dtype=torch.int64, device=device))
+        self._init_streams(device)
+
+    @property
+    def temperature(self) -> Tensor:
+        """The current temperatures ``T_i``, ``(N,)`` float64."""
+        return self._temperature
+
+    def step(self, frames: int = 1, active: Optional[Tensor] = None) -> None:
+        """Advance the schedule of every learner (or of those with ``active[i]``) by ``frames`` frames."""
+        if active is None:
+            self.frames.add_(int(frames))
+        else:
+            self.frames.add_(active.to(self.frames.device), alpha=int(frames))
+        # T_i on the host, one scalar libm pow per learner: the same whatever N (no SIMD lanes), and
+        # about a tenth of the tensor ops' cost at N = 20 (docs/performance.md, "Batched learners")
+        temps = [max(t_min, t0 * math.pow(dec, float(t))) for t0, t_min, dec, t in
+                 zip(self.temperature_init.tolist(), self.temperature_min.tolist(), self.decay.tolist(),
+                     self.frames.tolist())]
+        self._temperature.copy_(torch.tensor(temps, dtype=torch.float64))
+
+    def probabilities(self, action_value: Tensor) -> Tensor:
+        """``softmax(Q_i / T_i)`` per learner (eq. 19), float64, the shape of ``action_value``."""
+        T = self._temperature.view(-1, *([1] * (action_value.ndim - 1)))
+        return torch.softmax(action_value.to(torch.float64) / T, dim=-1)
+
+    def sample(self, action_value: Tensor) -> Tensor:
+        """An action per learner (and row) from ``softmax(Q / T)``: the inverse CDF of its next uniform."""
+        if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
+            raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
+        cdf = self.probabilities(action_value).cumsum(-1)
+        u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
+        index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
+        return index.clamp_max(cdf.shape[-1] - 1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        q = tensordict.get(self.action_value_key)
+        explore = exploration_type() in (ExplorationType.RANDOM, None)
+        return tensordict.set(self.action_key, self.sample(q) if explore else q.argmax(-1))
