@@ -17,12 +17,15 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import pathlib
+import platform
 import time
 
 import numpy as np
 import torch
 
 from torchrl_rnql import OSELM
+from torchrl_rnql.experiments.report.records import git_state
 
 D_IN, D_OUT = 5, 5  # the avoidance module's size: 5 ranges in, 5 actions out
 
@@ -84,7 +87,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(1)
-    print(f"torch {torch.__version__}, numpy {np.__version__}, 1 thread; per-row update cost in microseconds\n")
+    commit, dirty = git_state(pathlib.Path(__file__).resolve().parent)
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+               platform.processor() or "unknown CPU") if os.path.exists("/proc/cpuinfo") else platform.processor()
+    print(f"commit {commit[:12]}{' (dirty tree)' if dirty else ''}, {cpu}, torch {torch.__version__}, "
+          f"numpy {np.__version__}, 1 thread; per-row update cost in microseconds\n")
     header = "| L | ours (µs) | pyoselm (µs) | numpy SM loop (µs) | pyoselm / ours | ours / numpy |"
     print(header)
     print("|" + "---|" * 6)
