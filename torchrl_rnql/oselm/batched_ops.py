@@ -7,6 +7,8 @@ prior step of regularised forgetting): the single-learner classes are thin views
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -58,7 +60,8 @@ def _unsafe(what: str, who) -> ValueError:
 def rank1_terms(P: Tensor, h: Tensor, lf: float, who=None):
     """The terms of the one-row update of eq. 15-16 for ``k`` covariances at once: ``(P h, d, g g^T)``.
 
-    ``P (k, L, L)``, ``h (k, L)``; ``d = lambda_f + h^T P h`` and ``g = P h / sqrt(d)``, so the update
+    ``P (k, L, L)``, ``h (k, L)`` (or one covariance, ``(L, L)`` and ``(L,)``: the single-learner
+    classes' call, with the same bits); ``d = lambda_f + h^T P h`` and ``g = P h / sqrt(d)``, so the update
     is ``P <- (P - g g^T) / lambda_f`` and the gain ``P_new h = P h / d``. ``P`` positive definite
     gives ``h^T P h >= 0``; rounding may make it negative only within ``SAFETY_TOL`` of its scale.
     Anything below, or a non-finite value, raises ``ValueError`` (naming the learners ``who`` where
@@ -67,11 +70,16 @@ def rank1_terms(P: Tensor, h: Tensor, lf: float, who=None):
     """
     Ph = batched_matvec(P, h)
     q = (h * Ph).sum(-1)
-    safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
-    if not bool(safe.all()):
-        bad = safe.logical_not().nonzero().flatten()
-        raise _unsafe("h^T P h < 0: P is not positive definite along this row, or not finite",
-                      None if who is None else torch.as_tensor(who)[bad.cpu()])
+    if q.ndim == 0:  # one covariance: the same check on the host, one synchronisation
+        qf = float(q)
+        if not (qf >= -SAFETY_TOL * (lf + abs(qf)) and math.isfinite(qf)):
+            raise _unsafe("h^T P h < 0: P is not positive definite along this row, or not finite", who)
+    else:
+        safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
+        if not bool(safe.all()):
+            bad = safe.logical_not().nonzero().flatten()
+            raise _unsafe("h^T P h < 0: P is not positive definite along this row, or not finite",
+                          None if who is None else torch.as_tensor(who)[bad.cpu()])
     d = lf + q
     g = Ph * (1.0 / d.sqrt()).unsqueeze(-1)
     return Ph, d, g.unsqueeze(-1) * g.unsqueeze(-2)

@@ -353,12 +353,13 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         b = beta.detach()
         b64 = b if b.dtype == dtype else b.to(dtype)
         if H.shape[0] == 1:
-            Ph, d, outer = rank1_terms(P.unsqueeze(0), H, lf)
-            err = Y - _fitted(H, b64)
-            P.sub_(outer[0])
+            h = H[0]
+            Ph, d, outer = rank1_terms(P, h, lf)
+            err = Y[0] - (b64.mT.contiguous() * h).sum(-1)  # as _fitted(H, beta)[0]
+            P.sub_(outer)
             if lf != 1.0:
                 P.div_(lf)
-            b64.add_(Ph[0].unsqueeze(-1) * (err / d.unsqueeze(-1)))  # gain P_new h = P h / (lambda_f + h^T P h)
+            b64.add_(Ph.unsqueeze(-1) * (err / d))  # gain P_new h = P h / (lambda_f + h^T P h)
         else:
             err = Y - _fitted(H, b64)
             K, P_new = chunk_terms(P.unsqueeze(0), H.unsqueeze(0), lf)
