@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
-from typing import Any, Literal
+from typing import Any, Literal, Optional
 
 from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
 
@@ -58,8 +58,8 @@ class TrainConfig:
     """RLS forgetting factor in (0, 1] (1 = plain OS-ELM, the paper)"""
     covariance: Literal["per_action", "shared"] = _RNQL["covariance"]
     """RNQL: one P per action (per_action) or one P for every action (shared, plain OS-ELM, the paper)"""
-    lr: float = LEARNERS["bpql"]["lr"]
-    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2 (default 0.1); DQN: Adam learning rate (when not given: 1e-3, DQN's default)"""
+    lr: Optional[float] = None
+    """BPQL: SGD learning rate on 0.5 (Q_new - Q)^2; DQN: Adam learning rate (unset: the algorithm's default, BPQL 0.1, DQN 1e-3)"""
     dqn_cells: int = _DQN["dqn_cells"][0]
     """DQN: width of the MLP's two tanh hidden layers"""
     replay_size: int = _DQN["replay_size"]
@@ -116,6 +116,9 @@ def check_type(name: str, value: Any, hint: Any) -> Any:
     An int is accepted for a float (and returned as a float); a bool is never a number, a float
     never an int.
     """
+    if typing.get_origin(hint) is typing.Union and type(None) in typing.get_args(hint):  # Optional[X]
+        inner = [h for h in typing.get_args(hint) if h is not type(None)]
+        return None if value is None else check_type(name, value, inner[0])
     if typing.get_origin(hint) is Literal:
         choices = typing.get_args(hint)
         if value not in choices or type(value) is not type(choices[0]):
@@ -160,8 +163,8 @@ def make_config(**values: Any) -> TrainConfig:
     if unknown:
         raise ConfigError(f"unknown option(s) {unknown}; valid options are {sorted(hints)}")
     checked = {name: check_type(name, value, hints[name]) for name, value in values.items()}
-    if "lr" not in checked and checked.get("algo") == "dqn":  # the one field whose default is per algorithm
-        checked["lr"] = learner_defaults("dqn")["lr"]
+    if checked.get("lr") is None:  # the one field whose default is per algorithm (RNQL has none: BPQL's)
+        checked["lr"] = learner_defaults(checked.get("algo", "rnql")).get("lr", LEARNERS["bpql"]["lr"])
     cfg = TrainConfig(**checked)
     for name in _POSITIVE_INTS:
         if getattr(cfg, name) < 1:

@@ -6,7 +6,6 @@ of :mod:`torchrl_rnql.oselm.batched` (results independent of ``N``). See docs/ba
 """
 from __future__ import annotations
 
-
 from typing import Optional, Sequence, Tuple, Union
 
 import torch

@@ -25,11 +25,16 @@ __all__ = ["RecursiveLeastSquares"]
 DEFAULT_TRACE_GROWTH = 1e4
 
 
+def _row_fitted(h: Tensor, beta: Tensor) -> Tensor:
+    """``h beta`` for one row ``h (L,)`` as :class:`~torchrl_rnql.oselm.batched.BatchedRLS` computes a
+    column's ``h beta``: a contiguous reduction per column, so a learner of a batch and this module
+    agree bit for bit."""
+    return (beta.mT.contiguous() * h).sum(-1)
+
+
 def _fitted(H: Tensor, beta: Tensor) -> Tensor:
-    """``H beta`` for rows ``H (k, L)``: one row as :class:`~torchrl_rnql.oselm.batched.BatchedRLS`
-    computes a column's ``h beta`` (a contiguous reduction per column, so a learner of a batch and this
-    module agree bit for bit), a chunk by ``matmul``."""
-    return H @ beta if H.shape[0] > 1 else (beta.mT.contiguous() * H[0]).sum(-1).unsqueeze(0)
+    """``H beta`` for rows ``H (k, L)``: one row by :func:`_row_fitted`, a chunk by ``matmul``."""
+    return H @ beta if H.shape[0] > 1 else _row_fitted(H[0], beta).unsqueeze(0)
 
 
 class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
@@ -355,7 +360,7 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         if H.shape[0] == 1:
             h = H[0]
             Ph, d, outer = rank1_terms(P, h, lf)
-            err = Y[0] - (b64.mT.contiguous() * h).sum(-1)  # as _fitted(H, beta)[0]
+            err = Y[0] - _row_fitted(h, b64)
             P.sub_(outer)
             if lf != 1.0:
                 P.div_(lf)
