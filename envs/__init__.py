@@ -48,6 +48,7 @@ from .robot_env import DEFAULT_ACTIONS, DEFAULT_SENSOR_ANGLES, RobotEnv
 from .tasks import AvoidanceEnv, GoalSeekingEnv, NavigationEnv
 from .world import World
 from .world_file import WorldFileError, available_worlds
+from ._world_io import atomic_write
 from .rendering import plot_trajectory, plot_world, trajectory_from_infos
 
 __all__ = [
@@ -58,6 +59,7 @@ __all__ = [
     "RobotEnv",
     "World",
     "WorldFileError",
+    "atomic_write",
     "InvalidActionError",
     "available_worlds",
     "DifferentialDrive",

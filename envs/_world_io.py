@@ -175,18 +175,62 @@ def dump_yaml(data: dict) -> str:
     return yaml.dump(data, Dumper=_WorldYAMLDumper, sort_keys=False, allow_unicode=True)
 
 
-def atomic_write(path: Path, raw: bytes) -> None:
-    """Write ``raw`` to a temporary file beside ``path``, fsync it, and rename it over ``path``."""
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # PermissionError: another user's live process
+        return True
+    return True
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Remove the temporaries of ``path`` left by writers that died (SIGKILL, power loss) mid-write.
+
+    A temporary is named ``.<name>.<pid>.<random>.tmp``; one whose process no longer runs is
+    litter. A live writer's temporary (another process writing the same file) is left alone.
+    """
+    prefix = f".{path.name}."
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return
+    for name in names:
+        if not (name.startswith(prefix) and name.endswith(".tmp")):
+            continue
+        pid = name[len(prefix):-len(".tmp")].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            with contextlib.suppress(OSError):
+                os.unlink(path.parent / name)
+
+
+def atomic_write(path, data) -> None:
+    """Write ``data`` to ``path`` atomically: the old file or the new one, never a torn one.
+
+    ``data`` is ``bytes``, or a callable ``write(file)`` that writes into a binary file object. It
+    goes to a temporary file beside ``path`` (``.<name>.<pid>.<random>.tmp``), is fsynced and
+    renamed over ``path``, then the folder is fsynced. The new file gets the mode ``open()`` would
+    give it (``0o666`` less the umask), or the mode of the file it replaces. A write that fails
+    (a full disk, a signal) leaves the old file and removes its temporary; temporaries that killed
+    writers left behind are removed by the next write of the same file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temporaries(path)
     try:
         mode = path.stat().st_mode & 0o7777  # replacing a file keeps its permissions
     except OSError:
         umask = os.umask(0)
         os.umask(umask)
         mode = 0o666 & ~umask  # what open() would have given a new file
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
+            if callable(data):
+                data(fh)
+            else:
+                fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, mode)

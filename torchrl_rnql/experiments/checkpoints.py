@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 import hashlib
-import os
 import pathlib
-import tempfile
 from importlib import resources
 
 import torch
+from rnql_envs import atomic_write
 
 from torchrl_rnql.modules import OSELMQNet
 
@@ -47,20 +46,11 @@ def shipped_checkpoint(task: str, algo: str = "rnql") -> pathlib.Path:
 def atomic_write_bytes(path: pathlib.Path, write) -> None:
     """Call ``write(file)`` on a temporary file beside ``path``, then rename it over ``path``.
 
-    A crash mid-write leaves the old file (or none), never a truncated one.
+    A crash mid-write leaves the old file (or none), never a truncated one; the file gets the
+    umask's mode, and no temporary stays behind. This is :func:`rnql_envs.atomic_write`, the
+    project's one atomic writer (docs/reliability.md, "Files").
     """
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(pathlib.Path(path), write)
 
 
 def state_digest(state_dict: dict) -> str:

@@ -11,7 +11,14 @@ from typing import Any, Literal, Optional
 
 from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
 
-__all__ = ["ConfigError", "SwapArgs", "TrainConfig", "make_config", "check_type"]
+__all__ = ["FORGETTING_MIN", "SEED_MAX", "ConfigError", "SwapArgs", "TrainConfig", "check_seed", "check_type",
+           "make_config"]
+
+SEED_MAX = 2**32 - 1
+"""Seeds are in [0, SEED_MAX]: numpy's ``np.random.seed`` and gymnasium's reset seeds take no others."""
+FORGETTING_MIN = 1e-3
+"""The smallest RLS forgetting factor a run accepts: below it P grows by 1/forgetting per update
+faster than the regulariser bounds it in float64 (docs/reliability.md, "Every option validated")."""
 
 
 _RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
@@ -146,6 +153,15 @@ def check_type(name: str, value: Any, hint: Any) -> Any:
     raise TypeError(f"unsupported option type {hint!r} for {name}")  # pragma: no cover - a programming error
 
 
+def check_seed(name: str, value: Any) -> int:
+    """``value`` if it is an int seed in [0, 2**32 - 1]; else ConfigError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name}: expected an int seed, got {value!r}")
+    if not 0 <= value <= SEED_MAX:
+        raise ConfigError(f"{name}: a seed must be in [0, 2**32 - 1], got {value}")
+    return value
+
+
 def make_config(**values: Any) -> TrainConfig:
     """A validated :class:`TrainConfig`: an unknown key, a wrong type or a value out of range raises
     :class:`ConfigError` naming the key.
@@ -176,9 +192,12 @@ def make_config(**values: Any) -> TrainConfig:
             raise ConfigError(f"{name}: must be > 0, got {getattr(cfg, name)}")
     if not 0 < cfg.gamma < 1:
         raise ConfigError(f"gamma: must be in (0, 1), got {cfg.gamma}")
-    for name in ("eta", "forgetting", "temperature_decay"):
+    for name in ("eta", "temperature_decay"):
         if not 0 < getattr(cfg, name) <= 1:
             raise ConfigError(f"{name}: must be in (0, 1], got {getattr(cfg, name)}")
+    if not FORGETTING_MIN <= cfg.forgetting <= 1:
+        raise ConfigError(f"forgetting: must be in [{FORGETTING_MIN:g}, 1], got {cfg.forgetting}")
+    check_seed("seed", cfg.seed)
     if cfg.preset != "none" and cfg.algo != "rnql":
         raise ConfigError(f"preset: {cfg.preset!r} is a preset of rnql; use algo rnql (got {cfg.algo!r})")
     if cfg.forward_reward < 0:
