@@ -29,9 +29,10 @@ from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
 from torchrl_rnql.batched_robust import make_batched_robust_learner
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
-from torchrl_rnql.experiments.checkpoints import save_module
+from torchrl_rnql.experiments.checkpoints import check_fresh_output, save_module
 from torchrl_rnql.experiments.config import ConfigError, TrainConfig
 from torchrl_rnql.experiments.training import TrainResult
+from torchrl_rnql.experiments.signals import Interrupted, stop_signals
 from torchrl_rnql.robust import preset_with
 from torchrl_rnql.vector_env import SeededVectorEnv
 
@@ -75,14 +76,18 @@ def _learner(cfg: TrainConfig, n_obs: int, n_actions: int, seeds):
 
 
 def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optional[BehaviourTask] = None,
-                env_kwargs: Optional[dict] = None, preset_options: Optional[dict] = None) -> list[TrainResult]:
+                env_kwargs: Optional[dict] = None, preset_options: Optional[dict] = None,
+                overwrite: bool = False) -> list[TrainResult]:
     """Train the seeds of one configuration as ``N = len(cfgs)`` learners; one result per learner.
 
     ``preset_options`` (with ``preset="robust"`` only) override fields of the preset (a tuning run;
     ``gamma`` among them replaces the task's); they are saved in each module's checkpoint.
 
     Writes ``<out>/<run_name>.pt`` per learner and, with ``tensorboard``, one TensorBoard run per
-    learner under ``<out>/tensorboard/``.
+    learner under ``<out>/tensorboard/``. A batch keeps no resumable state: SIGINT, SIGTERM or SIGHUP
+    stop it at the next step, save every learner's module as it stands (``interrupted`` in its
+    checkpoint), and raise :class:`~torchrl_rnql.experiments.signals.Interrupted`. A module file
+    already in ``out`` is refused unless ``overwrite`` (docs/reliability.md).
     """
     check_batchable(cfgs)
     cfg = cfgs[0]
@@ -92,6 +97,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     preset_with(preset_options)  # an unknown field raises before anything is built
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
+    check_fresh_output(out, [out / f"{c.run_name}.pt" for c in cfgs], overwrite=overwrite)
     seeds = [c.seed for c in cfgs]
     n = len(seeds)
     world = cfg.world or task.default_world
@@ -128,51 +134,52 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     bar = tqdm(total=cfg.max_train_steps, desc=f"{cfg.run_name.rsplit('_seed', 1)[0]} x{n}",
                disable=not cfg.progress, mininterval=0.5)
     t_start = time.perf_counter()
-    for step in range(1, cfg.max_train_steps + 1):
-        with torch.no_grad():
-            td = policy(td)
-        transition, td = env.step_and_maybe_reset(td)
-        metrics = updater.step(transition, active)
-        exploration.step(1, active)
-        steps += active
-        nxt = transition["next"]
-        reward = nxt["reward"].reshape(n).to(torch.float64)
-        done = nxt["done"].reshape(n) & active
-        terminated = nxt["terminated"].reshape(n) & active
-        episode_return += reward * active
-        if task.name == "avoidance":
-            collisions += terminated
-        for i in done.nonzero().flatten().tolist():
-            episodes[i] += 1
-            if writers:
-                writers[i].add_scalar("charts/episodic_return", float(episode_return[i]), int(steps[i]))
-            episode_return[i] = 0.0
-        if writers and step % 100 == 0:
-            boltzmann = hasattr(exploration, "temperature")  # else the robust preset's epsilon-greedy
-            temps = (exploration.temperature if boltzmann else exploration.eps).tolist()
-            for i in active.nonzero().flatten().tolist():
-                writers[i].add_scalar("losses/td_loss", float(metrics["td_error"][i]) ** 2, int(steps[i]))
-                writers[i].add_scalar("losses/q_values", float(metrics["q_value"][i]), int(steps[i]))
-                writers[i].add_scalar("charts/temperature" if boltzmann else "charts/epsilon", temps[i], int(steps[i]))
-                writers[i].add_scalar("charts/collisions", int(collisions[i]), int(steps[i]))
-        if step % cfg.check_every == 0:
-            ready = active if cfg.algo == "bpql" else active & updater.initialized.reshape(n).cpu()
-            t_check = time.perf_counter()
-            for i in ready.nonzero().flatten().tolist():
-                check = task.check(check_env, GreedyQPolicy(learner.net.learner(i)), cfg)
-                checks[i] += 1
-                curves[i].append((int(steps[i]), check.curve_steps))
+    with stop_signals() as stop:
+        for step in range(1, cfg.max_train_steps + 1):
+            with torch.no_grad():
+                td = policy(td)
+            transition, td = env.step_and_maybe_reset(td)
+            metrics = updater.step(transition, active)
+            exploration.step(1, active)
+            steps += active
+            nxt = transition["next"]
+            reward = nxt["reward"].reshape(n).to(torch.float64)
+            done = nxt["done"].reshape(n) & active
+            terminated = nxt["terminated"].reshape(n) & active
+            episode_return += reward * active
+            if task.name == "avoidance":
+                collisions += terminated
+            for i in done.nonzero().flatten().tolist():
+                episodes[i] += 1
                 if writers:
-                    writers[i].add_scalar("charts/greedy_check_steps", check.curve_steps, int(steps[i]))
-                if check.passed:
-                    converged[i] = True
-                    active[i] = False
-                    train_time[i] = time.perf_counter() - t_start - check_time
-            check_time += time.perf_counter() - t_check
-            bar.set_postfix(converged=sum(converged), refresh=False)
-        bar.update(1)
-        if not bool(active.any()):
-            break
+                    writers[i].add_scalar("charts/episodic_return", float(episode_return[i]), int(steps[i]))
+                episode_return[i] = 0.0
+            if writers and step % 100 == 0:
+                boltzmann = hasattr(exploration, "temperature")  # else the robust preset's epsilon-greedy
+                temps = (exploration.temperature if boltzmann else exploration.eps).tolist()
+                for i in active.nonzero().flatten().tolist():
+                    writers[i].add_scalar("losses/td_loss", float(metrics["td_error"][i]) ** 2, int(steps[i]))
+                    writers[i].add_scalar("losses/q_values", float(metrics["q_value"][i]), int(steps[i]))
+                    writers[i].add_scalar("charts/temperature" if boltzmann else "charts/epsilon", temps[i], int(steps[i]))
+                    writers[i].add_scalar("charts/collisions", int(collisions[i]), int(steps[i]))
+            if step % cfg.check_every == 0:
+                ready = active if cfg.algo == "bpql" else active & updater.initialized.reshape(n).cpu()
+                t_check = time.perf_counter()
+                for i in ready.nonzero().flatten().tolist():
+                    check = task.check(check_env, GreedyQPolicy(learner.net.learner(i)), cfg)
+                    checks[i] += 1
+                    curves[i].append((int(steps[i]), check.curve_steps))
+                    if writers:
+                        writers[i].add_scalar("charts/greedy_check_steps", check.curve_steps, int(steps[i]))
+                    if check.passed:
+                        converged[i] = True
+                        active[i] = False
+                        train_time[i] = time.perf_counter() - t_start - check_time
+                check_time += time.perf_counter() - t_check
+                bar.set_postfix(converged=sum(converged), refresh=False)
+            bar.update(1)
+            if not bool(active.any()) or stop.requested:
+                break
     elapsed = time.perf_counter() - t_start - check_time
     bar.close()
     env.close()
@@ -184,11 +191,16 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             writers[i].close()
         path = save_module(out / f"{c.run_name}.pt", net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
                            train_steps=int(steps[i]), converged=converged[i],
-                           **({"preset_options": preset_options} if preset_options else {}))
+                           **({"preset_options": preset_options} if preset_options else {}),
+                           **({"interrupted": stop.signum} if stop.requested else {}))
         lam = float(updater.rls.lam[i]) if hasattr(updater, "rls") else 0.0
         results.append(TrainResult(
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,
             check_time_s=check_time, checks=checks[i], collisions=int(collisions[i]), episodes=int(episodes[i]),
             lsqi_lambda=lam, checkpoint=str(path), tensorboard=str(out / "tensorboard") if writers else "",
             net=net, config=c, learning_curve=curves[i]))
+    if stop.requested:
+        raise Interrupted(f"{stop.name} after {int(steps.max())} learning steps; a batch keeps no resumable state: "
+                          f"each learner's module as it stood is saved in {out} (marked interrupted), and a rerun "
+                          "with --overwrite starts again", stop.signum)
     return results

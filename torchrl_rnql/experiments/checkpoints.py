@@ -1,6 +1,7 @@
 """Behaviour-module checkpoints: save atomically, load with checks, and the modules shipped in the wheel."""
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import pathlib
 from importlib import resources
@@ -10,8 +11,9 @@ from rnql_envs import atomic_write
 
 from torchrl_rnql.modules import OSELMQNet
 
-__all__ = ["FORMAT_VERSION", "MODULE_KIND", "CheckpointError", "atomic_write_bytes", "load_module",
-           "package_version", "save_module", "shipped_checkpoint"]
+__all__ = ["FORMAT_VERSION", "MODULE_KIND", "CheckpointError", "OutputError", "atomic_write_bytes",
+           "check_fresh_output", "check_writable", "load_module", "package_version", "save_module",
+           "shipped_checkpoint"]
 
 _TASKS = ("avoidance", "goal_seeking")
 _ALGOS = ("rnql", "bpql", "dqn")
@@ -32,6 +34,41 @@ def package_version() -> str:
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable or not a behaviour module; the message names the file."""
+
+
+class OutputError(Exception):
+    """An output folder that cannot take a run's files (a file, read-only, full) or holds another run's
+    files; the message names the path and what was kept."""
+
+
+def check_writable(folder) -> pathlib.Path:
+    """Create ``folder`` if needed and probe it with a small atomic write; :class:`OutputError` if it
+    is a file, cannot be created, or cannot be written (read-only, full). Nothing is left behind."""
+    folder = pathlib.Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"--out {folder} is a file, not a folder")
+    probe = folder / ".rnql-write-probe"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(probe, b"torchrl-rnql checks that this folder takes files\n" * 64)
+        probe.unlink()
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+        raise OutputError(f"--out {folder} cannot be written: {err.strerror or err}") from None
+    return folder
+
+
+def check_fresh_output(out, paths, *, overwrite: bool = False, resume_hint=None) -> None:
+    """Refuse a fresh run whose files (``paths``) already exist in ``out``, unless ``overwrite``; then
+    probe ``out`` for writing (:func:`check_writable`). ``resume_hint``, an existing state file, is
+    named in the message as the way to continue."""
+    taken = [pathlib.Path(p) for p in paths if pathlib.Path(p).exists()]
+    if taken and not overwrite:
+        hint = (f"continue it with --resume {resume_hint}, or pass --overwrite to start again"
+                if resume_hint is not None else "pass --overwrite to replace it, or choose another --out")
+        raise OutputError(f"{taken[0]} already exists (another run's {'state' if resume_hint else 'file'}); {hint}")
+    check_writable(out)
 
 
 def shipped_checkpoint(task: str, algo: str = "rnql") -> pathlib.Path:

@@ -78,9 +78,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     """The library's user-error types, imported lazily (they live beside torch code)."""
     from rnql_envs import WorldFileError
 
-    from torchrl_rnql.experiments.checkpoints import CheckpointError
+    from torchrl_rnql.experiments.checkpoints import CheckpointError, OutputError
 
-    return (UsageError, ConfigError, CheckpointError, WorldFileError, FileNotFoundError)
+    return (UsageError, ConfigError, CheckpointError, OutputError, WorldFileError, FileNotFoundError)
 
 
 def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], Any], argv=None) -> int:
@@ -93,11 +93,13 @@ def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], A
         _fail(prog, " ".join(str(err).split()))
     try:
         body(ns)
-    except KeyboardInterrupt as err:
+    except KeyboardInterrupt as err:  # signals.Interrupted carries its signal; a bare Ctrl-C is SIGINT
         state = getattr(err, "state_path", None)
-        message = f"interrupted: {err}; continue with: {prog} --resume {state}" if state else "interrupted"
+        text = " ".join(str(err).split())
+        message = (f"interrupted: {text}; continue with: {prog} --resume {state}" if state
+                   else f"interrupted: {text}" if text else "interrupted")
         print(f"{prog}: {message}", file=sys.stderr)
-        return 130
+        return 128 + int(getattr(err, "signum", 2))
     except Exception as err:
         if isinstance(err, _user_errors()):
             _fail(prog, " ".join(str(err).split()))
@@ -141,6 +143,9 @@ def _train_parser() -> ArgumentParser:
     parser.add_argument("--resume", type=Optional[str], default=None,
                         help="continue the run whose state file this is (<out>/<run>.state.pt), exactly as if it "
                              "had not stopped; its recorded options are used, --out defaults to the file's folder")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh even where --out holds this run's module or state (by default a fresh "
+                             "run never replaces another run's files)")
     _out_option(parser, "train")
     return parser
 
@@ -176,9 +181,9 @@ def _train(ns) -> None:
     if cfg.algo == "dqn" or cfg.preset != "none":  # batched, one learner (docs/batched.md, docs/robust.md)
         from torchrl_rnql.experiments.batched_training import train_batch
 
-        report(train_batch([cfg], out)[0])
+        report(train_batch([cfg], out, overwrite=ns.overwrite)[0])
     else:
-        report(train(cfg, out, resume=ns.resume))
+        report(train(cfg, out, resume=ns.resume, overwrite=ns.overwrite))
 
 
 def train_main(argv=None) -> int:

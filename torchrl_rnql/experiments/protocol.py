@@ -209,7 +209,7 @@ def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> di
     torch.set_num_threads(1)
     cfg = _train_config(kind, algo, seed, proto)
     try:
-        result = train(cfg, pathlib.Path(root) / _rel_dir(algo))
+        result = train(cfg, pathlib.Path(root) / _rel_dir(algo), overwrite=True)  # the protocol owns its folders
     except ValueError as err:
         failure = _failure_kind(str(err))
         if failure is None:
@@ -266,7 +266,7 @@ def train_trial_batch(kind: str, algo: str, seeds, proto: Protocol, root: str,
     while pending:
         cfgs = [_with(_train_config(kind, algo, s, proto), overrides) for s in pending]
         try:
-            results = train_batch(cfgs, out, preset_options=preset_options)
+            results = train_batch(cfgs, out, preset_options=preset_options, overwrite=True)
         except ValueError as err:
             message = str(err)
             failure = _failure_kind(message)

@@ -8,15 +8,19 @@ replayed into it, which restores the pose, the episode's step count and the envi
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import math
 import pathlib
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 import torch
 
 from torchrl_rnql.experiments.checkpoints import FORMAT_VERSION, CheckpointError, atomic_write_bytes, package_version
 
-__all__ = ["RUN_STATE_KIND", "capture_rng", "load_run_state", "restore_rng", "save_run_state"]
+__all__ = ["RUN_STATE_KIND", "capture_rng", "check_run_state", "config_digest", "load_run_state", "restore_rng",
+           "save_run_state", "world_digest"]
 
 RUN_STATE_KIND = "torchrl-rnql training state"
 
@@ -35,10 +39,24 @@ def restore_rng(state: dict) -> None:
                          state["numpy_has_gauss"], state["numpy_cached_gaussian"]))
 
 
+def config_digest(value) -> str:
+    """SHA-256 of a JSON-able value in canonical form (sorted keys): the recorded options' fingerprint."""
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=repr).encode()).hexdigest()
+
+
+def world_digest(world: str) -> str:
+    """SHA-256 of the world file that ``world`` (a shipped name or a path) loads: an edit to it shows."""
+    from rnql_envs import World
+
+    return hashlib.sha256(pathlib.Path(World.load(world).source).read_bytes()).hexdigest()
+
+
 def save_run_state(path, *, config: dict, algo: str, task: str, observation_size: int, num_actions: int,
                    loss: torch.nn.Module, updater: torch.nn.Module, exploration: torch.nn.Module,
-                   counters: dict, actions: list[int]) -> pathlib.Path:
-    """Write the run's state atomically (temporary file, fsync, rename)."""
+                   counters: dict, actions: list[int], world: Optional[str] = None,
+                   env_kwargs: Optional[dict] = None) -> pathlib.Path:
+    """Write the run's state atomically (temporary file, fsync, rename), with the fingerprints of its
+    options, its world file and its environment options (:func:`check_run_state` compares them)."""
     payload = {
         "kind": RUN_STATE_KIND,
         "format_version": FORMAT_VERSION,
@@ -54,6 +72,10 @@ def save_run_state(path, *, config: dict, algo: str, task: str, observation_size
         "rng": capture_rng(),
         "counters": dict(counters),
         "actions": torch.tensor(actions, dtype=torch.int8),
+        "config_sha256": config_digest(config),
+        "world": world,
+        "world_sha256": world_digest(world) if world is not None else None,
+        "env_kwargs_sha256": config_digest(env_kwargs or {}),
     }
     path = pathlib.Path(path)
     atomic_write_bytes(path, lambda f: torch.save(payload, f))
@@ -75,7 +97,82 @@ def load_run_state(path) -> dict[str, Any]:
     if state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: format version {state.get('format_version')!r} is not "
                               f"{FORMAT_VERSION}, the one this torchrl-rnql reads")
-    for key in ("config", "loss", "updater", "exploration", "rng", "counters", "actions"):
+    for key in ("config", "loss", "updater", "exploration", "rng", "counters", "actions", "config_sha256",
+                "num_actions", "observation_size"):
         if key not in state:
             raise CheckpointError(f"{path}: the training state lacks {key!r}")
+    _check_contents(path, state)
     return state
+
+
+def _tensors(prefix: str, value):
+    """Every tensor under ``value`` (nested dicts and lists), with its dotted name."""
+    if isinstance(value, torch.Tensor):
+        yield prefix, value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _tensors(f"{prefix}.{key}", item)
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _tensors(f"{prefix}.{i}", item)
+
+
+def _numbers(prefix: str, value):
+    """Every float under ``value`` (nested dicts and lists), with its dotted name."""
+    if isinstance(value, float):
+        yield prefix, value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _numbers(f"{prefix}.{key}", item)
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _numbers(f"{prefix}.{i}", item)
+
+
+def _check_contents(path, state: dict) -> None:
+    """The checks that need nothing but the file: fingerprint, finite values, action range, step counts."""
+    config = state["config"]
+    if not isinstance(config, dict) or state["config_sha256"] != config_digest(config):
+        raise CheckpointError(f"{path}: config does not match its recorded SHA-256 (the options were edited)")
+    for part in ("loss", "updater", "exploration", "counters"):
+        for name, value in _tensors(part, state[part]):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise CheckpointError(f"{path}: {name} contains NaN or inf")
+        for name, value in _numbers(part, state[part]):
+            if not math.isfinite(value):
+                raise CheckpointError(f"{path}: {name} is {value}, not a finite number")
+    counters = state["counters"]
+    steps = counters.get("steps") if isinstance(counters, dict) else None
+    if type(steps) is not int or steps < 0:
+        raise CheckpointError(f"{path}: counters.steps must be an int >= 0, got {steps!r}")
+    cap = config.get("max_train_steps")
+    if type(cap) is int and steps > cap:
+        raise CheckpointError(f"{path}: counters.steps {steps} exceeds max_train_steps {cap}")
+    for key in ("collisions", "episodes", "checks"):
+        value = counters.get(key, 0)
+        if type(value) is not int or not 0 <= value <= steps:
+            raise CheckpointError(f"{path}: counters.{key} must be an int in [0, steps], got {value!r}")
+    actions = state["actions"]
+    if not isinstance(actions, torch.Tensor) or actions.dim() != 1 or actions.is_floating_point():
+        raise CheckpointError(f"{path}: actions must be a 1-D integer tensor")
+    if actions.numel() != steps:
+        raise CheckpointError(f"{path}: {actions.numel()} actions are recorded for {steps} learning steps")
+    n = state["num_actions"]
+    if type(n) is not int or n < 1:
+        raise CheckpointError(f"{path}: num_actions must be an int >= 1, got {n!r}")
+    if actions.numel() and not (0 <= int(actions.min()) and int(actions.max()) < n):
+        bad = int(actions.max()) if int(actions.max()) >= n else int(actions.min())
+        raise CheckpointError(f"{path}: a recorded action is {bad}, outside the {n} actions [0, {n - 1}]")
+
+
+def check_run_state(path, state: dict, *, world: str, env_kwargs: Optional[dict], task: str) -> None:
+    """The checks against the run it resumes: the same task, the same world file (unchanged since the
+    state was saved) and the same environment options; :class:`CheckpointError` naming the field."""
+    if state.get("task") != task:
+        raise CheckpointError(f"{path}: task is {state.get('task')!r}, not {task!r}")
+    if state.get("world") != world:
+        raise CheckpointError(f"{path}: world is {state.get('world')!r}, not {world!r}")
+    if state.get("world_sha256") != world_digest(world):
+        raise CheckpointError(f"{path}: world_sha256: the world file of {world!r} changed since the state was saved")
+    if state.get("env_kwargs_sha256") != config_digest(env_kwargs or {}):
+        raise CheckpointError(f"{path}: env_kwargs_sha256: the environment options differ from the recorded run's")

@@ -143,7 +143,7 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
         try:
             check_batchable(cfgs)
             t0 = time.perf_counter()
-            results = train_batch(cfgs, modules)
+            results = train_batch(cfgs, modules, overwrite=True)  # the sweep owns its module folders
             wall = (time.perf_counter() - t0) / len(cells)
             return [_record(cell, result, cfg, wall) for cell, result, cfg in zip(cells, results, cfgs)]
         except (ConfigError, ValueError):
@@ -152,7 +152,7 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
     for cell, cfg in zip(cells, cfgs):
         t0 = time.perf_counter()
         try:
-            result = train(cfg, modules)
+            result = train(cfg, modules, overwrite=True)
         except ValueError as err:  # a start that cannot be made (e.g. the original OS-ELM start) is a result
             records.append({"key": cell["key"], "config": cell["config"], "converged": False, "error": str(err),
                             "train_steps": 0, "wall_s": time.perf_counter() - t0, "tests": {}})

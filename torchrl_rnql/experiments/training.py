@@ -13,9 +13,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import pathlib
-import signal
 import sys
-import threading
 import time
 from typing import Optional
 
@@ -28,9 +26,10 @@ from tqdm.auto import tqdm
 
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
-from torchrl_rnql.experiments.checkpoints import save_module
+from torchrl_rnql.experiments.checkpoints import OutputError, check_fresh_output, save_module
 from torchrl_rnql.experiments.config import PRESENTATION_OPTIONS, ConfigError, TrainConfig
-from torchrl_rnql.experiments.run_state import load_run_state, restore_rng, save_run_state
+from torchrl_rnql.experiments.run_state import check_run_state, load_run_state, restore_rng, save_run_state
+from torchrl_rnql.experiments.signals import Interrupted, stop_signals
 from torchrl_rnql.exploration import BoltzmannModule
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.modules import OSELMQNet
@@ -60,15 +59,16 @@ class TrainResult:
     (goal seeking); ``BehaviourTask.curve``"""
 
 
-class TrainingInterrupted(KeyboardInterrupt):
-    """Training stopped by SIGINT (Ctrl-C) after saving its state; resume it from :attr:`state_path`."""
+class TrainingInterrupted(Interrupted):
+    """Training stopped by SIGINT, SIGTERM or SIGHUP after saving its state; resume it from :attr:`state_path`."""
 
-    def __init__(self, state_path: pathlib.Path, steps: int) -> None:
-        super().__init__(f"interrupted after {steps} learning steps; state saved to {state_path}")
+    def __init__(self, state_path: pathlib.Path, steps: int, signum: int = 2) -> None:
+        import signal
+
+        super().__init__(f"{signal.Signals(signum).name} after {steps} learning steps; state saved to {state_path}",
+                         signum)
         self.state_path = pathlib.Path(state_path)
         self.steps = steps
-
-
 
 
 def state_path_for(cfg: TrainConfig, out) -> pathlib.Path:
@@ -101,14 +101,17 @@ class _ReplayThenPolicy(TensorDictModuleBase):
 
 
 def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask] = None,
-          env_kwargs: Optional[dict] = None, resume=None) -> TrainResult:
+          env_kwargs: Optional[dict] = None, resume=None, overwrite: bool = False) -> TrainResult:
     """Train one behaviour module online until the stop rule holds or ``cfg.max_train_steps`` pass.
 
     Writes ``<out>/<run_name>.pt`` (the module) and, with ``cfg.tensorboard``,
     ``<out>/tensorboard/<run_name>/``. Every ``cfg.checkpoint_every`` steps (and on SIGINT) it writes
     its whole state to ``<out>/<run_name>.state.pt``; ``resume=`` that file continues the run
     exactly as if it had not stopped (the same final weights), and the file is removed when the run
-    ends. On SIGINT it saves, then raises :class:`TrainingInterrupted`. ``task`` overrides
+    ends. On SIGINT, SIGTERM or SIGHUP it saves, then raises :class:`TrainingInterrupted`. A fresh
+    run (no ``resume``) into an ``out`` that holds this run name's module or state is refused
+    (:class:`~torchrl_rnql.experiments.checkpoints.OutputError`) unless ``overwrite``; ``out`` is
+    probed for writing before anything trains (docs/reliability.md). ``task`` overrides
     ``cfg.task`` (for custom tasks). ``algo="dqn"`` trains through
     :func:`~torchrl_rnql.experiments.batched_training.train_batch` (one learner), not here.
     """
@@ -117,7 +120,11 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
                           "bpql; it trains through train_batch([cfg], out) (rnql-train does that; docs/batched.md)")
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
+    state_path = state_path_for(cfg, out)
+    module_path = out / f"{cfg.run_name}.pt"
     state = None
+    world = cfg.world or task.default_world
+    env_kwargs = task.env_options(cfg, env_kwargs)
     if resume is not None:
         state = load_run_state(resume)
         recorded = state["config"]
@@ -126,10 +133,11 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
         if differ:
             raise ConfigError(f"--resume: {resume} was recorded with other options: "
                               + ", ".join(f"{k}={recorded.get(k)!r} (not {getattr(cfg, k)!r})" for k in differ))
+        check_run_state(resume, state, world=world, env_kwargs=env_kwargs, task=task.name)
+    check_fresh_output(out, [module_path] + ([state_path] if state is None else []), overwrite=overwrite or state is not None,
+                       resume_hint=state_path if state is None and state_path.exists() else None)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
-    world = cfg.world or task.default_world
-    env_kwargs = task.env_options(cfg, env_kwargs)
     check_env = task.check_env(world, cfg, env_kwargs)
     env = GymEnv(task.env_id, world=world, start=task.train_start, max_episode_steps=cfg.max_episode_steps,
                  categorical_action_encoding=True, **env_kwargs)
@@ -154,7 +162,6 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     replay = _ReplayThenPolicy(learner.actor, policy, actions, env.action_spec)
 
     run_name = cfg.run_name
-    state_path = state_path_for(cfg, out)
     logger = None
     tb_dir = ""
     if cfg.tensorboard:
@@ -175,17 +182,22 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
         counters.update(state["counters"])
         restore_rng(state["rng"])
 
-    def save_state() -> pathlib.Path:
-        return save_run_state(state_path, config=dataclasses.asdict(cfg), algo=cfg.algo, task=task.name,
-                              observation_size=n_obs, num_actions=net.num_actions, loss=learner.loss,
-                              updater=updater, exploration=exploration,
-                              counters={**counters, "train_time": counters["train_time"] + time.perf_counter() - t_start - check_time},
-                              actions=actions)
+    saved_at = [int(state["counters"]["steps"]) if state is not None else None]
 
-    interrupted = []
-    previous_handler = None
-    if threading.current_thread() is threading.main_thread():
-        previous_handler = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+    def save_state() -> pathlib.Path:
+        try:
+            path = save_run_state(
+                state_path, config=dataclasses.asdict(cfg), algo=cfg.algo, task=task.name, observation_size=n_obs,
+                num_actions=net.num_actions, loss=learner.loss, updater=updater, exploration=exploration,
+                counters={**counters, "train_time": counters["train_time"] + time.perf_counter() - t_start - check_time},
+                actions=actions, world=world, env_kwargs=env_kwargs)
+        except (OSError, RuntimeError) as err:  # a full disk: torch.save raises RuntimeError ("unexpected pos")
+            last = (f"the last good state is {state_path} (step {saved_at[0]})" if saved_at[0] is not None
+                    else "no state was saved before")
+            raise OutputError(f"could not write the run state {state_path} at learning step {counters['steps']}: "
+                              f"{' '.join(str(err).split()) or type(err).__name__}; {last}") from None
+        saved_at[0] = counters["steps"]
+        return path
 
     collector = Collector(env, replay, frames_per_batch=1, total_frames=cfg.max_train_steps,
                           auto_register_policy_transforms=False)
@@ -199,6 +211,8 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
     check_time = 0.0
     t_start = time.perf_counter()
     t_window, steps_window = t_start, counters["steps"]
+    signals = stop_signals()
+    stop = signals.__enter__()
     try:
         for batch in collector:
             if to_replay:
@@ -248,14 +262,13 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
                     converged = True
                     break
             bar.update(1)
-            if interrupted:
+            if stop.requested:
                 save_state()
-                raise TrainingInterrupted(state_path, steps)
+                raise TrainingInterrupted(state_path, steps, stop.signum)
             if cfg.checkpoint_every and steps % cfg.checkpoint_every == 0:
                 save_state()
     finally:
-        if previous_handler is not None:
-            signal.signal(signal.SIGINT, previous_handler)
+        signals.__exit__(None, None, None)
         bar.close()
         collector.shutdown()
         env.close()
@@ -268,8 +281,17 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
         logger.log_scalar("charts/converged", float(converged), step=steps)
         logger.experiment.flush()
 
-    path = save_module(out / f"{run_name}.pt", net, task=task.name, algo=cfg.algo, config=dataclasses.asdict(cfg),
-                       train_steps=steps, converged=converged)
+    try:
+        path = save_module(module_path, net, task=task.name, algo=cfg.algo, config=dataclasses.asdict(cfg),
+                           train_steps=steps, converged=converged)
+    except (OSError, RuntimeError) as err:
+        try:
+            save_state()
+            kept = f"its state is saved in {state_path}: resume it once there is room"
+        except OutputError as again:
+            kept = str(again)
+        raise OutputError(f"could not write the module {module_path}: "
+                          f"{' '.join(str(err).split()) or type(err).__name__}; {kept}") from None
     state_path.unlink(missing_ok=True)  # the run is over: its module is the result
     return TrainResult(converged=converged, train_steps=steps, train_time_s=train_time,
                        check_time_s=counters["check_time"] + check_time, checks=counters["checks"],
