@@ -113,18 +113,54 @@ def test_a_signal_in_process_raises_training_interrupted_with_its_signal(tmp_pat
 
 
 @pytest.mark.integration
-def test_a_dqn_batch_stopped_by_sigterm_saves_its_modules(tmp_path):
-    """Case: rnql-train --algo dqn (trained by train_batch) stopped by SIGTERM saved nothing."""
-    proc = subprocess.Popen(_cli("--algo", "dqn", "--max_train_steps", "200000", "--progress", "false",
-                                 "--tensorboard", "false", "--out", str(tmp_path)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8)
+def test_a_dqn_run_stopped_by_sigterm_resumes_from_the_command_line(tmp_path):
+    """Case: rnql-train --algo dqn (trained by train_batch) kept no resumable state: SIGTERM lost the run."""
+    args = ["--algo", "dqn", "--max_train_steps", "1000", "--check_every", "100000", "--checkpoint_every", "300",
+            "--progress", "false", "--tensorboard", "false", "--out", str(tmp_path)]
+    proc = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    state = tmp_path / "avoidance_dqn_seed0.state.pt"
+    _wait_for_state(state, proc, 300)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
-    assert err.strip().count("\n") == 0 and "SIGTERM" in err and "Traceback" not in err
-    net, meta = load_module(tmp_path / "avoidance_dqn_seed0.pt")
-    assert meta["interrupted"] == signal.SIGTERM and not meta["converged"] and 0 < meta["train_steps"] < 200000
+    assert err.strip().count("\n") == 0 and f"--resume {state}" in err and "Traceback" not in err
+    done = subprocess.run(_cli("--resume", str(state)), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert load_module(tmp_path / "avoidance_dqn_seed0.pt")[1]["train_steps"] == 1000 and not state.exists()
+
+
+@pytest.mark.parametrize("algo, preset", [("dqn", "none"), ("rnql", "robust")])
+def test_a_batch_resumes_bit_for_bit(tmp_path, monkeypatch, algo, preset):
+    """Case: a batch of learners (train_batch: DQN, the robust preset, any N seeds) had no resumable state."""
+    from torchrl_rnql.experiments.batched_training import train_batch
+    from torchrl_rnql.vector_env import SeededVectorEnv
+
+    kw = dict(algo=algo, preset=preset, max_train_steps=600, check_every=200, progress=False, tensorboard=False,
+              checkpoint_every=250, batch_size=32, replay_size=400)
+    cfgs = [make_config(**kw, seed=s) for s in (3, 4)]
+    reference = train_batch(cfgs, tmp_path / "ref")
+    real, calls = SeededVectorEnv.step_and_maybe_reset, [0]
+
+    def step_and_maybe_interrupt(self, td):
+        calls[0] += 1
+        if calls[0] == 377:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(self, td)
+
+    monkeypatch.setattr(SeededVectorEnv, "step_and_maybe_reset", step_and_maybe_interrupt)
+    with pytest.raises(TrainingInterrupted) as info:
+        train_batch(cfgs, tmp_path / "run")
+    monkeypatch.undo()
+    assert info.value.steps == 377 and load_run_state(info.value.state_path)["actions"].shape == (377, 2)
+    with pytest.raises(OutputError, match="already exists"):  # a fresh batch does not replace it
+        train_batch(cfgs, tmp_path / "run")
+    resumed = train_batch(cfgs, tmp_path / "run", resume=info.value.state_path)
+    for a, b in zip(reference, resumed):
+        assert (a.train_steps, a.converged, a.collisions, a.episodes, a.learning_curve) == \
+               (b.train_steps, b.converged, b.collisions, b.episodes, b.learning_curve)
+        for (name, x), y in zip(a.net.state_dict().items(), b.net.state_dict().values()):
+            assert torch.equal(x, y), name
+    assert not info.value.state_path.exists()
 
 
 # ------------------------------------------------------------------------------------ overwriting

@@ -74,7 +74,7 @@ def _cli(*args, cwd):
     return [str(exe), *args]
 
 
-ARGS = ["--num_hidden", "12", "--init_samples", "30", "--max_train_steps", "3000", "--check_every", "100000",
+ARGS = ["--num_hidden", "12", "--init_samples", "30", "--max_train_steps", "1500", "--check_every", "100000",
         "--progress", "false", "--tensorboard", "false", "--checkpoint_every", "500", "--seed", "3"]
 
 
@@ -93,15 +93,22 @@ def _wait_for_state(path, proc, min_steps, timeout=120):
     raise AssertionError("no state file in time")
 
 
+@pytest.fixture(scope="module")
+def command_reference(tmp_path_factory):
+    """The folder of the uninterrupted command run of ARGS."""
+    ref_dir = tmp_path_factory.mktemp("ref")
+    subprocess.run(_cli(*ARGS, "--out", str(ref_dir), cwd=ref_dir), check=True, capture_output=True)
+    return ref_dir
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
-def test_the_command_survives_sigint_and_sigkill(tmp_path, how):
-    ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
-    subprocess.run(_cli(*ARGS, "--out", str(ref_dir), cwd=tmp_path), check=True, capture_output=True)
+def test_the_command_survives_sigint_and_sigkill(tmp_path, how, command_reference):
+    ref_dir, run_dir = command_reference, tmp_path / "run"
     proc = subprocess.Popen(_cli(*ARGS, "--out", str(run_dir), cwd=tmp_path), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     state = run_dir / "avoidance_rnql_lsqi_seed3.state.pt"
-    _wait_for_state(state, proc, 1000)
+    _wait_for_state(state, proc, 500)
     proc.send_signal(signal.SIGINT if how == "SIGINT" else signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     if how == "SIGINT":
@@ -114,5 +121,5 @@ def test_the_command_survives_sigint_and_sigkill(tmp_path, how):
     assert done.returncode == 0, done.stderr
     a, meta_a = load_module(ref_dir / "avoidance_rnql_lsqi_seed3.pt")
     b, meta_b = load_module(run_dir / "avoidance_rnql_lsqi_seed3.pt")
-    assert meta_a["train_steps"] == meta_b["train_steps"] == 3000
+    assert meta_a["train_steps"] == meta_b["train_steps"] == 1500
     assert torch.equal(a.beta, b.beta)

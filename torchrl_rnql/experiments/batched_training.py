@@ -17,6 +17,7 @@ converged (the learners share the loop), without the greedy checks.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import pathlib
 import time
 from typing import Optional, Sequence
@@ -29,14 +30,15 @@ from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
 from torchrl_rnql.batched_robust import make_batched_robust_learner
 from torchrl_rnql.evaluation import GreedyQPolicy
 from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
-from torchrl_rnql.experiments.checkpoints import check_fresh_output, save_module
-from torchrl_rnql.experiments.config import ConfigError, TrainConfig
-from torchrl_rnql.experiments.training import TrainResult
-from torchrl_rnql.experiments.signals import Interrupted, stop_signals
+from torchrl_rnql.experiments.checkpoints import OutputError, check_fresh_output, save_module
+from torchrl_rnql.experiments.config import PRESENTATION_OPTIONS, ConfigError, TrainConfig
+from torchrl_rnql.experiments.run_state import check_run_state, load_run_state, restore_rng, save_run_state
+from torchrl_rnql.experiments.signals import stop_signals
+from torchrl_rnql.experiments.training import TrainingInterrupted, TrainResult, state_path_for
 from torchrl_rnql.robust import preset_with
 from torchrl_rnql.vector_env import SeededVectorEnv
 
-__all__ = ["check_batchable", "train_batch"]
+__all__ = ["batch_state_path", "check_batchable", "train_batch"]
 
 _PER_LEARNER = ("seed",)
 
@@ -62,6 +64,15 @@ def check_batchable(cfgs: Sequence[TrainConfig]) -> None:
         raise ConfigError(f"forgetting: must be in (0, 1], got {cfgs[0].forgetting}")
 
 
+def batch_state_path(cfgs: Sequence[TrainConfig], out) -> pathlib.Path:
+    """Where a batch writes its resumable state: one learner's is ``train``'s
+    (``<out>/<run_name>.state.pt``), N learners' ``<out>/<run prefix>_batch<N>_<hash of the seeds>.state.pt``."""
+    if len(cfgs) == 1:
+        return state_path_for(cfgs[0], out)
+    digest = hashlib.sha1(",".join(str(c.seed) for c in cfgs).encode()).hexdigest()[:8]
+    return pathlib.Path(out) / f"{cfgs[0].run_name.rsplit('_seed', 1)[0]}_batch{len(cfgs)}_{digest}.state.pt"
+
+
 def _learner(cfg: TrainConfig, n_obs: int, n_actions: int, seeds):
     """The batched rnql/bpql/dqn learner of ``cfg`` and its Boltzmann exploration."""
     learner = make_batched_learner(cfg.algo, n_obs, n_actions, seeds, num_hidden=cfg.num_hidden,
@@ -77,17 +88,20 @@ def _learner(cfg: TrainConfig, n_obs: int, n_actions: int, seeds):
 
 def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optional[BehaviourTask] = None,
                 env_kwargs: Optional[dict] = None, preset_options: Optional[dict] = None,
-                overwrite: bool = False) -> list[TrainResult]:
+                overwrite: bool = False, resume=None) -> list[TrainResult]:
     """Train the seeds of one configuration as ``N = len(cfgs)`` learners; one result per learner.
 
     ``preset_options`` (with ``preset="robust"`` only) override fields of the preset (a tuning run;
     ``gamma`` among them replaces the task's); they are saved in each module's checkpoint.
 
     Writes ``<out>/<run_name>.pt`` per learner and, with ``tensorboard``, one TensorBoard run per
-    learner under ``<out>/tensorboard/``. A batch keeps no resumable state: SIGINT, SIGTERM or SIGHUP
-    stop it at the next step, save every learner's module as it stands (``interrupted`` in its
-    checkpoint), and raise :class:`~torchrl_rnql.experiments.signals.Interrupted`. A module file
-    already in ``out`` is refused unless ``overwrite`` (docs/reliability.md).
+    learner under ``<out>/tensorboard/``. As :func:`~torchrl_rnql.experiments.training.train`, every
+    ``checkpoint_every`` steps and on SIGINT, SIGTERM or SIGHUP it writes the batch's whole state
+    (:func:`batch_state_path`; a signal then raises
+    :class:`~torchrl_rnql.experiments.training.TrainingInterrupted`), ``resume=`` that file continues
+    the batch bit for bit (the recorded actions are replayed into the environment copies), and a
+    fresh batch into an ``out`` that holds its modules or state is refused unless ``overwrite``
+    (docs/reliability.md).
     """
     check_batchable(cfgs)
     cfg = cfgs[0]
@@ -97,11 +111,24 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     preset_with(preset_options)  # an unknown field raises before anything is built
     task = task or TASKS[cfg.task]
     out = pathlib.Path(out)
-    check_fresh_output(out, [out / f"{c.run_name}.pt" for c in cfgs], overwrite=overwrite)
     seeds = [c.seed for c in cfgs]
     n = len(seeds)
     world = cfg.world or task.default_world
     env_kwargs = task.env_options(cfg, env_kwargs)
+    state_path = batch_state_path(cfgs, out)
+    record = {**dataclasses.asdict(cfg), "seeds": seeds, "preset_options": preset_options}
+    state = None
+    if resume is not None:
+        state = load_run_state(resume)
+        recorded = state["config"]
+        differ = sorted(k for k, v in record.items() if k not in PRESENTATION_OPTIONS and recorded.get(k) != v)
+        if differ:
+            raise ConfigError(f"--resume: {resume} was recorded with other options: "
+                              + ", ".join(f"{k}={recorded.get(k)!r} (not {record[k]!r})" for k in differ))
+        check_run_state(resume, state, world=world, env_kwargs=env_kwargs, task=task.name)
+    check_fresh_output(out, [out / f"{c.run_name}.pt" for c in cfgs] + ([state_path] if state is None else []),
+                       overwrite=overwrite or state is not None,
+                       resume_hint=state_path if state is None and state_path.exists() else None)
     check_env = task.check_env(world, cfg, env_kwargs)
     env = SeededVectorEnv(task.env_id, seeds, max_episode_steps=cfg.max_episode_steps, world=world,
                           start=task.train_start, **env_kwargs)
@@ -131,13 +158,65 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     train_time = [0.0] * n
     check_time = 0.0
     td = env.reset()
+    actions: list[torch.Tensor] = []  # every step's actions, (N,): what rebuilds the env copies on resume
+    first = 1
+    if state is not None:
+        if state["observation_size"] != n_obs or state["num_actions"] != n_actions:
+            raise ConfigError(f"--resume: {resume} holds {state['observation_size']}-input, {state['num_actions']}-action "
+                              f"learners; this task has {n_obs} inputs and {n_actions} actions")
+        recorded_actions = state["actions"]
+        if recorded_actions.dim() != 2 or recorded_actions.shape[1] != n:
+            raise ConfigError(f"--resume: {resume} records actions of shape {tuple(recorded_actions.shape)}, "
+                              f"not (steps, {n})")
+        for row in recorded_actions.to(torch.int64):  # replay: the env copies go where they were
+            td.set("action", row.reshape(env.action_spec.shape).to(env.action_spec.dtype))
+            _, td = env.step_and_maybe_reset(td)
+            actions.append(row.to(torch.int8).clone())
+        c = state["counters"]
+        learner.net.load_state_dict(state["loss"])
+        updater.load_state_dict(state["updater"])
+        exploration.load_state_dict(state["exploration"])
+        restore_rng(state["rng"])
+        first = c["steps"] + 1
+        active = torch.tensor(c["active"], dtype=torch.bool)
+        steps = torch.tensor(c["learner_steps"], dtype=torch.int64)
+        collisions = torch.tensor(c["collisions_per_learner"], dtype=torch.int64)
+        episodes = torch.tensor(c["episodes_per_learner"], dtype=torch.int64)
+        episode_return = torch.tensor(c["episode_return"], dtype=torch.float64)
+        converged, checks = list(c["converged"]), list(c["checks_per_learner"])
+        curves = [[(int(a), int(b)) for a, b in curve] for curve in c["curves"]]
+        train_time, check_time = list(c["train_time"]), float(c["check_time"])
+    saved_at = [first - 1 if state is not None else None]
+
+    def save_state(step: int) -> None:
+        counters = dict(steps=step, collisions=0, episodes=0, checks=0, active=active.tolist(),
+                        learner_steps=steps.tolist(), collisions_per_learner=collisions.tolist(),
+                        episodes_per_learner=episodes.tolist(), episode_return=episode_return.tolist(),
+                        converged=list(converged), checks_per_learner=list(checks),
+                        curves=[[list(pt) for pt in curve] for curve in curves], train_time=list(train_time),
+                        check_time=check_time, elapsed=time.perf_counter() - t_start - check_time)
+        try:
+            save_run_state(state_path, config=record, algo=cfg.algo, task=task.name, observation_size=n_obs,
+                           num_actions=n_actions, loss=learner.net, updater=updater, exploration=exploration,
+                           counters=counters, actions=torch.stack(actions) if actions else torch.zeros(0, n),
+                           world=world, env_kwargs=env_kwargs)
+        except (OSError, RuntimeError) as err:
+            last = (f"the last good state is {state_path} (step {saved_at[0]})" if saved_at[0] is not None
+                    else "no state was saved before")
+            raise OutputError(f"could not write the batch state {state_path} at step {step}: "
+                              f"{' '.join(str(err).split()) or type(err).__name__}; {last}") from None
+        saved_at[0] = step
     bar = tqdm(total=cfg.max_train_steps, desc=f"{cfg.run_name.rsplit('_seed', 1)[0]} x{n}",
                disable=not cfg.progress, mininterval=0.5)
     t_start = time.perf_counter()
+    if state is not None:  # the time already spent counts
+        t_start -= float(state["counters"]["elapsed"]) + check_time
+        bar.update(first - 1)
     with stop_signals() as stop:
-        for step in range(1, cfg.max_train_steps + 1):
+        for step in range(first, cfg.max_train_steps + 1):
             with torch.no_grad():
                 td = policy(td)
+            actions.append(td["action"].reshape(n).to(torch.int8).clone())
             transition, td = env.step_and_maybe_reset(td)
             metrics = updater.step(transition, active)
             exploration.step(1, active)
@@ -178,8 +257,17 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                 check_time += time.perf_counter() - t_check
                 bar.set_postfix(converged=sum(converged), refresh=False)
             bar.update(1)
-            if not bool(active.any()) or stop.requested:
+            if not bool(active.any()):
                 break
+            if stop.requested:
+                save_state(step)
+                bar.close()
+                env.close()
+                for w in writers:
+                    w.close()
+                raise TrainingInterrupted(state_path, step, stop.signum)
+            if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
+                save_state(step)
     elapsed = time.perf_counter() - t_start - check_time
     bar.close()
     env.close()
@@ -191,16 +279,12 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             writers[i].close()
         path = save_module(out / f"{c.run_name}.pt", net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
                            train_steps=int(steps[i]), converged=converged[i],
-                           **({"preset_options": preset_options} if preset_options else {}),
-                           **({"interrupted": stop.signum} if stop.requested else {}))
+                           **({"preset_options": preset_options} if preset_options else {}))
         lam = float(updater.rls.lam[i]) if hasattr(updater, "rls") else 0.0
         results.append(TrainResult(
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,
             check_time_s=check_time, checks=checks[i], collisions=int(collisions[i]), episodes=int(episodes[i]),
             lsqi_lambda=lam, checkpoint=str(path), tensorboard=str(out / "tensorboard") if writers else "",
             net=net, config=c, learning_curve=curves[i]))
-    if stop.requested:
-        raise Interrupted(f"{stop.name} after {int(steps.max())} learning steps; a batch keeps no resumable state: "
-                          f"each learner's module as it stood is saved in {out} (marked interrupted), and a rerun "
-                          "with --overwrite starts again", stop.signum)
+    state_path.unlink(missing_ok=True)  # the batch is over: its modules are the result
     return results

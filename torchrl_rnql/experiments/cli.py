@@ -155,14 +155,11 @@ def _train_parser() -> ArgumentParser:
 def _train(ns) -> None:
     values = _config_values(ns, TrainConfig)
     out = ns.out
-    batched = "algo dqn" if values.get("algo") == "dqn" else f"preset {values.get('preset', 'none')}"
-    if batched != "preset none" and ns.resume is not None:
-        raise ConfigError(f"--resume: {batched} trains through train_batch, which writes no resumable state "
-                          "(--checkpoint_every does not apply to it); start the run again without --resume")
     if ns.resume is not None:
         from torchrl_rnql.experiments.run_state import load_run_state
 
-        recorded = load_run_state(ns.resume)["config"]
+        recorded = {k: v for k, v in load_run_state(ns.resume)["config"].items()
+                    if k in {f.name for f in dataclasses.fields(TrainConfig)}}  # a batch records its seeds too
         defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
         clash = sorted(k for k, v in values.items()
                        if k not in PRESENTATION_OPTIONS and v != defaults[k] and v != recorded.get(k))
@@ -181,7 +178,7 @@ def _train(ns) -> None:
     if cfg.algo == "dqn" or cfg.preset != "none":  # batched, one learner (docs/batched.md, docs/robust.md)
         from torchrl_rnql.experiments.batched_training import train_batch
 
-        report(train_batch([cfg], out, overwrite=ns.overwrite)[0])
+        report(train_batch([cfg], out, overwrite=ns.overwrite, resume=ns.resume)[0])
     else:
         report(train(cfg, out, resume=ns.resume, overwrite=ns.overwrite))
 

@@ -71,7 +71,8 @@ def save_run_state(path, *, config: dict, algo: str, task: str, observation_size
         "exploration": exploration.state_dict(),
         "rng": capture_rng(),
         "counters": dict(counters),
-        "actions": torch.tensor(actions, dtype=torch.int8),
+        "actions": (actions.detach().to(torch.int8).clone() if isinstance(actions, torch.Tensor)
+                    else torch.tensor(actions, dtype=torch.int8)),
         "config_sha256": config_digest(config),
         "world": world,
         "world_sha256": world_digest(world) if world is not None else None,
@@ -153,10 +154,10 @@ def _check_contents(path, state: dict) -> None:
         if type(value) is not int or not 0 <= value <= steps:
             raise CheckpointError(f"{path}: counters.{key} must be an int in [0, steps], got {value!r}")
     actions = state["actions"]
-    if not isinstance(actions, torch.Tensor) or actions.dim() != 1 or actions.is_floating_point():
-        raise CheckpointError(f"{path}: actions must be a 1-D integer tensor")
-    if actions.numel() != steps:
-        raise CheckpointError(f"{path}: {actions.numel()} actions are recorded for {steps} learning steps")
+    if not isinstance(actions, torch.Tensor) or actions.dim() not in (1, 2) or actions.is_floating_point():
+        raise CheckpointError(f"{path}: actions must be a 1-D (one learner) or 2-D (steps, learners) integer tensor")
+    if actions.shape[0] != steps:
+        raise CheckpointError(f"{path}: {actions.shape[0]} actions are recorded for {steps} learning steps")
     n = state["num_actions"]
     if type(n) is not int or n < 1:
         raise CheckpointError(f"{path}: num_actions must be an int >= 1, got {n!r}")
