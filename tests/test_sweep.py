@@ -52,7 +52,7 @@ def test_local_sweep_streams_results_and_resumes_without_rerunning(tmp_path, mon
     real = sweep.run_cells
     monkeypatch.setattr(sweep, "_execute", lambda units, root, *a: (ran.extend(units) or [real(u, root) for u in units]))
     bigger = SweepSpec(grid={"alpha": [0.3, 3.0]}, seeds=[1000, 1001], base=BASE)
-    again = run_sweep(bigger, tmp_path, backend="local", progress=False, log=lambda *_: None)
+    again = run_sweep(bigger, tmp_path, backend="local", progress=False, log=lambda *_: None, resume=True)
     assert len(again) == 4 and sum(map(len, ran)) == 2 and all(c["config"]["seed"] == 1001 for u in ran for c in u)
     assert len(read_results(path)) == 4
     table = success_table(again, "alpha")

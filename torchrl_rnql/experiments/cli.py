@@ -95,9 +95,10 @@ def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], A
         body(ns)
     except KeyboardInterrupt as err:
         state = getattr(err, "state_path", None)
-        message = f"interrupted: {err}; continue with: {prog} --resume {state}" if state else "interrupted"
+        message = f"interrupted: {err}; continue with: {prog} --resume {state}" if state else \
+            "; ".join(filter(None, [f"interrupted ({err})" if str(err) else "interrupted", getattr(err, "resume_hint", "")]))
         print(f"{prog}: {message}", file=sys.stderr)
-        return 130
+        return 128 + getattr(err, "signum", 2)  # 130 for SIGINT; 143 SIGTERM, 129 SIGHUP (experiments.signals)
     except Exception as err:
         if isinstance(err, _user_errors()):
             _fail(prog, " ".join(str(err).split()))
@@ -380,10 +381,15 @@ class SweepOptions:
 
 def _sweep_parser() -> ArgumentParser:
     parser = _parser("rnql-sweep", SweepOptions.__doc__ + " Results stream to <out>/results.jsonl; a sweep run "
-                                   "again skips the cells already there. Writes a table and figures under --out.")
+                                   "again with --resume skips the cells already there. Writes a table and figures under --out.")
     parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
     parser.add_class_arguments(SweepOptions, None, fail_untyped=True)
     _out_option(parser, "sweep")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the sweep in --out: run only its cells missing from results.jsonl (the base "
+                             "options and --test_steps must be the recorded sweep's; grid values and seeds may be added)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the records of the sweep in --out (without it, a used --out is refused)")
     return parser
 
 
@@ -403,14 +409,21 @@ def _sweep(ns) -> None:
     from torchrl_rnql.experiments.sweep import SweepSpec, make_cells, plot_success, run_sweep, success_table
 
     spec = SweepSpec(grid=opts.grid, seeds=opts.seeds, base=opts.base, test_steps=opts.test_steps)
-    make_cells(spec)  # validates every cell's options before anything starts
+    make_cells(spec)  # validates every cell's options (seeds, test_steps, worlds) before anything starts
     if opts.backend == "ray":
         try:
             import ray  # noqa: F401
         except ImportError:
             raise UsageError("--backend ray needs Ray: pip install 'torchrl-rnql[ray]', or pass --backend local") from None
-    records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
-                        learners_per_unit=opts.learners_per_unit)
+    from torchrl_rnql.experiments.signals import handle_signals
+
+    try:
+        with handle_signals():  # SIGINT/SIGTERM/SIGHUP: the records appended stay, the workers stop
+            records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
+                                learners_per_unit=opts.learners_per_unit, resume=ns.resume, overwrite=ns.overwrite)
+    except KeyboardInterrupt as err:
+        err.resume_hint = f"the finished cells are in {ns.out}/results.jsonl; continue with --resume"
+        raise
     for param in opts.plot or sorted(opts.grid):
         print(success_table(records, param))
         figure = plot_success(records, param, pathlib.Path(ns.out) / f"success_{param}.png")

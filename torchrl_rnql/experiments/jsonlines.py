@@ -38,10 +38,11 @@ def append_record(path, record) -> None:
         os.close(fd)
 
 
-def read_records(path) -> list:
+def read_records(path, *, numbered: bool = False) -> list:
     """The records of ``path`` in file order ([] if there is no such file). A line that is not JSON
     (a record a killed writer tore) is skipped with a warning naming the file and the line; blank
-    lines are skipped."""
+    lines are skipped. ``numbered``: ``(line number, record)`` pairs, for the callers that check
+    each record's keys and name its line."""
     path = pathlib.Path(path)
     if not path.exists():
         return []
@@ -51,8 +52,10 @@ def read_records(path) -> list:
             if not raw.strip():
                 continue
             try:
-                records.append(json.loads(raw))
+                record = json.loads(raw)
             except ValueError:  # json.JSONDecodeError, and UnicodeDecodeError of a torn multi-byte character
                 warnings.warn(f"{path}: line {number} is not a complete JSON record (a torn write?); skipped",
                               RuntimeWarning, stacklevel=2)
+                continue
+            records.append((number, record) if numbered else record)
     return records

@@ -4,8 +4,9 @@ A sweep is a grid: every combination of the ``grid`` values, each trained with e
 of a base :class:`~torchrl_rnql.experiments.config.TrainConfig`. A *cell* is one (configuration,
 seed). The cells of one grid point are a work unit (at most ``learners_per_unit`` of them), trained
 as one batch of learners; a unit runs on one worker - a Ray task (``backend="ray"``, a local Ray
-instance or a cluster at ``address``) or a spawned process (``backend="local"``). Each finished cell is one JSON line in ``<out>/results.jsonl``; a sweep started
-again skips the cells already there, so an interrupted sweep resumes without rerunning them.
+instance or a cluster at ``address``) or a spawned process (``backend="local"``). Each finished cell is
+one JSON line appended to ``<out>/results.jsonl`` (never rewritten); a sweep started again with
+``resume`` skips the cells already there, so an interrupted sweep resumes without rerunning them.
 
 A cell's record says how its training ended and how its frozen greedy policy does from every start
 of its test, counting each way a run can end: ``reached`` (the step cap without collision, or the
@@ -60,13 +61,44 @@ def make_cells(spec: SweepSpec) -> list[Cell]:
     for name in names:
         if not isinstance(spec.grid[name], list) or not spec.grid[name]:
             raise ConfigError(f"grid.{name}: expected a non-empty list of values, got {spec.grid[name]!r}")
-    cells = []
+    from torchrl_rnql.experiments.config import check_seed
+
+    for seed in spec.seeds:
+        check_seed("seeds", seed)
+    if len(set(spec.seeds)) != len(spec.seeds):
+        raise ConfigError(f"seeds: expected distinct seeds, got {spec.seeds}")
+    if spec.test_steps is not None and (isinstance(spec.test_steps, bool) or not isinstance(spec.test_steps, int)
+                                        or spec.test_steps < 1):
+        raise ConfigError(f"test_steps: expected an int >= 1 (or null), got {spec.test_steps!r}")
+    cells, worlds = [], {}
     for values in itertools.product(*(spec.grid[n] for n in names)):
         for seed in spec.seeds:
             config = {**spec.base, **dict(zip(names, values)), "seed": seed, "progress": False, "tensorboard": False}
-            make_config(**config)  # raises ConfigError naming the key
+            cfg = make_config(**config)  # raises ConfigError naming the key
+            place = (cfg.task, cfg.world)
+            if place not in worlds:
+                worlds[place] = _check_test_world(cfg)
             cells.append({"key": cell_key(config), "config": config, "test_steps": spec.test_steps})
     return cells
+
+
+def _check_test_world(cfg) -> None:
+    """ConfigError unless ``cfg``'s world loads and has every start its tests run from."""
+    import rnql_envs
+
+    from torchrl_rnql.experiments.behaviours import TASKS
+    from torchrl_rnql.experiments.config import ConfigError
+
+    name = cfg.world or TASKS[cfg.task].default_world
+    try:
+        world = rnql_envs.World.load(name)
+    except (OSError, KeyError, ValueError) as err:  # WorldFileError is a ValueError
+        raise ConfigError(f"world {name!r}: {' '.join(str(err).split())}; known worlds are "
+                          f"{rnql_envs.available_worlds()}") from None
+    missing = [s for s in _TEST_STARTS[cfg.task] if s not in world.starts]
+    if missing:
+        raise ConfigError(f"world {name!r}: a {cfg.task} cell is tested from the starts {_TEST_STARTS[cfg.task]}, and "
+                          f"this world has no {missing} (its starts: {sorted(world.starts)})")
 
 
 def _test(task_name: str, net, cfg, test_steps: int) -> dict:
@@ -161,17 +193,93 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
     return records
 
 
+_RECORD_KEYS = ("key", "config", "converged", "train_steps", "tests")
+
+
 def read_results(path) -> dict[str, dict]:
-    """The finished cells of ``results.jsonl`` by key; a torn line (a killed sweep's) is skipped with a warning."""
+    """The finished cells of ``results.jsonl`` by key. A line that is not a complete JSON record (a
+    killed sweep's torn line, garbage) or not a cell's record (an object without ``key``, ``config``,
+    ``converged``, ``train_steps`` and ``tests``) is skipped with a warning naming the file and the
+    line: that cell runs again."""
+    import warnings
+
     from torchrl_rnql.experiments.jsonlines import read_records
 
-    return {record["key"]: record for record in read_records(path)}
+    done = {}
+    for number, record in read_records(path, numbered=True):
+        if not (isinstance(record, dict) and all(k in record for k in _RECORD_KEYS)
+                and isinstance(record["key"], str) and isinstance(record["config"], dict)
+                and isinstance(record["tests"], dict)):
+            warnings.warn(f"{path}: line {number} is not a sweep cell's record (a JSON object with "
+                          f"{', '.join(_RECORD_KEYS)}); skipped, its cell runs again", RuntimeWarning, stacklevel=2)
+            continue
+        done.setdefault(record["key"], record)
+    return done
+
+
+SPEC_FILE = "sweep.json"
+"""The sweep's spec in its ``--out`` (grid, seeds, base, test_steps): what ``resume`` checks."""
+
+
+def _spec_record(spec: SweepSpec) -> dict:
+    return {"grid": spec.grid, "seeds": list(spec.seeds), "base": spec.base, "test_steps": spec.test_steps}
+
+
+def _check_resume(spec: SweepSpec, out: pathlib.Path) -> None:
+    """ConfigError naming the first option whose value differs from the recorded sweep's, where it
+    changes what an existing record means: the base options and test_steps (a resume may add grid
+    values or seeds: the records of the cells they share are reused)."""
+    from torchrl_rnql.experiments.config import ConfigError
+
+    path = out / SPEC_FILE
+    if not path.is_file():
+        return  # a sweep of an older version (records only): their keys are their full options
+    try:
+        old = json.loads(path.read_bytes())
+        if not isinstance(old, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as err:
+        raise ConfigError(f"{path}: not a sweep spec ({err}); pass --overwrite to start this --out afresh") from None
+    new = _spec_record(spec)
+    if old.get("test_steps") != new["test_steps"]:
+        raise ConfigError(f"--resume: the sweep in {out} was run with --test_steps {old.get('test_steps')!r}, "
+                          f"not {new['test_steps']!r}; use another --out, or --overwrite")
+    base = old.get("base") or {}
+    for name in sorted(set(base) | set(new["base"])):
+        if base.get(name) != new["base"].get(name):
+            raise ConfigError(f"--resume: the sweep in {out} was run with --base {name}={base.get(name)!r}, not "
+                              f"{new['base'].get(name)!r}; use another --out, or --overwrite")
+
+
+def _prepare_out(spec: SweepSpec, out: pathlib.Path, resume: bool, overwrite: bool) -> None:
+    """Never overwrite another run's records: a used ``out`` needs ``resume`` or ``overwrite``."""
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+    from torchrl_rnql.experiments.config import ConfigError
+
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite: choose one")
+    results = out / "results.jsonl"
+    used = (results.is_file() and results.stat().st_size > 0) or (out / SPEC_FILE).exists()
+    if used and not (resume or overwrite):
+        raise ConfigError(f"--out {out} holds another sweep's records (results.jsonl); continue it with --resume, "
+                          "or pass --overwrite to replace them, or choose another --out")
+    if used and resume:
+        _check_resume(spec, out)
+    out.mkdir(parents=True, exist_ok=True)
+    if used and overwrite:  # one rename: the old records are whole until the empty file replaces them
+        atomic_write_bytes(results, lambda f: None)
+    blob = (json.dumps(_spec_record(spec), sort_keys=True, indent=1) + "\n").encode()
+    atomic_write_bytes(out / SPEC_FILE, lambda f: f.write(blob))
 
 
 def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", address: Optional[str] = None,
               workers: Optional[int] = None, learners_per_unit: Optional[int] = None, progress: bool = True,
-              log: Callable[[str], Any] = print) -> list[dict]:
-    """Run every cell of ``spec`` not already in ``<out>/results.jsonl``; return all the records."""
+              log: Callable[[str], Any] = print, resume: bool = False, overwrite: bool = False) -> list[dict]:
+    """Run every cell of ``spec`` not already in ``<out>/results.jsonl``; return all the records.
+
+    An ``out`` that holds a sweep's records is refused (ConfigError) unless ``resume`` (continue it:
+    its base options and test_steps must be ``spec``'s, ConfigError naming the first that differs) or
+    ``overwrite`` (its records are replaced, in one rename, by an empty file first)."""
     import os
 
     from tqdm.auto import tqdm
@@ -182,22 +290,26 @@ def run_sweep(spec: SweepSpec, out="outputs/sweep", *, backend: str = "ray", add
         raise ValueError(f"backend must be 'ray' or 'local', got {backend!r}")
     if learners_per_unit is not None and learners_per_unit < 1:
         raise ValueError(f"learners_per_unit must be >= 1, got {learners_per_unit}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
     cells = make_cells(spec)
+    _prepare_out(spec, out, resume, overwrite)
     done = read_results(results_path)
     todo = [c for c in cells if c["key"] not in done]
     units = make_units(todo, learners_per_unit)
     log(f"{len(cells)} cells, {len(cells) - len(todo)} already done, {len(units)} work units on {backend}")
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", disable=not progress)
-    for records in _execute(units, str(out), backend, address, workers):
-        for record in records:
-            append_record(results_path, record)  # one atomic line each (experiments.jsonlines)
-            done[record["key"]] = record
-        bar.update(len(records))
-    bar.close()
+    try:
+        for records in _execute(units, str(out), backend, address, workers):
+            for record in records:
+                append_record(results_path, record)  # one atomic line each (experiments.jsonlines)
+                done[record["key"]] = record
+            bar.update(len(records))
+    finally:
+        bar.close()
     log(f"wrote {results_path}")
     return [done[c["key"]] for c in cells]
 
@@ -208,9 +320,10 @@ def _execute(units: list[list[Cell]], root: str, backend: str, address: Optional
         return
     if backend == "local":
         import concurrent.futures as futures
-        import multiprocessing as mp
 
-        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        from torchrl_rnql.experiments.signals import worker_pool
+
+        with worker_pool(workers) as pool:  # workers die with the driver, and stop when it is interrupted
             for done in futures.as_completed([pool.submit(run_cells, unit, root) for unit in units]):
                 yield done.result()
         return

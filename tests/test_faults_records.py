@@ -1,0 +1,320 @@
+"""Records, sweeps, reproduction and the bench command under faults: interrupted and killed runs,
+used output folders, corrupt record files, out-of-domain options and paths (docs/reliability.md)."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [os.path.join(ROOT, ".pyroot"), ROOT,
+                                                                 os.environ.get("PYTHONPATH")])),
+           OMP_NUM_THREADS="1")
+BASE = dict(max_train_steps=300, num_hidden=16, init_samples=30, check_every=100_000, success_steps=100)
+SWEEP = "import sys; from torchrl_rnql.experiments.cli import sweep_main; sys.exit(sweep_main())"
+
+
+def _descendants(pid: int) -> set:
+    """The pids of every live descendant of ``pid`` (from /proc)."""
+    parents = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    stat = f.read()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if fields[0] != "Z":
+                parents.setdefault(int(fields[1]), []).append(int(entry))
+    found, todo = set(), [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pids) -> set:
+    alive = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    alive.add(pid)
+        except OSError:
+            pass
+    return alive
+
+
+def _wait_for(predicate, timeout: float, proc=None):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return predicate()
+        time.sleep(0.1)
+    return False
+
+
+def _lines(path) -> list:
+    return [json.loads(x) for x in open(path).read().splitlines() if x.strip()] if os.path.exists(path) else []
+
+
+def _cli(code: str, argv, **kw):
+    return subprocess.run([sys.executable, "-c", code, *argv], env=ENV, capture_output=True, text=True,
+                          timeout=120, **kw)
+
+
+def _sweep_argv(out, grid, *extra):
+    return ["--grid", json.dumps(grid), "--seeds", "[0]", "--base", json.dumps(BASE), "--test_steps", "50",
+            "--backend", "local", "--workers", "1", "--learners_per_unit", "1", "--plot", "[]", "--out", str(out),
+            *extra]
+
+
+def _one_line(err: str, start: str) -> bool:
+    """stderr ends with one line starting ``start``, with no traceback or warning (progress bars aside)."""
+    last = err.strip().splitlines()[-1] if err.strip() else ""
+    return last.startswith(start) and "Traceback" not in err and "Warning" not in err
+
+
+def _same(a: dict, b: dict) -> bool:
+    drop = ("wall_s", "train_time_s")
+    return {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
+
+
+# ------------------------------------------------------------------------------------------ sweep options
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "[-1]"], "seeds: a seed must be in [0, 2**32 - 1], got -1"),
+    (["--seeds", "[4294967296]"], "seeds: a seed must be in [0, 2**32 - 1], got 4294967296"),
+    (["--seeds", "[0, 0]"], "seeds: expected distinct seeds"),
+    (["--test_steps", "0"], "test_steps: expected an int >= 1"),
+    (["--workers", "0"], "--learners_per_unit and --workers must be >= 1"),
+    (["--learners_per_unit", "0"], "--learners_per_unit and --workers must be >= 1"),
+    (["--resume", "--overwrite"], "--resume and --overwrite: choose one"),
+])
+def test_sweep_out_of_domain_options_are_one_line_before_any_work(argv, message, tmp_path, capsys):
+    """Case 8 (sweep): seeds outside [0, 2**32-1], repeated seeds, --test_steps 0, --workers 0 and
+    --learners_per_unit 0 are one line and exit 2; nothing is written under --out."""
+    from torchrl_rnql.experiments.cli import sweep_main
+
+    with pytest.raises(SystemExit) as exc:
+        sweep_main(["--grid", "{alpha: [1.0]}", "--backend", "local", *argv, "--out", str(tmp_path / "o")])
+    code = exc.value.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("world, message", [
+    ("open", "world 'open': a avoidance cell is tested from the starts ['nav_1', 'nav_2', 'nav_3', 'nav_4']"),
+    ("../../x", "world '../../x': "),
+])
+def test_sweep_cell_whose_world_cannot_be_tested_is_refused_naming_the_world(world, message, tmp_path, capsys):
+    """Cases 4 and 9 (sweep): a cell whose world has no nav_* starts (before: trained and stored as a
+    finished cell with no test runs), or a world that is no world (a path out of --out), is refused at
+    cell validation: one line naming the world, exit 2, nothing written."""
+    from torchrl_rnql.experiments.cli import sweep_main
+
+    with pytest.raises(SystemExit) as exc:
+        sweep_main(["--grid", json.dumps({"world": [world]}), "--seeds", "[0]", "--backend", "local",
+                    "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "o").exists() and not (tmp_path.parent / "x").exists()
+
+
+# ------------------------------------------------------------------------------------- sweep: used --out
+def _fake_execute(calls):
+    """sweep._execute without training: one made-up record per cell (the records layer is what is tested)."""
+    def execute(units, root, *args):
+        for unit in units:
+            calls.extend(unit)
+            yield [{"key": c["key"], "config": c["config"], "converged": True, "train_steps": 1, "wall_s": 0.0,
+                    "tests": {"nav_1": {"outcome": "reached", "steps": 1}}} for c in unit]
+    return execute
+
+
+def test_sweep_into_a_used_out_is_refused_and_resume_checks_the_spec(tmp_path, monkeypatch):
+    """Case 3 (sweep): a fresh sweep into an --out holding records is refused (ConfigError, the CLI's
+    one line) and leaves them; --resume runs only the missing cells; a resume with other base options
+    or --test_steps is refused naming the option; --overwrite replaces the records."""
+    import torchrl_rnql.experiments.sweep as sweep
+    from torchrl_rnql.experiments.config import ConfigError
+
+    calls = []
+    monkeypatch.setattr(sweep, "_execute", _fake_execute(calls))
+    spec = sweep.SweepSpec(grid={"alpha": [0.3, 1.0]}, seeds=[0], base=BASE)
+    quiet = dict(progress=False, log=lambda *_: None)
+    sweep.run_sweep(spec, tmp_path, backend="local", **quiet)
+    before = (tmp_path / "results.jsonl").read_bytes()
+    assert len(before.splitlines()) == 2 and len(calls) == 2
+    with pytest.raises(ConfigError, match="holds another sweep's records.*--resume.*--overwrite"):
+        sweep.run_sweep(spec, tmp_path, backend="local", **quiet)
+    assert (tmp_path / "results.jsonl").read_bytes() == before
+    with pytest.raises(ConfigError, match="--base max_train_steps=300, not 400"):
+        sweep.run_sweep(sweep.SweepSpec(grid=spec.grid, seeds=[0], base={**BASE, "max_train_steps": 400}),
+                        tmp_path, backend="local", resume=True, **quiet)
+    with pytest.raises(ConfigError, match="--test_steps None, not 7"):
+        sweep.run_sweep(sweep.SweepSpec(grid=spec.grid, seeds=[0], base=BASE, test_steps=7), tmp_path,
+                        backend="local", resume=True, **quiet)
+    assert (tmp_path / "results.jsonl").read_bytes() == before
+    more = sweep.SweepSpec(grid={"alpha": [0.3, 1.0, 3.0]}, seeds=[0], base=BASE)  # a resume may add values
+    assert len(sweep.run_sweep(more, tmp_path, backend="local", resume=True, **quiet)) == 3 and len(calls) == 3
+    assert (tmp_path / "results.jsonl").read_bytes().startswith(before)
+    assert len(sweep.run_sweep(spec, tmp_path, backend="local", overwrite=True, **quiet)) == 2
+    assert len(calls) == 5 and len(_lines(tmp_path / "results.jsonl")) == 2
+
+
+def test_sweep_overwrite_killed_before_its_first_record_leaves_whole_or_empty_records(tmp_path, monkeypatch):
+    """Case 3 (sweep --overwrite): the old records are replaced by one rename, never half-deleted: a
+    writer that fails mid-replacement leaves them whole."""
+    import rnql_envs
+
+    import torchrl_rnql.experiments.sweep as sweep
+
+    monkeypatch.setattr(sweep, "_execute", _fake_execute([]))
+    spec = sweep.SweepSpec(grid={"alpha": [0.3, 1.0]}, seeds=[0], base=BASE)
+    sweep.run_sweep(spec, tmp_path, backend="local", progress=False, log=lambda *_: None)
+    before = (tmp_path / "results.jsonl").read_bytes()
+    real = rnql_envs.atomic_write
+
+    def dies(path, data):  # the kill lands while the replacement is being written
+        def write(f):
+            raise KeyboardInterrupt
+        return real(path, write)
+
+    import torchrl_rnql.experiments.checkpoints as checkpoints
+
+    monkeypatch.setattr(checkpoints, "atomic_write", dies)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(spec, tmp_path, backend="local", overwrite=True, progress=False, log=lambda *_: None)
+    assert (tmp_path / "results.jsonl").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.jsonl", "sweep.json"]
+
+
+# ---------------------------------------------------------------------------------- sweep: corrupt records
+@pytest.mark.parametrize("bad", ["garbage", "{}", "", "[1, 2]", '{"key": 3, "config": {}}'])
+def test_sweep_results_with_a_corrupt_line_in_the_middle_skip_it_naming_the_line(bad, tmp_path):
+    """Case 5 (sweep): a garbage, {}, blank, non-object or keyless line in the middle of results.jsonl
+    (before: KeyError/TypeError tracebacks for {} and [1, 2]) is skipped with a warning naming the
+    file and the line; the records around it are read."""
+    from torchrl_rnql.experiments.sweep import read_results
+
+    good = {"config": {}, "converged": True, "train_steps": 1, "tests": {}}
+    path = tmp_path / "results.jsonl"
+    path.write_text("\n".join([json.dumps({"key": "a", **good}), bad, json.dumps({"key": "b", **good})]) + "\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert sorted(read_results(path)) == ["a", "b"]
+    messages = [str(w.message) for w in caught]
+    if bad:
+        assert len(messages) == 1 and f"{path}: line 2 " in messages[0], messages
+    else:
+        assert messages == []
+
+
+def test_sweep_start_up_never_rewrites_the_records(tmp_path, monkeypatch):
+    """Case 1 (sweep): a resumed sweep killed at start-up leaves results.jsonl as it was: the same
+    file (inode) and bytes; records are only appended (experiments.jsonlines)."""
+    import torchrl_rnql.experiments.sweep as sweep
+
+    monkeypatch.setattr(sweep, "_execute", _fake_execute([]))
+    spec = sweep.SweepSpec(grid={"alpha": [0.3, 1.0]}, seeds=[0], base=BASE)
+    sweep.run_sweep(spec, tmp_path, backend="local", progress=False, log=lambda *_: None)
+    path = tmp_path / "results.jsonl"
+    before, inode = path.read_bytes(), path.stat().st_ino
+
+    def killed(*args):
+        raise KeyboardInterrupt
+        yield
+
+    monkeypatch.setattr(sweep, "_execute", killed)
+    bigger = sweep.SweepSpec(grid={"alpha": [0.3, 1.0, 3.0]}, seeds=[0], base=BASE)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(bigger, tmp_path, backend="local", resume=True, progress=False, log=lambda *_: None)
+    assert path.read_bytes() == before and path.stat().st_ino == inode
+
+
+# --------------------------------------------------------------------------------- sweep: signals, kills
+def _start_sweep(out, grid):
+    return subprocess.Popen([sys.executable, "-c", SWEEP, *_sweep_argv(out, grid)], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+LONG_GRID = {"max_train_steps": [300, 200_000]}  # the second cell trains far longer than the test waits
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("signum", [pytest.param(signal.SIGINT, marks=pytest.mark.slow), signal.SIGTERM,
+                                    pytest.param(signal.SIGHUP, marks=pytest.mark.slow)])
+def test_signalled_sweep_keeps_its_records_exits_128_plus_signal_and_stops_its_workers(signum, tmp_path):
+    """Case 7 (rnql-sweep --backend local): SIGINT, SIGTERM or SIGHUP while a cell trains: the finished
+    cell's record stays, one line on stderr, exit 130/143/129, the worker processes are gone within
+    a few seconds (before: SIGTERM and SIGHUP killed the driver and left the worker running)."""
+    out = tmp_path / "o"
+    proc = _start_sweep(out, LONG_GRID)
+    try:
+        assert _wait_for(lambda: len(_lines(out / "results.jsonl")) >= 1, 60, proc), proc.communicate()
+        workers = _descendants(proc.pid)
+        assert workers
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signum, err
+    assert _one_line(err, "rnql-sweep: interrupted (stopped by ") and "continue with --resume" in err
+    assert [r["config"]["max_train_steps"] for r in _lines(out / "results.jsonl")] == [300]
+    assert _wait_for(lambda: not _alive(workers), 5), _alive(workers)
+
+
+@pytest.mark.integration
+def test_sigkilled_sweep_driver_takes_its_workers_with_it(tmp_path):
+    """Case 6 (rnql-sweep --backend local): a SIGKILLed driver runs no cleanup; its worker (before:
+    orphaned with PPID 1 and blocked forever) ends within a few seconds (PR_SET_PDEATHSIG, or the
+    parent-polling thread of experiments.signals.die_with_parent)."""
+    out = tmp_path / "o"
+    proc = _start_sweep(out, LONG_GRID)
+    try:
+        assert _wait_for(lambda: len(_lines(out / "results.jsonl")) >= 1, 60, proc), proc.communicate()
+        workers = _descendants(proc.pid)
+        assert workers
+        proc.kill()
+        proc.wait(10)
+        assert _wait_for(lambda: not _alive(workers), 5), _alive(workers)
+    finally:
+        proc.kill()
+        for pid in _alive(_descendants(proc.pid)):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_interrupted_sweep_resumed_gives_the_records_of_an_uninterrupted_one(tmp_path):
+    """Case 7 (rnql-sweep --resume): a sweep stopped by SIGTERM after its first cell, run again with
+    --resume, runs only the other cells and ends with the records an uninterrupted sweep writes."""
+    grid = {"max_train_steps": [300, 6000]}
+    out = tmp_path / "o"
+    proc = _start_sweep(out, grid)
+    try:
+        assert _wait_for(lambda: len(_lines(out / "results.jsonl")) >= 1, 60, proc), proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    if proc.returncode != 143:  # the second cell finished first: nothing was left to resume
+        pytest.fail(f"the sweep ended with {proc.returncode} before SIGTERM stopped it")
+    assert len(_lines(out / "results.jsonl")) == 1
+    again = _cli(SWEEP, _sweep_argv(out, grid, "--resume"))
+    assert again.returncode == 0, again.stderr
+    fresh = _cli(SWEEP, _sweep_argv(tmp_path / "fresh", grid))
+    assert fresh.returncode == 0, fresh.stderr
+    resumed = {r["key"]: r for r in _lines(out / "results.jsonl")}
+    whole = {r["key"]: r for r in _lines(tmp_path / "fresh" / "results.jsonl")}
+    assert len(resumed) == 2 and sorted(resumed) == sorted(whole)
+    assert all(_same(resumed[k], whole[k]) for k in whole)

@@ -1,0 +1,122 @@
+"""Stopping cleanly: SIGINT, SIGTERM and SIGHUP as an exception, and workers that die with their driver.
+
+:func:`handle_signals` turns the three signals into :class:`Interrupted` (a ``KeyboardInterrupt``
+carrying ``.signum``) in the main thread, so that ``finally`` blocks and ``with`` exits run (pools are
+shut down, records already appended stay) and the command's wrapper (``cli._run``) exits ``128 +
+signum``: 130, 143, 129.
+
+:func:`die_with_parent` is the initializer of the commands' worker processes: a worker stops when
+its driver dies, even when the driver is killed by SIGKILL and runs no cleanup. On Linux it asks the
+kernel (``prctl(PR_SET_PDEATHSIG, SIGKILL)``: immediate, no thread, works while the worker is busy in
+C code); everywhere (and on Linux too, for the moment between the fork and the prctl call) a daemon
+thread polls ``os.getppid()`` once a second and ends the process when the parent has changed.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import threading
+
+__all__ = ["Interrupted", "die_with_parent", "handle_signals", "worker_pool"]
+
+SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by a signal; ``signum`` is the signal's number."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+
+
+@contextlib.contextmanager
+def handle_signals(signals=SIGNALS):
+    """Within the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread; the
+    previous handlers are restored on exit. Outside the main thread it does nothing (Python delivers
+    signals to the main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_interrupted(signum, frame):
+        raise Interrupted(signum)
+
+    old = {}
+    try:
+        for signum in signals:
+            old[signum] = signal.signal(signum, raise_interrupted)
+        yield
+    finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+
+
+def die_with_parent(poll_s: float = 1.0) -> None:
+    """Make this (worker) process end when its parent dies: a pool's ``initializer``."""
+    parent = os.getppid()
+    if parent == 1:  # the parent is already gone
+        os._exit(1)
+    if hasattr(signal, "SIGINT"):
+        # the driver decides: a Ctrl-C reaches the whole process group, the driver stops its workers
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        import sys
+
+        if sys.platform.startswith("linux"):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - not glibc: the thread below does it
+        pass
+    if os.getppid() != parent:  # the parent died before the prctl call
+        os._exit(1)
+    with contextlib.suppress(ImportError):
+        # tqdm's default lock holds a multiprocessing semaphore, useless in a spawned worker (it shares
+        # it with nobody): a worker killed by its driver would leave it to the resource tracker's
+        # "leaked semaphore" warning. A thread lock serves the worker's own bars.
+        from tqdm import tqdm
+
+        tqdm.set_lock(threading.RLock())
+
+    def watch():
+        import time
+
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+@contextlib.contextmanager
+def worker_pool(workers: int):
+    """A ``ProcessPoolExecutor`` of ``workers`` spawned processes that die with their driver
+    (:func:`die_with_parent`). Leaving the block by an exception (an :class:`Interrupted` included)
+    cancels the jobs not started and terminates the workers at once, instead of waiting for their
+    jobs to finish; a normal exit waits for them as usual."""
+    import concurrent.futures as futures
+    import multiprocessing as mp
+
+    pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                       initializer=die_with_parent)
+    try:
+        yield pool
+    except BaseException:
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.terminate()
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.join(5)
+                if process.is_alive():
+                    process.kill()
+        with contextlib.suppress(Exception):  # the pool sees its workers gone and frees its queues
+            pool.shutdown(wait=True)
+        raise
+    else:
+        pool.shutdown(wait=True)
