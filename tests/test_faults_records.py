@@ -318,3 +318,157 @@ def test_interrupted_sweep_resumed_gives_the_records_of_an_uninterrupted_one(tmp
     whole = {r["key"]: r for r in _lines(tmp_path / "fresh" / "results.jsonl")}
     assert len(resumed) == 2 and sorted(resumed) == sorted(whole)
     assert all(_same(resumed[k], whole[k]) for k in whole)
+
+
+# ------------------------------------------------------------------------------------------- rnql-reproduce
+TINY = dict(trials=1, avoidance_steps=300, goal_steps=300, success_steps=200, goal_check_steps=100, nav_steps=100,
+            check_every=100, num_hidden=10, tuned=False)
+REPRODUCE = ("import sys; import torchrl_rnql.experiments.protocol as P, torchrl_rnql.experiments.reproduction as R; "
+             f"R.QUICK = P.Protocol(**{TINY!r}); "
+             "from torchrl_rnql.experiments.cli import reproduce_main; sys.exit(reproduce_main())")
+
+
+def _reproduce_cli(argv, capsys):
+    from torchrl_rnql.experiments.cli import reproduce_main
+
+    try:
+        code = reproduce_main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture
+def committed_records(tmp_path):
+    """A copy of the committed records folder (docs/results), to corrupt."""
+    import shutil
+
+    folder = tmp_path / "results"
+    shutil.copytree(os.path.join(ROOT, "docs", "results"), folder)
+    return folder
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("trials.jsonl", "", "trials.jsonl: no trial records (an interrupted run?)"),
+    ("trials.jsonl", "TORN", "trials.jsonl: line 3 is not a complete JSON record"),
+    ("trials.jsonl", "{}", "trials.jsonl: line 3 is not a record with kind, algo, seed"),
+    ("navigation.json", "", "navigation.json: not JSON"),
+    ("navigation.json", "garbage", "navigation.json: not JSON"),
+    ("navigation.json", "{}", "navigation.json: expected a JSON list, got dict"),
+    ("run.json", "", "run.json: not JSON"),
+    ("run.json", "[]", "run.json: expected a JSON object, got list"),
+    ("run.json", '{"schema": 1}', "run.json: not a run record (no protocol, wall_s, units)"),
+])
+def test_from_trials_with_corrupt_or_empty_records_is_one_line_naming_the_file(name, text, message, committed_records,
+                                                                             tmp_path, capsys):
+    """Cases 2 and 5 (rnql-reproduce --from_trials): an emptied trials.jsonl (before: a 0-trial page and
+    exit 0), a torn or keyless trials line, an empty or garbage navigation.json or run.json (before: a
+    JSONDecodeError naming no file) are one line naming the file (and the line), exit 2; no page."""
+    path = committed_records / name
+    if name == "trials.jsonl" and text:
+        lines = path.read_text().splitlines()
+        path.write_text("\n".join(lines[:2] + [text] + lines[2:]) + "\n")
+    else:
+        path.write_text(text)
+    code, err = _reproduce_cli(["--from_trials", "--out", str(committed_records), "--page",
+                                str(tmp_path / "page.md")], capsys)
+    assert code == 2 and err.count("\n") == 1 and message in err and str(committed_records) in err, err
+    assert not (tmp_path / "page.md").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--trials", "0"], "--trials: must be >= 1, got 0"),
+    (["--workers", "0"], "--workers: must be >= 1, got 0"),
+    (["--resume", "--overwrite"], "--resume and --overwrite: choose one"),
+    (["--from_trials", "--resume"], "--from_trials trains nothing: --resume and --overwrite do not apply"),
+])
+def test_reproduce_out_of_domain_options_are_one_line_before_any_work(argv, message, tmp_path, capsys):
+    """Case 8 (rnql-reproduce): --trials 0, --workers 0, --resume with --overwrite, --from_trials with
+    --resume are one line, exit 2, before anything is written."""
+    out = tmp_path / "o"
+    if "--from_trials" in argv:
+        out.mkdir()
+        (out / "run.json").write_text("{}")
+    code, err = _reproduce_cli(["--quick", *argv, "--out", str(out)] if "--from_trials" not in argv
+                               else [*argv, "--out", str(out)], capsys)
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not out.exists() or sorted(p.name for p in out.iterdir()) == ["run.json"]
+
+
+def test_reproduce_into_a_used_out_is_refused_and_resume_checks_the_protocol(tmp_path, capsys):
+    """Cases 2 and 3 (rnql-reproduce): a fresh run into an --out holding a run's records (before: its
+    trials.jsonl emptied at start) is refused with one line, exit 2, the records untouched; --resume
+    with another protocol (--trials) is refused naming it; --resume with no run is refused."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "protocol.json").write_text(json.dumps({"trials": 2}))
+    (out / "trials.jsonl").write_text('{"kind": "avoidance"}\n')
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, err = _reproduce_cli(["--quick", "--workers", "1", "--out", str(out)], capsys)
+    assert code == 2 and err.count("\n") == 1 and "holds another run's records" in err and "--resume" in err, err
+    code, err = _reproduce_cli(["--quick", "--trials", "3", "--workers", "1", "--resume", "--out", str(out)], capsys)
+    assert code == 2 and err.count("\n") == 1 and "protocol " in err and "(--quick and --trials must be the run's)" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    code, err = _reproduce_cli(["--quick", "--resume", "--out", str(tmp_path / "none")], capsys)
+    assert code == 2 and "--resume: no run to continue" in err and not (tmp_path / "none").exists()
+
+
+def _start_reproduce(out, *extra):
+    return subprocess.Popen([sys.executable, "-c", REPRODUCE, "--quick", "--workers", "1", "--out", str(out), *extra],
+                            env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True, cwd=str(out.parent))
+
+
+@pytest.mark.integration
+@pytest.mark.slow  # about 30 s on 2 busy cores: the first trial of a tiny run
+def test_signalled_reproduce_keeps_its_trials_exits_143_and_resumes(tmp_path):
+    """Case 7 (rnql-reproduce): SIGTERM after the first trials: those stay in trials.jsonl, one line,
+    exit 143, the workers gone within seconds; --from_trials then is one line, exit 2 (no page from
+    a partial run); a fresh run into that --out is refused."""
+    out = tmp_path / "o"
+    proc = _start_reproduce(out)
+    try:
+        assert _wait_for(lambda: len(_lines(out / "trials.jsonl")) >= 1, 90, proc), proc.communicate()
+        workers = _descendants(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err
+    assert _one_line(err, "rnql-reproduce: interrupted (stopped by SIGTERM)") and "--resume" in err
+    kept = _lines(out / "trials.jsonl")
+    assert kept and not (out / "run.json").exists()
+    assert _wait_for(lambda: not _alive(workers), 5), _alive(workers)
+    again = _cli(REPRODUCE, ["--from_trials", "--out", str(out)])
+    assert again.returncode == 2 and again.stderr.count("\n") == 1 and "run.json is missing" in again.stderr
+    again = _cli(REPRODUCE, ["--quick", "--out", str(out)])
+    assert again.returncode == 2 and "holds another run's records" in again.stderr
+    assert _lines(out / "trials.jsonl") == kept
+
+
+@pytest.mark.slow
+def test_interrupted_reproduce_resumed_gives_the_trials_of_an_uninterrupted_run(tmp_path):
+    """Case 7 (rnql-reproduce --resume): a run stopped by SIGTERM, resumed, ends with the trials and
+    navigation an uninterrupted run records (timings aside), its finished trials not run again."""
+    out = tmp_path / "o"
+    proc = _start_reproduce(out)
+    try:
+        assert _wait_for(lambda: len(_lines(out / "trials.jsonl")) >= 1, 90, proc), proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143
+    kept = _lines(out / "trials.jsonl")
+    resumed = _cli(REPRODUCE, ["--quick", "--workers", "1", "--resume", "--out", str(out)], cwd=str(tmp_path))
+    assert resumed.returncode == 0, resumed.stderr
+    assert _lines(out / "trials.jsonl")[:len(kept)] == kept  # appended after, not rewritten
+    fresh = _cli(REPRODUCE, ["--quick", "--workers", "1", "--out", str(tmp_path / "fresh")], cwd=str(tmp_path))
+    assert fresh.returncode == 0, fresh.stderr
+
+    def trials(folder):
+        return {(r["kind"], r["algo"], r["seed"]): r for r in _lines(folder / "trials.jsonl")}
+
+    a, b = trials(out), trials(tmp_path / "fresh")
+    assert sorted(a) == sorted(b) and all(_same(a[k], b[k]) for k in b)
+    assert json.loads((out / "navigation.json").read_text()) == json.loads((tmp_path / "fresh" / "navigation.json").read_text())

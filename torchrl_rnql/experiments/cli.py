@@ -286,6 +286,11 @@ def _reproduce_parser() -> ArgumentParser:
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
                              "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the interrupted run in --out (same --quick and --trials): its finished "
+                             "trials are kept, the others run")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the run in --out (without it, an --out holding a run's records is refused)")
     return parser
 
 
@@ -300,6 +305,10 @@ def _reproduce(ns) -> None:
         raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
     if ns.from_trials and (ns.quick or ns.trials is not None):
         raise UsageError("--from_trials re-renders a finished run with its own protocol: --quick and --trials do not apply")
+    if ns.resume and ns.overwrite:
+        raise UsageError("--resume and --overwrite: choose one")
+    if ns.from_trials and (ns.resume or ns.overwrite):
+        raise UsageError("--from_trials trains nothing: --resume and --overwrite do not apply")
     if ns.tuning is not None and not os.path.isfile(ns.tuning):
         raise UsageError(f"--tuning: no file {ns.tuning}")
     if ns.tuning is not None and not ns.from_trials:
@@ -313,10 +322,18 @@ def _reproduce(ns) -> None:
     _set_threads()
     from torchrl_rnql.experiments.reproduction import reproduce
 
+    from torchrl_rnql.experiments.signals import handle_signals
+
     argv = " ".join(sys.argv[1:])
-    reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
-              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning,
-              readme=ns.readme)
+    try:
+        with handle_signals():  # SIGINT/SIGTERM/SIGHUP: the trials appended stay, the workers stop
+            reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
+                      from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning,
+                      readme=ns.readme, resume=ns.resume, overwrite=ns.overwrite)
+    except KeyboardInterrupt as err:
+        if not ns.from_trials:
+            err.resume_hint = f"the finished trials are in {ns.out}/trials.jsonl; continue with --resume"
+        raise
 
 
 def reproduce_main(argv=None) -> int:

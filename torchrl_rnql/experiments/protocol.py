@@ -30,10 +30,9 @@ import concurrent.futures as futures
 import dataclasses
 import json
 import math
-import multiprocessing as mp
 import pathlib
 import re
-from typing import IO, Optional
+from typing import IO, Callable, Optional
 
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
@@ -346,7 +345,8 @@ def run_all_trials(proto: Protocol, root, workers: int, records: Optional[IO[str
 
 
 def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]] = None, *,
-                 progress: bool = True, navigate: bool = True) -> tuple[list[dict], list[dict]]:
+                 progress: bool = True, navigate: bool = True, done: Optional[list[dict]] = None,
+                 sink: Optional[Callable[[dict], None]] = None) -> tuple[list[dict], list[dict]]:
     """Every trial of the protocol and (``navigate``) the combined navigation, in ``workers`` spawned
     processes; ``(trial records sorted, navigation rows as navigate_all orders them)``.
 
@@ -355,24 +355,44 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
     (:func:`evaluate_trial`) is a job of its own, so that one unit's long tests spread over every
     worker; as soon as both of an algorithm's units are trained, so is each seed's navigation
     (:func:`navigate_trial`). Each trial record is written to ``records`` (a text file) as one JSON
-    line as soon as its trial is tested; the progress bar counts trials.
+    line as soon as its trial is tested, and passed to ``sink``; the progress bar counts trials.
+
+    ``done``: the records of trials finished by an interrupted run of the same protocol (a resume):
+    they are not tested again, nor written again, and a unit all of whose trials are done is not
+    trained again (its modules are in ``root``); a unit with some done is trained whole (its seeds'
+    batch gives the same results), its other trials tested. The navigation always runs.
     """
     from tqdm.auto import tqdm
 
+    from torchrl_rnql.experiments.signals import worker_pool
+
     seeds = list(range(proto.trials))
     root = str(root)
-    results: list[dict] = []
+    finished_before = {_key(r): r for r in done or () if r["seed"] in seeds and (r["kind"], r["algo"]) in UNITS}
+    results: list[dict] = list(finished_before.values())
     trained: dict[tuple, dict] = {}
     units_done: set[tuple[str, str]] = set()
     nav: dict[tuple, list[dict]] = {}
-    ctx = mp.get_context("spawn")
-    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool, \
-            tqdm(total=len(UNITS) * len(seeds), desc="trials", disable=not progress) as bar:
-        jobs = {pool.submit(train_trial_batch, kind, algo, seeds, proto, root): ("train", kind, algo)
-                for kind, algo in UNITS}
+
+    def navigation(algo):
+        if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
+            for seed in seeds:
+                pair = trained[("avoidance", algo, seed)], trained[("goal_seeking", algo, seed)]
+                jobs[pool.submit(navigate_trial, *pair, proto, root)] = ("navigate", algo, seed)
+
+    with worker_pool(workers) as pool, \
+            tqdm(total=len(UNITS) * len(seeds), initial=len(results), desc="trials", disable=not progress) as bar:
+        jobs = {}
+        for kind, algo in UNITS:
+            if all((kind, algo, s) in finished_before for s in seeds):
+                units_done.add((kind, algo))
+                trained.update(((kind, algo, s), finished_before[(kind, algo, s)]) for s in seeds)
+                navigation(algo)
+            else:
+                jobs[pool.submit(train_trial_batch, kind, algo, seeds, proto, root)] = ("train", kind, algo)
         while jobs:
-            done, _ = futures.wait(jobs, return_when=futures.FIRST_COMPLETED)
-            for job in done:
+            ready, _ = futures.wait(jobs, return_when=futures.FIRST_COMPLETED)
+            for job in ready:
                 what = jobs.pop(job)
                 finished = []
                 if what[0] == "train":
@@ -380,14 +400,13 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
                     units_done.add((kind, algo))
                     for r in job.result():
                         trained[_key(r)] = r
+                        if _key(r) in finished_before:
+                            continue
                         if r["failure"]:
                             finished.append(r)
                         else:
                             jobs[pool.submit(evaluate_trial, r, proto, root)] = ("test",)
-                    if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
-                        for seed in seeds:
-                            pair = trained[("avoidance", algo, seed)], trained[("goal_seeking", algo, seed)]
-                            jobs[pool.submit(navigate_trial, *pair, proto, root)] = ("navigate", algo, seed)
+                    navigation(algo)
                 elif what[0] == "test":
                     finished = [job.result()]
                 else:
@@ -397,6 +416,8 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
                     if records is not None:
                         records.write(json.dumps(res) + "\n")
                         records.flush()
+                    if sink is not None:
+                        sink(res)
                     bar.update(1)
     rows = [row for algo in NAV_ALGOS for seed in seeds for row in nav.get((algo, seed), [])]
     return sorted(results, key=_key), rows

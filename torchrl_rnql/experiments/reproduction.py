@@ -56,11 +56,92 @@ def _write_json(path: Path, data) -> None:
     atomic_write_bytes(path, lambda f: f.write(json.dumps(data).encode("utf-8")))
 
 
+PROTOCOL_FILE = "protocol.json"
+"""A run's protocol, written in its ``out`` as it starts: what ``resume`` checks."""
+
+
+def read_trials(path, *, strict: bool) -> list[dict]:
+    """The trial records of a ``trials.jsonl``. A line that is not JSON, or not a trial's record (an
+    object with ``report.records.TRIAL_KEYS``), names the file and the line: a warning and skipped (``strict``
+    false: a resume runs that trial again), or ConfigError (``strict``: a page is never rendered
+    from a partial record)."""
+    import warnings
+
+    from torchrl_rnql.experiments.config import ConfigError
+    from torchrl_rnql.experiments.jsonlines import read_records
+    from torchrl_rnql.experiments.report.records import TRIAL_KEYS
+
+    with warnings.catch_warnings(record=True) as torn:
+        warnings.simplefilter("always")
+        numbered = read_records(path, numbered=True)
+    problems = [str(w.message) for w in torn]
+    trials = []
+    for number, r in numbered:
+        if isinstance(r, dict) and all(k in r for k in TRIAL_KEYS):
+            trials.append(r)
+        else:
+            problems.append(f"{path}: line {number} is not a trial's record (a JSON object with "
+                            f"{', '.join(TRIAL_KEYS)})")
+    if problems and strict:
+        raise ConfigError(problems[0])
+    for problem in problems:
+        warnings.warn(problem + "; skipped, the trial runs again", RuntimeWarning, stacklevel=2)
+    return trials
+
+
+def _prepare_run(out: Path, proto: Protocol, resume: bool, overwrite: bool, log) -> list[dict]:
+    """Make ``out`` ready for a run; the trials finished before (a resume), else []."""
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+    from torchrl_rnql.experiments.config import ConfigError
+
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite: choose one")
+    trials_path = out / "trials.jsonl"
+    used = [name for name in (PROTOCOL_FILE, "trials.jsonl", "run.json", "navigation.json") if (out / name).exists()]
+    if used and not (resume or overwrite):
+        raise ConfigError(f"--out {out} holds another run's records ({', '.join(used)}); continue an interrupted "
+                          "run with --resume, or pass --overwrite to replace them, or choose another --out")
+    if resume and not used:
+        raise ConfigError(f"--resume: no run to continue in {out} ({PROTOCOL_FILE} and trials.jsonl are missing)")
+    new = json.loads(json.dumps(dataclasses.asdict(proto)))
+    finished: list[dict] = []
+    if resume:
+        try:
+            old = json.loads((out / PROTOCOL_FILE).read_bytes())
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except FileNotFoundError:
+            raise ConfigError(f"--resume: {out / PROTOCOL_FILE} is missing: the run's protocol is unknown; "
+                              "pass --overwrite to start again") from None
+        except ValueError as err:
+            raise ConfigError(f"--resume: {out / PROTOCOL_FILE}: not a protocol record ({err}); "
+                              "pass --overwrite to start again") from None
+        differ = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        if differ:
+            k = differ[0]
+            raise ConfigError(f"--resume: the run in {out} has protocol {k}={old.get(k)!r}, not {new.get(k)!r} "
+                              f"(--quick and --trials must be the run's)")
+        finished = read_trials(trials_path, strict=False)
+        log(f"resuming the run in {out}: {len(finished)} trials finished")
+    out.mkdir(parents=True, exist_ok=True)
+    if overwrite and used:
+        # the finished run's page records go first, so that a kill mid-way leaves no finished-looking
+        # run over emptied trials; the trials go in one rename (whole, or replaced by an empty file)
+        for name in ("run.json", "navigation.json"):
+            (out / name).unlink(missing_ok=True)
+        atomic_write_bytes(trials_path, lambda f: None)
+    blob = (json.dumps(new, sort_keys=True, indent=1) + "\n").encode()
+    atomic_write_bytes(out / PROTOCOL_FILE, lambda f: f.write(blob))
+    if not resume:  # the run's trials file exists from its start (an empty run reads as one)
+        atomic_write_bytes(trials_path, lambda f: None)
+    return finished
+
+
 def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | None = None,
               out: str | Path = "outputs/reproduce", page: str | Path | None = None, from_trials: bool = False,
               command: str = "rnql-reproduce", log: Callable[[str], object] = print,
               protocol: Optional[Protocol] = None, tuning: str | Path | None = None,
-              readme: str | Path | None = None) -> Path:
+              readme: str | Path | None = None, resume: bool = False, overwrite: bool = False) -> Path:
     """Run the paper's evaluation (Tables 2-5, combined navigation, Figs. 5-17) and write its results page.
 
     Args:
@@ -83,6 +164,10 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
             (:mod:`~torchrl_rnql.experiments.tuning`) when ``protocol.tuned``, else none.
         readme: a README whose results-summary block is rewritten from the records
             (:func:`~torchrl_rnql.experiments.report.summary.update_readme`).
+        resume: continue the interrupted run in ``out`` (its protocol, ``out/protocol.json``, must be
+            this one's): its finished trials are kept and not run again.
+        overwrite: replace the run in ``out``. Without ``resume`` or ``overwrite``, an ``out`` that
+            holds a run's records is refused (ConfigError): nothing overwrites another run's records.
 
     Returns:
         The path of the results page.
@@ -95,6 +180,8 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
     page = Path(page) if page is not None else out / "results.md"
     folder, fig_dir = records_folder(page), page.parent / "figures"
     if from_trials:
+        if resume or overwrite:
+            raise ValueError("from_trials trains nothing: resume and overwrite do not apply")
         if quick or trials is not None or protocol is not None:
             raise ValueError("from_trials re-renders a finished run with its own protocol: "
                              "quick, trials and protocol do not apply")
@@ -128,11 +215,14 @@ def reproduce(*, quick: bool = False, trials: int | None = None, workers: int | 
         tuning_record = load_tuning() if proto.tuned else None
         commit, dirty = git_state()  # before this run writes anything
         environment = environment_record()
-        out.mkdir(parents=True, exist_ok=True)
-        with open(out / "trials.jsonl", "w") as records:
-            # one pool: each (kind, algo)'s seeds train as one batch, then the trials' greedy tests
-            # and the navigation runs spread over the workers (protocol.run_protocol)
-            results, nav_rows = run_protocol(proto, out, workers, records)
+        finished = _prepare_run(out, proto, resume, overwrite, log)
+        from torchrl_rnql.experiments.jsonlines import append_record
+
+        # one pool: each (kind, algo)'s seeds train as one batch, then the trials' greedy tests
+        # and the navigation runs spread over the workers (protocol.run_protocol); each trial's
+        # record is appended as one line as it finishes (experiments.jsonlines), never rewritten
+        results, nav_rows = run_protocol(proto, out, workers, done=finished,
+                                         sink=lambda r: append_record(out / "trials.jsonl", r))
         log(f"wrote {out / 'trials.jsonl'} ({len(results)} trials) and their modules in {out / 'checkpoints'}")
         _write_json(out / "navigation.json", nav_rows)
         log(f"wrote {out / 'navigation.json'} ({len(nav_rows)} navigation runs)")

@@ -24,7 +24,7 @@ import subprocess
 from pathlib import Path
 from typing import Optional
 
-__all__ = ["RECORD_FILES", "Records", "compact_trial", "git_state", "read_records", "run_record", "write_records"]
+__all__ = ["RECORD_FILES", "Records", "TRIAL_KEYS", "compact_trial", "git_state", "read_records", "run_record", "write_records"]
 
 RECORD_FILES = ("run.json", "trials.jsonl", "navigation.json")
 _FLOATS = ("train_time_s", "check_time_s", "lsqi_lambda")
@@ -156,8 +156,46 @@ def write_records(folder, run: dict, trials: list, navigation: list) -> list[Pat
     return [folder / name for name in RECORD_FILES]
 
 
-def _trial(line: str) -> dict:
-    r = json.loads(line)
+TRIAL_KEYS = ("kind", "algo", "seed", "converged", "failure", "checkpoint", "tests")
+"""The keys every trial record has (a line without them is not a trial's record)."""
+
+
+def _bad(path, what: str):
+    from torchrl_rnql.experiments.config import ConfigError
+
+    return ConfigError(f"{path}: {what}; the records are incomplete or corrupt (rerun the run with --resume, "
+                       "or restore the file)")
+
+
+def _json_file(path: Path, kind=None):
+    """The JSON of ``path``; ConfigError naming the file if it is empty, not JSON, or not a ``kind``."""
+    try:
+        data = json.loads(path.read_bytes())
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
+        raise _bad(path, f"not JSON ({' '.join(str(err).split())})") from None
+    if kind is not None and not isinstance(data, kind):
+        raise _bad(path, f"expected a JSON {'object' if kind is dict else 'list'}, got {type(data).__name__}")
+    return data
+
+
+def _json_lines(path: Path, keys=()) -> list:
+    """The records of a JSON Lines file; ConfigError naming the file and the line of the first one
+    that is not JSON or not an object with ``keys``."""
+    out = []
+    for number, raw in enumerate(path.read_bytes().splitlines(), 1):
+        if not raw.strip():
+            continue
+        try:
+            r = json.loads(raw)
+        except ValueError:
+            raise _bad(path, f"line {number} is not a complete JSON record (a torn write?)") from None
+        if not (isinstance(r, dict) and all(k in r for k in keys)):
+            raise _bad(path, f"line {number} is not a record with {', '.join(keys) or 'a JSON object'}")
+        out.append(r)
+    return out
+
+
+def _trial(r: dict) -> dict:
     for k in _FLOATS:  # null in the records is NaN in the code
         if k in r and r[k] is None:
             r[k] = math.nan
@@ -174,18 +212,23 @@ def read_records(folder, *, tuning_file=None) -> Records:
     if missing:
         raise FileNotFoundError(f"no finished run in {folder} (missing {', '.join(missing)}); "
                                 "run without --from_trials first, or pass that run's --out")
-    run = json.loads((folder / "run.json").read_text())
-    trials = [_trial(line) for line in (folder / "trials.jsonl").read_text().splitlines() if line.strip()]
+    run = _json_file(folder / "run.json", dict)
+    missing = [k for k in ("protocol", "wall_s", "units") if k not in run]
+    if missing:
+        raise _bad(folder / "run.json", f"not a run record (no {', '.join(missing)})")
+    trials = [_trial(r) for r in _json_lines(folder / "trials.jsonl", TRIAL_KEYS)]
+    if not trials:
+        raise _bad(folder / "trials.jsonl", "no trial records (an interrupted run?)")
     trials.sort(key=lambda r: (r["kind"], r["algo"], r["seed"]))
-    navigation = json.loads((folder / "navigation.json").read_text())
+    navigation = _json_file(folder / "navigation.json", list)
     tuning = run.get("tuning")
     if tuning is None:
         path = Path(tuning_file) if tuning_file is not None else folder / "tuning.json"
         if tuning_file is not None or path.is_file():
-            tuning = json.loads(path.read_text())
+            tuning = _json_file(path, dict)
     sens, meta = None, None
     if (folder / "sensitivity.jsonl").is_file():
-        sens = [json.loads(x) for x in (folder / "sensitivity.jsonl").read_text().splitlines() if x.strip()]
+        sens = _json_lines(folder / "sensitivity.jsonl")
         if (folder / "sensitivity.json").is_file():
-            meta = json.loads((folder / "sensitivity.json").read_text())
+            meta = _json_file(folder / "sensitivity.json", dict)
     return Records(run, trials, navigation, tuning, sens, meta)
