@@ -472,3 +472,111 @@ def test_interrupted_reproduce_resumed_gives_the_trials_of_an_uninterrupted_run(
     a, b = trials(out), trials(tmp_path / "fresh")
     assert sorted(a) == sorted(b) and all(_same(a[k], b[k]) for k in b)
     assert json.loads((out / "navigation.json").read_text()) == json.loads((tmp_path / "fresh" / "navigation.json").read_text())
+
+
+# ------------------------------------------------------------------------------------------------ rnql-bench
+BENCH = "import sys; from torchrl_rnql.bench.cli import bench_main; sys.exit(bench_main())"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "4294967296"],
+     "--seeds: expected distinct seeds in [0, 2**32 - 1], got [4294967296]"),
+    (["run", "--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "-1"], "--seeds: expected distinct seeds"),
+    (["run", "--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "0", "--frames", "0"], "--frames: must be >= 1"),
+    (["run", "--tasks", "CartPole-v1", "--algos", "rnql", "--seeds", "0", "--eval_every", "0"],
+     "--eval_every: must be >= 1"),
+    (["remedies", "--seeds", "4294967296"], "--seeds: expected distinct seeds in [0, 2**32 - 1]"),
+    (["remedies", "--num_hidden", "0"], "--num_hidden: must be >= 1, got 0"),
+    (["robust-remedies", "--seeds", "-3"], "--seeds: expected distinct seeds in [0, 2**32 - 1]"),
+])
+def test_bench_out_of_domain_options_are_one_line_before_any_work(argv, message, tmp_path, capsys):
+    """Case 8 (rnql-bench): seeds outside [0, 2**32-1] (before: a seed > 2**32-1 reached the runs),
+    frames and evaluation periods < 1, --num_hidden 0: one line, exit 2, no record file."""
+    from torchrl_rnql.bench.cli import bench_main
+
+    records = tmp_path / "r.jsonl"
+    try:
+        code = bench_main([*argv, "--records", str(records)])
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not records.exists()
+
+
+def test_bench_record_file_with_a_corrupt_line_names_the_file_and_the_line(tmp_path, capsys):
+    """Case 5 (rnql-bench): a torn line in the middle of --records is skipped with a warning naming the
+    file and the line; a JSON line that is not a run record ({}) is one line naming the file and
+    the line (before: "record N", counting the records read, not the file's lines), exit 2."""
+    from torchrl_rnql.bench.cli import bench_main
+    from torchrl_rnql.bench.records import load_records
+
+    run = {"task": "CartPole-v1", "algo": "rnql", "seed": 0}
+    path = tmp_path / "r.jsonl"
+    path.write_text(json.dumps(run) + "\nTORN\n" + json.dumps({**run, "seed": 1}) + "\n")
+    with pytest.warns(RuntimeWarning, match=r"r.jsonl: line 2 is not a complete JSON record"):
+        assert [r["seed"] for r in load_records(path)] == [0, 1]
+    path.write_text(json.dumps(run) + "\nTORN\n{}\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            code = bench_main(["report", "--records", str(path), "--page", str(tmp_path / "p.md")])
+        except SystemExit as exc:
+            code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and f"{path}: line 3 is not a run record" in err, err
+
+
+@pytest.mark.integration
+@pytest.mark.slow  # about 50 s on 2 busy cores (gym imports and the two commands)
+def test_signalled_bench_run_keeps_its_records_exits_129_and_the_same_command_finishes(tmp_path):
+    """Case 7 (rnql-bench run): SIGHUP between two runs' records (before: killed by the signal, exit
+    -1, no message): the finished runs stay, one line, exit 129; the same command again runs only
+    the missing seeds and ends with every seed's record once."""
+    records = tmp_path / "r.jsonl"
+    argv = ["run", "--tasks", "CartPole-v1", "--algos", "rnql-robust", "--per_seed", "--seeds", *map(str, range(8)),
+            "--frames", "200", "--eval_every", "100", "--progress", "false", "--records", str(records)]
+    proc = subprocess.Popen([sys.executable, "-c", BENCH, *argv], env=ENV, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        assert _wait_for(lambda: len(_lines(records)) >= 1, 60, proc), proc.communicate()
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 129, err
+    assert _one_line(err, "rnql-bench: interrupted (stopped by SIGHUP)") and "the same command runs the missing" in err
+    kept = _lines(records)
+    assert 1 <= len(kept) < 8
+    again = _cli(BENCH, argv[:-2] + ["--seeds", *map(str, range(len(kept) + 1)), "--records", str(records)])
+    assert again.returncode == 0, again.stderr
+    assert [r["seed"] for r in _lines(records)] == list(range(len(kept) + 1)) and _lines(records)[:len(kept)] == kept
+
+
+# ----------------------------------------------------------------------------------------------- sensitivity
+def test_sensitivity_start_up_never_rewrites_its_records(tmp_path, monkeypatch):
+    """Case 1 (experiments.sensitivity): a study stopped at start-up leaves its records file as it was
+    (before: rewritten by write_text at start-up, not atomically: a kill there left it truncated; here
+    the torn last line shows the rewrite)."""
+    import contextlib
+
+    import torchrl_rnql.experiments.signals as signals
+    from torchrl_rnql.experiments import sensitivity as S
+
+    path = tmp_path / "sens.jsonl"
+    record = {"init": "lsqi", "num_hidden": 6, "init_samples": 3, "seed": 0, "converged": True, "train_steps": 1,
+              "failure": "", "collisions": 0}
+    path.write_text(json.dumps(record) + '\n{"init": "lsqi", "num_hid')
+    before = path.read_bytes()
+
+    @contextlib.contextmanager
+    def killed(workers):
+        raise KeyboardInterrupt
+        yield
+
+    monkeypatch.setattr(signals, "worker_pool", killed)
+    with pytest.raises(KeyboardInterrupt), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        S.run_sensitivity(path, out=tmp_path / "m", seeds=[0], workers=1, hidden=[6, 10], multiples=[0.5],
+                          progress=False, log=lambda *_: None)
+    assert path.read_bytes() == before

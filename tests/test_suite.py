@@ -92,7 +92,7 @@ def test_a_record_is_one_appended_line_and_a_torn_line_is_skipped_with_a_warning
         assert [r["seed"] for r in records.append_records(path, [_rec("CartPole-v1", 1), _rec("CartPole-v1", 2)])] == [0, 1, 2]
     assert path.read_text().count("\n") == 4
     (tmp_path / "list.jsonl").write_text('[{"task": "CartPole-v1", "algo": "rnql", "seed": 0}]\n')
-    with pytest.raises(records.BenchError, match="record 1 is not a run record"):
+    with pytest.raises(records.BenchError, match="line 1 is not a run record"):
         records.load_records(tmp_path / "list.jsonl")
 
 

@@ -160,11 +160,18 @@ def _check_files(paths) -> None:
 def _body(argv):
     def body(ns) -> None:
         from torchrl_rnql.bench.records import BenchError
+        from torchrl_rnql.experiments.signals import handle_signals
 
         try:
-            _dispatch(ns.command, ns[ns.command], argv)
+            with handle_signals():  # SIGINT/SIGTERM/SIGHUP: the records appended stay; exit 128+signal
+                _dispatch(ns.command, ns[ns.command], argv)
         except BenchError as err:
             raise UsageError(str(err)) from None
+        except KeyboardInterrupt as err:
+            if "records" in ns[ns.command]:
+                err.resume_hint = (f"the finished runs are in {ns[ns.command].records}; the same command "
+                                   "runs the missing ones")
+            raise
     return body
 
 
@@ -229,6 +236,10 @@ def _remedies(command: str, ns) -> None:
         _check_files([ns.records])
         print(table(read_records(ns.records)))
         return
+    if not ns.seeds or min(ns.seeds) < 0 or max(ns.seeds) > 2**32 - 1 or len(set(ns.seeds)) != len(ns.seeds):
+        raise UsageError(f"--seeds: expected distinct seeds in [0, 2**32 - 1], got {ns.seeds}")
+    if getattr(ns, "num_hidden", None) is not None and ns.num_hidden < 1:
+        raise UsageError(f"--num_hidden: must be >= 1, got {ns.num_hidden}")
     batch = ns.frames_per_batch if robust else 1
     if min(ns.frames, ns.eval_every, batch) < 1 or ns.eval_every % batch:
         raise UsageError("--frames, --eval_every and --frames_per_batch must be >= 1, "

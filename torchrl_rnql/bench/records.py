@@ -42,9 +42,9 @@ def load_records(path) -> list[dict]:
     if path.is_dir():
         raise BenchError(f"{path}: a folder, not a record file")
     out, seen = [], set()
-    for number, r in enumerate(read_records(path), 1):
+    for number, r in read_records(path, numbered=True):  # a torn line: skipped with a warning naming it
         if not (isinstance(r, dict) and {"task", "algo", "seed"} <= set(r)):
-            raise BenchError(f"{path}: record {number} is not a run record (a JSON object with task, algo and seed)")
+            raise BenchError(f"{path}: line {number} is not a run record (a JSON object with task, algo and seed)")
         if key(r) not in seen:
             seen.add(key(r))
             out.append(r)

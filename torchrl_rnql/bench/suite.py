@@ -53,8 +53,8 @@ def check(o: SuiteOptions) -> None:
             raise BenchError(f"{name}: unknown {unknown}; choose from {list(known)}")
     if not (o.tasks and o.algos and o.seeds):
         raise BenchError("a run needs --tasks, --algos and --seeds")
-    if len(set(o.seeds)) != len(o.seeds) or min(o.seeds) < 0:
-        raise BenchError(f"--seeds: expected distinct seeds >= 0, got {o.seeds}")
+    if len(set(o.seeds)) != len(o.seeds) or min(o.seeds) < 0 or max(o.seeds) > 2**32 - 1:
+        raise BenchError(f"--seeds: expected distinct seeds in [0, 2**32 - 1], got {o.seeds}")
     for name in ("frames", "eval_every", "frames_per_batch", "success_steps"):
         value = getattr(o, name)
         if value is not None and value < 1:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import json
-import multiprocessing as mp
 import pathlib
 from typing import Any, Callable, Optional
 
@@ -48,8 +47,10 @@ def run_sensitivity(records_path, *, out="outputs/sensitivity", seeds=None, work
 
     from tqdm.auto import tqdm
 
-    from torchrl_rnql.experiments.jsonlines import read_records
+    from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
+    from torchrl_rnql.experiments.jsonlines import append_record, read_records
     from torchrl_rnql.experiments.protocol import Protocol
+    from torchrl_rnql.experiments.signals import worker_pool
 
     proto = proto or Protocol()
     seeds = list(range(proto.trials)) if seeds is None else list(seeds)
@@ -59,18 +60,16 @@ def run_sensitivity(records_path, *, out="outputs/sensitivity", seeds=None, work
     finished = {(r["init"], r["num_hidden"], r["init_samples"]) for r in done}
     todo = [c for c in cells(hidden, multiples) if c not in finished]
     log(f"{len(cells(hidden, multiples))} cells x {len(seeds)} seeds, {len(todo)} cells to run")
-    records_path.write_text("".join(json.dumps(r) + "\n" for r in done))
     workers = workers or os.cpu_count() or 1
-    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool, \
-            open(records_path, "a") as sink, tqdm(total=len(todo), desc="cells", disable=not progress) as bar:
+    with worker_pool(workers) as pool, tqdm(total=len(todo), desc="cells", disable=not progress) as bar:
         jobs = [pool.submit(_run_cell, *c, seeds, proto, str(out)) for c in todo]
         for job in futures.as_completed(jobs):
             for record in job.result():
-                sink.write(json.dumps(record) + "\n")
+                append_record(records_path, record)  # one atomic line each: the file is never rewritten mid-run
                 done.append(record)
-            sink.flush()
             bar.update(1)
     done.sort(key=lambda r: (r["num_hidden"], r["init_samples"], r["init"], r["seed"]))
-    records_path.write_text("".join(json.dumps(r) + "\n" for r in done))
+    blob = "".join(json.dumps(r) + "\n" for r in done).encode()
+    atomic_write_bytes(records_path, lambda f: f.write(blob))  # sorted, in one rename: whole old or whole new
     log(f"wrote {records_path} ({len(done)} trials)")
     return done
