@@ -331,12 +331,22 @@ def _execute(units: list[list[Cell]], root: str, backend: str, address: Optional
         import ray
     except ImportError:
         raise ImportError("the ray backend needs Ray: pip install 'torchrl-rnql[ray]', or use --backend local") from None
+    import signal
+    import threading
+
+    from torchrl_rnql.experiments.signals import SIGNALS
+
     started = not ray.is_initialized()
     if started:
+        main = threading.current_thread() is threading.main_thread()
+        handlers = {s: signal.getsignal(s) for s in SIGNALS} if main else {}
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        for s, handler in handlers.items():  # ray.init installs its own SIGTERM handler: keep the command's
+            if handler is not None:
+                signal.signal(s, handler)
     try:
         remote = ray.remote(num_cpus=1)(run_cells)
         pending = [remote.remote(unit, root) for unit in units]
