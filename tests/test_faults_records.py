@@ -84,7 +84,7 @@ def _one_line(err: str, start: str) -> bool:
 
 
 def _same(a: dict, b: dict) -> bool:
-    drop = ("wall_s", "train_time_s")
+    drop = ("wall_s", "train_time_s", "check_time_s")  # timings
     return {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
 
 

@@ -286,11 +286,10 @@ def _reproduce_parser() -> ArgumentParser:
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
                              "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the interrupted run in --out (same --quick and --trials): its finished "
-                             "trials are kept, the others run")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace the run in --out (without it, an --out holding a run's records is refused)")
+    parser.add_argument("--resume", action="store_true", help="continue the interrupted run in --out (same --quick "
+                        "and --trials): its finished trials are kept, the others run")
+    parser.add_argument("--overwrite", action="store_true", help="replace the run in --out (without it, an --out "
+                        "holding a run's records is refused)")
     return parser
 
 
@@ -305,10 +304,9 @@ def _reproduce(ns) -> None:
         raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
     if ns.from_trials and (ns.quick or ns.trials is not None):
         raise UsageError("--from_trials re-renders a finished run with its own protocol: --quick and --trials do not apply")
-    if ns.resume and ns.overwrite:
-        raise UsageError("--resume and --overwrite: choose one")
-    if ns.from_trials and (ns.resume or ns.overwrite):
-        raise UsageError("--from_trials trains nothing: --resume and --overwrite do not apply")
+    if ns.resume and ns.overwrite or ns.from_trials and (ns.resume or ns.overwrite):
+        raise UsageError("--resume and --overwrite: choose one" if ns.resume and ns.overwrite else
+                         "--from_trials trains nothing: --resume and --overwrite do not apply")
     if ns.tuning is not None and not os.path.isfile(ns.tuning):
         raise UsageError(f"--tuning: no file {ns.tuning}")
     if ns.tuning is not None and not ns.from_trials:
@@ -405,8 +403,8 @@ def _sweep_parser() -> ArgumentParser:
     parser.add_argument("--resume", action="store_true",
                         help="continue the sweep in --out: run only its cells missing from results.jsonl (the base "
                              "options and --test_steps must be the recorded sweep's; grid values and seeds may be added)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace the records of the sweep in --out (without it, a used --out is refused)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the records of the sweep in --out "
+                        "(without it, a used --out is refused)")
     return parser
 
 

@@ -357,22 +357,18 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
     (:func:`navigate_trial`). Each trial record is written to ``records`` (a text file) as one JSON
     line as soon as its trial is tested, and passed to ``sink``; the progress bar counts trials.
 
-    ``done``: the records of trials finished by an interrupted run of the same protocol (a resume):
-    they are not tested again, nor written again, and a unit all of whose trials are done is not
-    trained again (its modules are in ``root``); a unit with some done is trained whole (its seeds'
-    batch gives the same results), its other trials tested. The navigation always runs.
+    ``done``: trial records of an interrupted run of the same protocol (a resume), not tested or written
+    again; a unit all done is not trained again (its modules are in ``root``), a unit partly done is
+    trained whole (the same batch, the same results). The navigation always runs.
     """
     from tqdm.auto import tqdm
 
     from torchrl_rnql.experiments.signals import worker_pool
 
-    seeds = list(range(proto.trials))
-    root = str(root)
+    seeds, root = list(range(proto.trials)), str(root)
     finished_before = {_key(r): r for r in done or () if r["seed"] in seeds and (r["kind"], r["algo"]) in UNITS}
     results: list[dict] = list(finished_before.values())
-    trained: dict[tuple, dict] = {}
-    units_done: set[tuple[str, str]] = set()
-    nav: dict[tuple, list[dict]] = {}
+    trained, units_done, nav = {}, set(), {}
 
     def navigation(algo):
         if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
@@ -414,10 +410,8 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
                 for res in finished:
                     results.append(res)
                     if records is not None:
-                        records.write(json.dumps(res) + "\n")
-                        records.flush()
-                    if sink is not None:
-                        sink(res)
+                        records.write(json.dumps(res) + "\n") and records.flush()
+                    sink and sink(res)
                     bar.update(1)
     rows = [row for algo in NAV_ALGOS for seed in seeds for row in nav.get((algo, seed), [])]
     return sorted(results, key=_key), rows

@@ -40,7 +40,10 @@ def handle_signals(signals=SIGNALS):
         yield
         return
 
+    received = []
+
     def raise_interrupted(signum, frame):
+        received.append(signum)
         raise Interrupted(signum)
 
     old = {}
@@ -48,6 +51,10 @@ def handle_signals(signals=SIGNALS):
         for signum in signals:
             old[signum] = signal.signal(signum, raise_interrupted)
         yield
+    except KeyboardInterrupt as err:
+        if received and not hasattr(err, "signum"):  # re-raised as a plain one by C code (Ray's wait does)
+            raise Interrupted(received[-1]) from err
+        raise
     finally:
         for signum, handler in old.items():
             signal.signal(signum, handler)
