@@ -183,8 +183,8 @@ def test_reproduce_writes_everything_under_out_then_re_renders_from_its_trials(t
     run = tmp_path / "run"
     assert page == pathlib.Path("run", "results.md")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # nothing in the cwd but out
-    assert sorted(p.name for p in run.iterdir()) == ["checkpoints", "figures", "navigation.json", "results",
-                                                    "protocol.json", "results.md", "run.json", "trials.jsonl"]
+    assert sorted(p.name for p in run.iterdir()) == ["checkpoints", "figures", "navigation.json", "protocol.json",
+                                                    "results", "results.md", "run.json", "trials.jsonl"]
     assert sorted(p.name for p in (run / "results").iterdir()) == ["navigation.json", "run.json", "trials.jsonl"]
     figures = sorted(p.name for p in (run / "figures").iterdir())
     assert len(figures) == 13 + ("learning_curves.png" in figures)  # one for each of the paper's Figs. 5-17
