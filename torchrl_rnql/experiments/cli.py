@@ -96,10 +96,11 @@ def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], A
     except KeyboardInterrupt as err:  # signals.Interrupted carries its signal; a bare Ctrl-C is SIGINT
         state = getattr(err, "state_path", None)
         text = " ".join(str(err).split())
-        message = (f"interrupted: {text}; continue with: {prog} --resume {state}" if state
-                   else f"interrupted: {text}" if text else "interrupted")
+        message = (f"interrupted: {text}; continue with: {prog} --resume {state}" if state else
+                   "; ".join(filter(None, [f"interrupted ({text})" if text else "interrupted",
+                                           getattr(err, "resume_hint", "")])))
         print(f"{prog}: {message}", file=sys.stderr)
-        return 128 + int(getattr(err, "signum", 2))
+        return 128 + int(getattr(err, "signum", 2))  # 130 SIGINT, 143 SIGTERM, 129 SIGHUP (experiments.signals)
     except Exception as err:
         if isinstance(err, _user_errors()):
             _fail(prog, " ".join(str(err).split()))
@@ -143,13 +144,10 @@ def _train_parser() -> ArgumentParser:
     parser.add_argument("--resume", type=Optional[str], default=None,
                         help="continue the run whose state file this is (<out>/<run>.state.pt), exactly as if it "
                              "had not stopped; its recorded options are used, --out defaults to the file's folder")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="start afresh even where --out holds this run's module or state (by default a fresh "
-                             "run never replaces another run's files)")
+    parser.add_argument("--overwrite", action="store_true", help="start afresh where --out holds this run's module "
+                        "or state (without it, a fresh run never replaces another run's files)")
     _out_option(parser, "train")
     return parser
-
-
 
 
 def _train(ns) -> None:
@@ -287,6 +285,10 @@ def _reproduce_parser() -> ArgumentParser:
     parser.add_argument("--out", type=Optional[str], default=None,
                         help="directory that receives everything this command writes "
                              "(null: outputs/reproduce, or outputs/reproduce-quick with --quick)")
+    parser.add_argument("--resume", action="store_true", help="continue the interrupted run in --out (same --quick "
+                        "and --trials): its finished trials are kept, the others run")
+    parser.add_argument("--overwrite", action="store_true", help="replace the run in --out (without it, an --out "
+                        "holding a run's records is refused)")
     return parser
 
 
@@ -301,6 +303,9 @@ def _reproduce(ns) -> None:
         raise UsageError(f"--from_trials: no run records in {ns.out} (run.json is missing)")
     if ns.from_trials and (ns.quick or ns.trials is not None):
         raise UsageError("--from_trials re-renders a finished run with its own protocol: --quick and --trials do not apply")
+    if ns.resume and ns.overwrite or ns.from_trials and (ns.resume or ns.overwrite):
+        raise UsageError("--resume and --overwrite: choose one" if ns.resume and ns.overwrite else
+                         "--from_trials trains nothing: --resume and --overwrite do not apply")
     if ns.tuning is not None and not os.path.isfile(ns.tuning):
         raise UsageError(f"--tuning: no file {ns.tuning}")
     if ns.tuning is not None and not ns.from_trials:
@@ -314,10 +319,18 @@ def _reproduce(ns) -> None:
     _set_threads()
     from torchrl_rnql.experiments.reproduction import reproduce
 
+    from torchrl_rnql.experiments.signals import handle_signals
+
     argv = " ".join(sys.argv[1:])
-    reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
-              from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning,
-              readme=ns.readme)
+    try:
+        with handle_signals():  # SIGINT/SIGTERM/SIGHUP: the trials appended stay, the workers stop
+            reproduce(quick=ns.quick, trials=ns.trials, workers=ns.workers, out=ns.out, page=ns.page,
+                      from_trials=ns.from_trials, command=f"rnql-reproduce {argv}".strip(), tuning=ns.tuning,
+                      readme=ns.readme, resume=ns.resume, overwrite=ns.overwrite)
+    except KeyboardInterrupt as err:
+        if not ns.from_trials:
+            err.resume_hint = f"the finished trials are in {ns.out}/trials.jsonl; continue with --resume"
+        raise
 
 
 def reproduce_main(argv=None) -> int:
@@ -382,10 +395,15 @@ class SweepOptions:
 
 def _sweep_parser() -> ArgumentParser:
     parser = _parser("rnql-sweep", SweepOptions.__doc__ + " Results stream to <out>/results.jsonl; a sweep run "
-                                   "again skips the cells already there. Writes a table and figures under --out.")
+                                   "again with --resume skips the cells already there. Writes a table and figures under --out.")
     parser.add_argument("--config", action=ActionConfigFile, help="a YAML or JSON file of the options below")
     parser.add_class_arguments(SweepOptions, None, fail_untyped=True)
     _out_option(parser, "sweep")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the sweep in --out: run only its cells missing from results.jsonl (the base "
+                             "options and --test_steps must be the recorded sweep's; grid values and seeds may be added)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the records of the sweep in --out "
+                        "(without it, a used --out is refused)")
     return parser
 
 
@@ -405,14 +423,21 @@ def _sweep(ns) -> None:
     from torchrl_rnql.experiments.sweep import SweepSpec, make_cells, plot_success, run_sweep, success_table
 
     spec = SweepSpec(grid=opts.grid, seeds=opts.seeds, base=opts.base, test_steps=opts.test_steps)
-    make_cells(spec)  # validates every cell's options before anything starts
+    make_cells(spec)  # validates every cell's options (seeds, test_steps, worlds) before anything starts
     if opts.backend == "ray":
         try:
             import ray  # noqa: F401
         except ImportError:
             raise UsageError("--backend ray needs Ray: pip install 'torchrl-rnql[ray]', or pass --backend local") from None
-    records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
-                        learners_per_unit=opts.learners_per_unit)
+    from torchrl_rnql.experiments.signals import handle_signals
+
+    try:
+        with handle_signals():  # SIGINT/SIGTERM/SIGHUP: the records appended stay, the workers stop
+            records = run_sweep(spec, ns.out, backend=opts.backend, address=opts.address, workers=opts.workers,
+                                learners_per_unit=opts.learners_per_unit, resume=ns.resume, overwrite=ns.overwrite)
+    except KeyboardInterrupt as err:
+        err.resume_hint = f"the finished cells are in {ns.out}/results.jsonl; continue with --resume"
+        raise
     for param in opts.plot or sorted(opts.grid):
         print(success_table(records, param))
         figure = plot_success(records, param, pathlib.Path(ns.out) / f"success_{param}.png")

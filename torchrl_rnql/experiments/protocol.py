@@ -30,10 +30,9 @@ import concurrent.futures as futures
 import dataclasses
 import json
 import math
-import multiprocessing as mp
 import pathlib
 import re
-from typing import IO, Optional
+from typing import IO, Callable, Optional
 
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
@@ -346,7 +345,8 @@ def run_all_trials(proto: Protocol, root, workers: int, records: Optional[IO[str
 
 
 def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]] = None, *,
-                 progress: bool = True, navigate: bool = True) -> tuple[list[dict], list[dict]]:
+                 progress: bool = True, navigate: bool = True, done: Optional[list[dict]] = None,
+                 sink: Optional[Callable[[dict], None]] = None) -> tuple[list[dict], list[dict]]:
     """Every trial of the protocol and (``navigate``) the combined navigation, in ``workers`` spawned
     processes; ``(trial records sorted, navigation rows as navigate_all orders them)``.
 
@@ -355,24 +355,40 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
     (:func:`evaluate_trial`) is a job of its own, so that one unit's long tests spread over every
     worker; as soon as both of an algorithm's units are trained, so is each seed's navigation
     (:func:`navigate_trial`). Each trial record is written to ``records`` (a text file) as one JSON
-    line as soon as its trial is tested; the progress bar counts trials.
+    line as soon as its trial is tested, and passed to ``sink``; the progress bar counts trials.
+
+    ``done``: trial records of an interrupted run of the same protocol (a resume), not tested or written
+    again; a unit all done is not trained again (its modules are in ``root``), a unit partly done is
+    trained whole (the same batch, the same results). The navigation always runs.
     """
     from tqdm.auto import tqdm
 
-    seeds = list(range(proto.trials))
-    root = str(root)
-    results: list[dict] = []
-    trained: dict[tuple, dict] = {}
-    units_done: set[tuple[str, str]] = set()
-    nav: dict[tuple, list[dict]] = {}
-    ctx = mp.get_context("spawn")
-    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool, \
-            tqdm(total=len(UNITS) * len(seeds), desc="trials", disable=not progress) as bar:
-        jobs = {pool.submit(train_trial_batch, kind, algo, seeds, proto, root): ("train", kind, algo)
-                for kind, algo in UNITS}
+    from torchrl_rnql.experiments.signals import worker_pool
+
+    seeds, root = list(range(proto.trials)), str(root)
+    finished_before = {_key(r): r for r in done or () if r["seed"] in seeds and (r["kind"], r["algo"]) in UNITS}
+    results: list[dict] = list(finished_before.values())
+    trained, units_done, nav = {}, set(), {}
+
+    def navigation(algo):
+        if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
+            for seed in seeds:
+                pair = trained[("avoidance", algo, seed)], trained[("goal_seeking", algo, seed)]
+                jobs[pool.submit(navigate_trial, *pair, proto, root)] = ("navigate", algo, seed)
+
+    with worker_pool(workers) as pool, \
+            tqdm(total=len(UNITS) * len(seeds), initial=len(results), desc="trials", disable=not progress) as bar:
+        jobs = {}
+        for kind, algo in UNITS:
+            if all((kind, algo, s) in finished_before for s in seeds):
+                units_done.add((kind, algo))
+                trained.update(((kind, algo, s), finished_before[(kind, algo, s)]) for s in seeds)
+                navigation(algo)
+            else:
+                jobs[pool.submit(train_trial_batch, kind, algo, seeds, proto, root)] = ("train", kind, algo)
         while jobs:
-            done, _ = futures.wait(jobs, return_when=futures.FIRST_COMPLETED)
-            for job in done:
+            ready, _ = futures.wait(jobs, return_when=futures.FIRST_COMPLETED)
+            for job in ready:
                 what = jobs.pop(job)
                 finished = []
                 if what[0] == "train":
@@ -380,14 +396,13 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
                     units_done.add((kind, algo))
                     for r in job.result():
                         trained[_key(r)] = r
+                        if _key(r) in finished_before:
+                            continue
                         if r["failure"]:
                             finished.append(r)
                         else:
                             jobs[pool.submit(evaluate_trial, r, proto, root)] = ("test",)
-                    if navigate and algo in NAV_ALGOS and {("avoidance", algo), ("goal_seeking", algo)} <= units_done:
-                        for seed in seeds:
-                            pair = trained[("avoidance", algo, seed)], trained[("goal_seeking", algo, seed)]
-                            jobs[pool.submit(navigate_trial, *pair, proto, root)] = ("navigate", algo, seed)
+                    navigation(algo)
                 elif what[0] == "test":
                     finished = [job.result()]
                 else:
@@ -395,8 +410,8 @@ def run_protocol(proto: Protocol, root, workers: int, records: Optional[IO[str]]
                 for res in finished:
                     results.append(res)
                     if records is not None:
-                        records.write(json.dumps(res) + "\n")
-                        records.flush()
+                        records.write(json.dumps(res) + "\n") and records.flush()
+                    sink and sink(res)
                     bar.update(1)
     rows = [row for algo in NAV_ALGOS for seed in seeds for row in nav.get((algo, seed), [])]
     return sorted(results, key=_key), rows

@@ -65,8 +65,8 @@ class TrainingInterrupted(Interrupted):
     def __init__(self, state_path: pathlib.Path, steps: int, signum: int = 2) -> None:
         import signal
 
-        super().__init__(f"{signal.Signals(signum).name} after {steps} learning steps; state saved to {state_path}",
-                         signum)
+        super().__init__(signum, f"{signal.Signals(signum).name} after {steps} learning steps; state saved to "
+                                 f"{state_path}")
         self.state_path = pathlib.Path(state_path)
         self.steps = steps
 
