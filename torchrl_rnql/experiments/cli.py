@@ -18,10 +18,12 @@ from jsonargparse import ActionConfigFile, ArgumentParser, set_parsing_settings
 from torchrl_rnql.experiments.config import (
     PRESENTATION_OPTIONS,
     ConfigError,
+    Domain,
     SwapArgs,
     TrainConfig,
     check_type,
     make_config,
+    make_swap_args,
 )
 
 __all__ = ["navigate_main", "reproduce_main", "swap_main", "sweep_main", "train_main"]
@@ -202,9 +204,13 @@ class NavigateOptions:
     goal_seeking: str = ""
     """goal-seeking checkpoint ('' = the shipped RNQL module)"""
     safe_distance: float = 15.0
-    """d_s of eq. 9 (map units): below it the avoidance module acts"""
+    """d_s of eq. 9 (map units, finite and > 0): below it the avoidance module acts"""
     max_steps: int = 2000
-    """step cap of each run"""
+    """step cap of each run, >= 1"""
+
+
+_NAVIGATE_DOMAINS = {"max_steps": Domain(1), "safe_distance": Domain(0, low_open=True)}
+"""The numeric options of ``rnql-navigate``: ``max_steps`` >= 1, ``safe_distance`` finite and > 0."""
 
 
 def _check_world(name: str):
@@ -228,6 +234,8 @@ def _navigate_parser() -> ArgumentParser:
 
 def _navigate(ns) -> None:
     opts = NavigateOptions(**{f.name: ns[f.name] for f in dataclasses.fields(NavigateOptions)})
+    for name, domain in _NAVIGATE_DOMAINS.items():  # before any work; check_type refuses nan and inf
+        domain.check(name, check_type(name, getattr(opts, name), typing.get_type_hints(NavigateOptions)[name]))
     world = _check_world(opts.world)
     if opts.goal and opts.goal not in world.goals:
         raise UsageError(f"--goal: world {world.name!r} has no goal {opts.goal!r}; its goals are {sorted(world.goals)}")
@@ -237,8 +245,6 @@ def _navigate(ns) -> None:
     unknown = [s for s in starts if s not in world.starts]
     if unknown:
         raise UsageError(f"--starts: unknown starts {unknown} for world {world.name!r}; it has {sorted(world.starts)}")
-    if not opts.max_steps >= 1 or not opts.safe_distance > 0:
-        raise UsageError("--max_steps must be >= 1 and --safe_distance > 0")
     for flag, path in (("--avoidance", opts.avoidance), ("--goal_seeking", opts.goal_seeking)):
         if path and not os.path.isfile(path):
             raise UsageError(f"{flag}: no checkpoint at {path}")
@@ -333,19 +339,10 @@ def _swap_parser() -> ArgumentParser:
 
 
 def _swap(ns) -> None:
-    args = SwapArgs(**_config_values(ns, SwapArgs))
-    for name in ("total_frames", "frames_per_batch", "batch_size", "num_hidden", "init_samples", "eval_episodes"):
-        if getattr(args, name) < 1:
-            raise UsageError(f"--{name}: must be >= 1, got {getattr(args, name)}")
-    if args.preset != "none" and args.algo != "rnql":
-        raise UsageError(f"--preset {args.preset}: a preset of rnql; use --algo rnql (got --algo {args.algo})")
-    import gymnasium as gym
-
-    if args.env not in gym.registry:
-        raise UsageError(f"--env: unknown gymnasium id {args.env!r}")
+    args = make_swap_args(**_config_values(ns, SwapArgs))  # the domains, before torch is imported
     from torchrl_rnql.experiments.swap import run
 
-    run(args)
+    run(args)  # checks the env and the device (check_run) before any work
 
 
 def swap_main(argv=None) -> int:

@@ -11,8 +11,8 @@ from typing import Any, Literal, Optional
 
 from torchrl_rnql.defaults import BOLTZMANN, LEARNERS, learner_defaults
 
-__all__ = ["FORGETTING_MIN", "SEED_MAX", "ConfigError", "SwapArgs", "TrainConfig", "check_seed", "check_type",
-           "make_config"]
+__all__ = ["DOMAINS", "FORGETTING_MIN", "SEED_MAX", "SWAP_DOMAINS", "ConfigError", "Domain", "SwapArgs", "TrainConfig",
+           "check_seed", "check_swap_args", "check_type", "make_config", "make_swap_args"]
 
 SEED_MAX = 2**32 - 1
 """Seeds are in [0, SEED_MAX]: numpy's ``np.random.seed`` and gymnasium's reset seeds take no others."""
@@ -112,9 +112,66 @@ class TrainConfig:
 PRESENTATION_OPTIONS = ("progress", "tensorboard", "checkpoint_every")
 """Options that change how a run is shown or saved, not what it computes: a resumed run may change them."""
 
-_POSITIVE_INTS = ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps",
-                  "max_episode_steps", "dqn_cells", "replay_size", "batch_size", "target_update")
-_POSITIVE_FLOATS = ("alpha", "lr", "temperature", "temperature_min", "hidden_scale")
+@dataclasses.dataclass(frozen=True)
+class Domain:
+    """The interval of an option's values: ``[low, high]``, either end open or unbounded.
+
+    Examples:
+        >>> str(Domain(0, 1, low_open=True)), str(Domain(1))
+        ('in (0, 1]', '>= 1')
+        >>> Domain(1).check("num_hidden", 0)
+        Traceback (most recent call last):
+        ...
+        torchrl_rnql.experiments.config.ConfigError: num_hidden: must be >= 1, got 0
+    """
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def __str__(self) -> str:
+        if self.high == math.inf:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+    def contains(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return bool(above and below)
+
+    def check(self, name: str, value: Any) -> Any:
+        """``value`` if it lies in the domain; else ConfigError naming ``name`` and the domain."""
+        if not self.contains(value):
+            raise ConfigError(f"{name}: must be {self}, got {value}")
+        return value
+
+
+_AT_LEAST_1, _AT_LEAST_0, _POSITIVE, _UNIT = Domain(1), Domain(0), Domain(0, low_open=True), Domain(0, 1, low_open=True)
+
+DOMAINS: dict[str, Domain] = {
+    **{name: _AT_LEAST_1 for name in ("num_hidden", "init_samples", "check_every", "success_steps", "max_train_steps",
+                                      "max_episode_steps", "dqn_cells", "replay_size", "batch_size", "target_update")},
+    "checkpoint_every": _AT_LEAST_0,  # 0 = only on Ctrl-C
+    **{name: _POSITIVE for name in ("alpha", "lr", "temperature", "temperature_min", "hidden_scale")},
+    "gamma": Domain(0, 1, low_open=True, high_open=True),
+    "eta": _UNIT,
+    "temperature_decay": _UNIT,
+    "forgetting": Domain(FORGETTING_MIN, 1),
+    "forward_reward": _AT_LEAST_0,
+}
+"""The one table of the numeric options' domains: :func:`make_config` (``rnql-train``) checks
+:class:`TrainConfig` against it, and :data:`SWAP_DOMAINS` takes its entries for the same quantities."""
+
+SWAP_DOMAINS: dict[str, Domain] = {
+    **{name: DOMAINS[name] for name in ("num_hidden", "init_samples", "batch_size", "alpha", "forgetting", "lr")},
+    **{name: _AT_LEAST_1 for name in ("total_frames", "frames_per_batch", "eval_episodes")},
+    "replay_size": _AT_LEAST_0,  # 0: no replay buffer
+    "target_update": _AT_LEAST_0,  # 0: no target network
+    "learning_starts": _AT_LEAST_0,
+    "gamma": Domain(0, 1),  # TorchRL's TD(0) on an episodic gymnasium task: 0 and 1 both run
+}
+"""The domains of :class:`SwapArgs`' numeric options (``rnql-swap-dqn``), checked by :func:`check_swap_args`."""
 
 
 def check_type(name: str, value: Any, hint: Any) -> Any:
@@ -182,21 +239,8 @@ def make_config(**values: Any) -> TrainConfig:
     if checked.get("lr") is None:  # the one field whose default is per algorithm (RNQL has none: BPQL's)
         checked["lr"] = learner_defaults(checked.get("algo", "rnql")).get("lr", LEARNERS["bpql"]["lr"])
     cfg = TrainConfig(**checked)
-    for name in _POSITIVE_INTS:
-        if getattr(cfg, name) < 1:
-            raise ConfigError(f"{name}: must be >= 1, got {getattr(cfg, name)}")
-    if cfg.checkpoint_every < 0:
-        raise ConfigError(f"checkpoint_every: must be >= 0, got {cfg.checkpoint_every}")
-    for name in _POSITIVE_FLOATS:
-        if not getattr(cfg, name) > 0:
-            raise ConfigError(f"{name}: must be > 0, got {getattr(cfg, name)}")
-    if not 0 < cfg.gamma < 1:
-        raise ConfigError(f"gamma: must be in (0, 1), got {cfg.gamma}")
-    for name in ("eta", "temperature_decay"):
-        if not 0 < getattr(cfg, name) <= 1:
-            raise ConfigError(f"{name}: must be in (0, 1], got {getattr(cfg, name)}")
-    if not FORGETTING_MIN <= cfg.forgetting <= 1:
-        raise ConfigError(f"forgetting: must be in [{FORGETTING_MIN:g}, 1], got {cfg.forgetting}")
+    for name, domain in DOMAINS.items():
+        domain.check(name, getattr(cfg, name))
     check_seed("seed", cfg.seed)
     if cfg.preset != "none" and cfg.algo != "rnql":
         raise ConfigError(f"preset: {cfg.preset!r} is a preset of rnql; use algo rnql (got {cfg.algo!r})")
@@ -220,34 +264,75 @@ class SwapArgs:
     env: str = "CartPole-v1"
     """a gymnasium id with a Discrete action space"""
     seed: int = 0
-    """seed of torch, the env and the hidden layer"""
+    """seed of torch, the env and the hidden layer, in [0, 2**32 - 1]"""
     total_frames: int = 20_000
-    """frames to collect"""
+    """frames to collect, >= 1"""
     frames_per_batch: int = 1
-    """1: the paper's online regime (one update per transition); more: batched collection"""
+    """1: the paper's online regime (one update per transition); more: batched collection; in [1, total_frames]"""
     replay_size: int = 10_000
-    """0: no replay buffer, learn from the collected batch itself"""
+    """0: no replay buffer, learn from the collected batch itself; >= 0"""
     batch_size: int = 64
-    """replay batch (a chunk for RNQL)"""
+    """replay batch (a chunk for RNQL), >= 1"""
     learning_starts: int = 1_000
-    """frames collected before learning from the replay buffer"""
+    """frames collected before learning from the replay buffer, >= 0"""
     gamma: float = 0.99
-    """discount factor"""
+    """discount factor, in [0, 1]"""
     target_update: int = 500
-    """hard target-network update every N updates (0: no target network)"""
+    """hard target-network update every N updates (0: no target network); >= 0"""
     num_hidden: int = 100
-    """L for rnql/bpql"""
+    """L for rnql/bpql, >= 1"""
     init_samples: int = 100
-    """RNQL: N0 of the initialisation phase"""
+    """RNQL: N0 of the initialisation phase, >= 1"""
     alpha: float = 1.0
-    """RNQL: LSQI norm bound"""
+    """RNQL: LSQI norm bound, > 0"""
     forgetting: float = 1.0
-    """RNQL: RLS forgetting factor"""
+    """RNQL: RLS forgetting factor, in [1e-3, 1]"""
     lr: float = 1e-3
-    """DQN (Adam) / BPQL (SGD) learning rate"""
+    """DQN (Adam) / BPQL (SGD) learning rate, > 0"""
     eval_episodes: int = 5
-    """greedy episodes of the final evaluation"""
+    """greedy episodes of the final evaluation, >= 1"""
     out: str = "outputs/swap-dqn"
     """where the TensorBoard logs and result.json go"""
     device: str = "auto"
-    """torch device: auto (cuda when available, else cpu), cpu, cuda, cuda:1, ..."""
+    """torch device: auto (cuda when available, else cpu), cpu, cuda, cuda:1, ... (one this machine has)"""
+
+
+ROBUST_FRAMES_PER_BATCH = 50
+"""``rnql-swap-dqn --preset robust``: the Collector batch that ``frames_per_batch`` 1 becomes (docs/robust.md)."""
+
+
+def check_swap_args(args: SwapArgs) -> SwapArgs:
+    """``args`` if every option lies in its domain (:data:`SWAP_DOMAINS`, the seed, the preset, the batch
+    within ``total_frames``); else :class:`ConfigError` naming the option. Needs neither torch nor the env."""
+    for name, domain in SWAP_DOMAINS.items():
+        domain.check(name, getattr(args, name))
+    check_seed("seed", args.seed)
+    if args.preset != "none" and args.algo != "rnql":
+        raise ConfigError(f"preset: {args.preset!r} is a preset of rnql; use algo rnql (got {args.algo!r})")
+    frames = swap_frames_per_batch(args)
+    if frames > args.total_frames:
+        given = "" if frames == args.frames_per_batch else " (the robust preset's batch for frames_per_batch 1)"
+        raise ConfigError(f"frames_per_batch: must be <= total_frames ({args.total_frames}), got {frames}{given}")
+    return args
+
+
+def swap_frames_per_batch(args: SwapArgs) -> int:
+    """The Collector batch of a swap run: ``frames_per_batch``, or 50 for the robust preset's default 1."""
+    return ROBUST_FRAMES_PER_BATCH if args.preset == "robust" and args.frames_per_batch == 1 else args.frames_per_batch
+
+
+def make_swap_args(**values: Any) -> SwapArgs:
+    """A validated :class:`SwapArgs` (types by :func:`check_type`, ranges by :func:`check_swap_args`);
+    an unknown key, a wrong type or a value out of its domain raises :class:`ConfigError` naming the key.
+
+    Examples:
+        >>> make_swap_args(gamma=1.5)
+        Traceback (most recent call last):
+        ...
+        torchrl_rnql.experiments.config.ConfigError: gamma: must be in [0, 1], got 1.5
+    """
+    hints = typing.get_type_hints(SwapArgs)
+    unknown = sorted(set(values) - set(hints))
+    if unknown:
+        raise ConfigError(f"unknown option(s) {unknown}; valid options are {sorted(hints)}")
+    return check_swap_args(SwapArgs(**{name: check_type(name, value, hints[name]) for name, value in values.items()}))

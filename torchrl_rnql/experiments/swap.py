@@ -38,18 +38,20 @@ from torchrl_rnql import (BoltzmannModule, GradientUpdater, make_bpql, make_lear
                           robust_exploration)
 from torchrl_rnql.robust import INPUT_SCALES
 from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
-from torchrl_rnql.experiments.config import SwapArgs
+from torchrl_rnql.experiments.config import ConfigError, SwapArgs, check_swap_args, swap_frames_per_batch
 
-__all__ = ["SwapArgs", "run"]
+__all__ = ["SwapArgs", "check_run", "run"]
 
 
 def run(args: SwapArgs) -> dict:
-    """Train ``args.algo`` in the pipeline and evaluate it greedily; returns the result record."""
-    if args.preset not in ("none", "robust") or (args.preset == "robust" and args.algo != "rnql"):
-        raise ValueError(f"preset must be 'none' or 'robust' (with algo 'rnql'), got {args.preset!r} with {args.algo!r}")
+    """Train ``args.algo`` in the pipeline and evaluate it greedily; returns the result record.
+
+    Every option is checked first (:func:`check_run`): an option outside its domain raises
+    :class:`~torchrl_rnql.experiments.config.ConfigError` before anything is built or written.
+    """
+    device = check_run(args)
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
     out = pathlib.Path(args.out)
     env = TransformedEnv(GymEnv(args.env, device=device), RewardSum())
     env.set_seed(args.seed)
@@ -81,7 +83,7 @@ def run(args: SwapArgs) -> dict:
         if args.replay_size and not robust else None  # FittedQUpdater is its own replay: feed it every batch
     )
     # the preset was measured with batches of 50 frames (docs/robust.md); the default 1 becomes 50
-    frames_per_batch = 50 if robust and args.frames_per_batch == 1 else args.frames_per_batch
+    frames_per_batch = swap_frames_per_batch(args)
     collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=args.total_frames,
                           device=device)
     logger = get_logger("tensorboard", logger_name=str(out / "tensorboard"), experiment_name=f"{args.env}__{args.algo}__{args.seed}")
@@ -134,6 +136,47 @@ def run(args: SwapArgs) -> dict:
     print(result)
     print(f"wrote {path} and TensorBoard logs to {out / 'tensorboard'}")
     return result
+
+
+def check_run(args: SwapArgs) -> torch.device:
+    """Check every option of a run before any work: the numeric domains (:func:`check_swap_args`), a
+    gymnasium ``env`` with a ``Discrete`` action space and a flat ``Box`` observation, a ``device`` this
+    machine has. Returns the device; a :class:`ConfigError` names the option otherwise."""
+    check_swap_args(args)
+    _check_env(args.env)
+    return _check_device(args.device)
+
+
+def _check_env(env_id: str) -> None:
+    import gymnasium as gym
+
+    if env_id not in gym.registry:
+        raise ConfigError(f"env: unknown gymnasium id {env_id!r}")
+    try:
+        env = gym.make(env_id)
+    except Exception as err:  # a registered id whose dependencies are missing, for example
+        raise ConfigError(f"env: cannot make {env_id!r}: {' '.join(str(err).split())}") from None
+    try:
+        action, observation = env.action_space, env.observation_space
+    finally:
+        env.close()
+    if not isinstance(action, gym.spaces.Discrete):
+        raise ConfigError(f"env: {env_id!r} has a {type(action).__name__} action space; the Q-learners need a "
+                          "Discrete one (e.g. CartPole-v1, Acrobot-v1, MountainCar-v0)")
+    if not isinstance(observation, gym.spaces.Box) or len(observation.shape) != 1:
+        raise ConfigError(f"env: {env_id!r} observes {observation}; the Q-networks need a flat Box observation")
+
+
+def _check_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+        torch.zeros(1, device=device)  # the device exists on this machine (a CUDA index, a driver)
+    except (RuntimeError, AssertionError, ValueError) as err:  # a torch without CUDA asserts
+        raise ConfigError(f"device: {name!r} is not a device of this machine ({' '.join(str(err).split())[:200]}); "
+                          "use auto or cpu") from None
+    return device
 
 
 def _swap_lines(args: SwapArgs, n_obs: int, n_act: int, spec, device):
