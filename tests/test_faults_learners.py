@@ -66,3 +66,121 @@ def test_navigate_numeric_options_outside_their_domain_are_one_line_exit_2(argv,
     code, err = _fail(navigate_main, [*argv, "--world", "simple", "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and message in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------------------------ divergence
+def _transitions(n, d=4, *, reward=None, observation=None, num_actions=3, dtype=None):
+    import torch
+    from tensordict import TensorDict
+
+    dtype = dtype or torch.float32
+    rew = torch.rand(n, 1, dtype=dtype) if reward is None else torch.full((n, 1), reward, dtype=dtype)
+    obs = torch.rand(n, d, dtype=dtype)
+    if observation is not None:
+        obs[0, 0] = observation
+    return TensorDict({"observation": obs, "action": torch.randint(num_actions, (n,)),
+                       ("next", "observation"): torch.rand(n, d, dtype=dtype), ("next", "reward"): rew,
+                       ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+                       ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+
+
+def _state(learner):
+    import copy
+
+    return ([p.detach().clone() for p in learner.net.parameters()], copy.deepcopy(learner.updater.state_dict()))
+
+
+def _same(a, b):
+    import torch
+
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    return a == b
+
+
+@pytest.mark.parametrize("algo", ["bpql", "dqn"])
+@pytest.mark.parametrize("bad", [dict(reward=float("nan")), dict(reward=float("inf")), dict(observation=float("nan"))])
+def test_gradient_updater_refuses_a_non_finite_batch_leaving_state_unchanged(algo, bad):
+    """GradientUpdater (BPQL, DQN) refuses a NaN/inf reward or observation, naming the key, and changes
+    nothing (before: make_bpql's step took a NaN reward and every weight became NaN)."""
+    from torchrl.data import Categorical
+
+    from torchrl_rnql import make_learner
+
+    learner = make_learner(algo, 4, Categorical(3), num_hidden=10, dqn_cells=(8,))
+    learner.updater.step(_transitions(4))
+    before = _state(learner)
+    with pytest.raises(ValueError, match="contains NaN or inf"):
+        learner.updater.step(_transitions(4, **bad))
+    assert _same(_state(learner), before)
+
+
+@pytest.mark.parametrize("algo", ["bpql", "dqn"])
+def test_batched_gradient_updaters_refuse_a_non_finite_batch_leaving_state_unchanged(algo):
+    """The batched BPQL and DQN updaters refuse a NaN reward the same way, their state unchanged."""
+    import torch
+
+    from torchrl_rnql.batched import make_batched_learner
+
+    learner = make_batched_learner(algo, 4, 3, seeds=[0, 1], num_hidden=10, dqn_cells=(8,), batch_size=2, replay_size=8)
+    for _ in range(3):
+        learner.updater.step(_transitions(2, dtype=torch.float64))
+    before = ([p.detach().clone() for p in learner.net.parameters()],
+              {k: v.clone() for k, v in learner.updater.state_dict().items() if isinstance(v, torch.Tensor)})
+    with pytest.raises(ValueError, match="NaN or inf"):
+        learner.updater.step(_transitions(2, reward=float("nan"), dtype=torch.float64))
+    after = ([p.detach().clone() for p in learner.net.parameters()],
+             {k: v.clone() for k, v in learner.updater.state_dict().items() if isinstance(v, torch.Tensor)})
+    assert _same(after, before)
+
+
+def test_a_diverging_gradient_updater_raises_divergence_error_naming_step_and_lr():
+    """BPQL at lr 1e300: DivergenceError (a ValueError) naming the learning step and the learning rate
+    (before: the weights silently became NaN)."""
+    import torch
+    from torchrl.data import Categorical
+
+    from torchrl_rnql import DivergenceError, make_learner
+
+    torch.manual_seed(0)
+    learner = make_learner("bpql", 4, Categorical(3), num_hidden=20, lr=1e300)
+    with pytest.raises(DivergenceError, match=r"at learning step \d+: the learning rate 1e\+300 is too large"):
+        for _ in range(20):
+            learner.updater.step(_transitions(1, dtype=torch.float64))
+    assert issubclass(DivergenceError, ValueError)
+
+
+@pytest.mark.parametrize("algo, lr", [("bpql", 1e300), ("dqn", 1e30)])
+def test_a_diverging_batched_updater_raises_divergence_error_naming_the_learners(algo, lr):
+    """Batched BPQL (lr 1e300) and DQN (lr 1e30): DivergenceError naming the learners and the step."""
+    import torch
+
+    from torchrl_rnql import DivergenceError
+    from torchrl_rnql.batched import make_batched_learner
+
+    torch.manual_seed(0)
+    learner = make_batched_learner(algo, 4, 3, seeds=[0, 1], num_hidden=10, dqn_cells=(8,), batch_size=2,
+                                   replay_size=8, lr=lr)
+    with pytest.raises(DivergenceError, match=r"the weights of learners \[.*\] became NaN or inf at learning step"):
+        for _ in range(30):
+            learner.updater.step(_transitions(2, reward=100.0, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--algo", "bpql", "--lr", "1e300"], "the learning rate 1e+300 is too large"),
+    (["--algo", "dqn", "--lr", "1e300"], "lr: DQN's network is float32, so its learning rate must be <= 3.402823e+38"),
+])
+def test_rnql_train_divergence_is_one_line_exit_2(argv, message, capsys, tmp_path):
+    """rnql-train --algo bpql --lr 1e300 stops with one line naming the step and the cause (before: NaN
+    Q-values, then a multinomial traceback); --algo dqn --lr 1e300 is refused first (before: an Adam
+    overflow traceback)."""
+    from torchrl_rnql.experiments.cli import train_main
+
+    code, err = _fail(train_main, [*argv, "--max_train_steps", "100", "--num_hidden", "10", "--progress", "false",
+                                   "--tensorboard", "false", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and message in err and err.count("\n") == 1, err
+    assert not list((tmp_path / "o").glob("*.pt"))  # no diverged module was written

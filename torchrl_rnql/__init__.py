@@ -33,6 +33,7 @@ _EXPORTS = {
     "RNQLLoss": "torchrl_rnql.loss",
     "OSELMUpdater": "torchrl_rnql.updaters",
     "GradientUpdater": "torchrl_rnql.updaters",
+    "DivergenceError": "torchrl_rnql.updaters",
     "make_bpql": "torchrl_rnql.updaters",
     "BehaviourSwitch": "torchrl_rnql.switch",
     "use_avoidance": "torchrl_rnql.switch",
@@ -87,4 +88,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
         solve_secular_equation,
     )
     from torchrl_rnql.switch import BehaviourSwitch, use_avoidance
-    from torchrl_rnql.updaters import GradientUpdater, OSELMUpdater, make_bpql
+    from torchrl_rnql.updaters import DivergenceError, GradientUpdater, OSELMUpdater, make_bpql

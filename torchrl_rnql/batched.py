@@ -22,7 +22,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 
-from torchrl_rnql.batched_common import check_transitions, exploration_seed, read_transitions
+from torchrl_rnql.batched_common import check_learners_finite, check_transitions, exploration_seed, read_transitions
 from torchrl_rnql.batched_dqn import BatchedDQNUpdater, BatchedMLPQNet
 from torchrl_rnql.defaults import LEARNERS, learner_defaults
 from torchrl_rnql.exploration import BatchedBoltzmann
@@ -279,6 +279,7 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         if not net.trainable_hidden or not lr > 0:
             raise ValueError(f"BPQL trains the hidden layer too (build the net with trainable_hidden=True) with lr > 0, got {lr}")
         self.lr = float(lr)
+        self.num_steps = 0  # steps taken, for the DivergenceError message
         # SGD is elementwise, so learner i's step is its own; lr / 2 on (y - Q)^2 as make_bpql
         self.optimizer = torch.optim.SGD([net.hidden.weight, net.hidden.bias, net.beta], lr=self.lr / 2)
 
@@ -296,6 +297,8 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         for p, g in zip(params, grads):  # an inactive learner's rows may hold anything: its gradient is zero
             p.grad = g if active is None else torch.where(active.view(-1, *[1] * (g.ndim - 1)), g, 0.0)
         self.optimizer.step()  # p.grad keeps the step's gradient until the next step replaces it
+        self.num_steps += 1
+        check_learners_finite(params, self.num_steps, self.lr)
         return TensorDict(td_error=delta.detach(), q_value=q.detach(), batch_size=[net.num_learners])
 
 

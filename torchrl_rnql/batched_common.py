@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 
-__all__ = ["UniformStreams", "check_transitions", "exploration_seed", "per_learner_values", "read_transitions",
+__all__ = ["UniformStreams", "check_learners_finite", "check_transitions", "exploration_seed", "per_learner_values", "read_transitions",
            "replay_seed"]
 
 _M64 = (1 << 64) - 1
@@ -81,6 +81,18 @@ def check_transitions(N: int, d: int, A: int, device, observation, action, rewar
         raise ValueError(f"learners {(~ok).nonzero().flatten().tolist()}: observations or rewards hold NaN "
                          f"or inf, or an action is outside [0, {A}).")
     return observation, next_observation, action, reward, terminated, active
+
+
+def check_learners_finite(params: list[Tensor], step: int, lr: float) -> None:
+    """Raise :class:`~torchrl_rnql.updaters.DivergenceError` naming the learners (rows of the stacked
+    ``params``) that hold a NaN or inf after learning step ``step``: one reduction per tensor, one sync."""
+    sums = torch.stack([p.detach().flatten(1).sum(1) for p in params], 1)  # (N, tensors)
+    if bool(torch.isfinite(sums).all()):
+        return
+    from torchrl_rnql.updaters import DivergenceError, divergence_message
+
+    bad = (~torch.isfinite(sums).all(1)).nonzero().flatten().tolist()
+    raise DivergenceError(divergence_message(f"the weights of learners {bad}", step, lr), step=step)
 
 
 def per_learner_values(value, n: int, name: str) -> Tensor:

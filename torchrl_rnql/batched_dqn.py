@@ -23,7 +23,7 @@ from torch import Tensor, nn
 
 from torchrl.modules import MLP
 
-from torchrl_rnql.batched_common import check_transitions, read_transitions, replay_seed
+from torchrl_rnql.batched_common import check_learners_finite, check_transitions, read_transitions, replay_seed
 
 __all__ = ["BatchedDQNUpdater", "BatchedMLPQNet", "mlp_q_values", "seeded_mlp"]
 
@@ -294,6 +294,7 @@ class BatchedDQNUpdater(nn.Module):
             grads = [g * coef.view(k, *[1] * (g.ndim - 1)) for g in grads]
         steps = take(self.grad_steps) + 1
         self._adam_step(who, grads, steps, full)
+        check_learners_finite(list(self.net.params), int(steps.max()), self.lr)
         if full:
             self.grad_steps.copy_(steps)
         else:

@@ -175,7 +175,14 @@ class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
         probs = self.probabilities(action_value, mask)
         num_actions = probs.shape[-1]
         batch_shape = probs.shape[:-1]
-        index = torch.multinomial(probs.reshape(-1, num_actions), 1).reshape(batch_shape)
+        try:
+            index = torch.multinomial(probs.reshape(-1, num_actions), 1).reshape(batch_shape)
+        except RuntimeError:
+            if bool(torch.isfinite(action_value).all()):
+                raise
+            from torchrl_rnql.updaters import DivergenceError  # the updaters import this module
+
+            raise DivergenceError("the Q-values became NaN or inf: the weights overflowed") from None
 
         previous = tensordict.get(self.action_key, None)
         if self.action_space == "one_hot":

@@ -32,8 +32,29 @@ from torchrl_rnql.oselm._checks import check_state_tensor
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 
-__all__ = ["OSELMUpdater", "GradientUpdater", "make_bpql"]
+__all__ = ["DivergenceError", "OSELMUpdater", "GradientUpdater", "make_bpql"]
 _RNQL = LEARNERS["rnql"]
+
+
+class DivergenceError(ValueError):
+    """A learner's loss or weights became NaN or inf on a finite batch: training cannot go on.
+
+    Raised by the gradient updaters' ``step`` (:class:`GradientUpdater`, the batched BPQL and DQN
+    updaters) with the step and the likely cause, e.g. a learning rate too large for the rewards and
+    observations. ``rnql-train`` and ``rnql-swap-dqn`` print it as one line and exit with status 2.
+    :class:`~torchrl_rnql.BoltzmannModule` raises it (``step`` None) when the Q-values it samples
+    from are NaN or inf; the training loop then names the step.
+    """
+
+    def __init__(self, message: str, *, step: int | None = None) -> None:
+        super().__init__(message)
+        self.step = step
+
+
+def divergence_message(what: str, step: int, lr: float) -> str:
+    """The one wording of a :class:`DivergenceError`: what became non-finite, at which step, the likely cause."""
+    return (f"{what} became NaN or inf at learning step {step}: the learning rate {lr:g} is too large for these "
+            "rewards and observations (the updates overflowed); lower --lr")
 
 
 def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
@@ -374,16 +395,30 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 
     Keyword Args:
         max_grad_norm (float, optional): clip the gradient norm to this value. Defaults to ``None``.
+        lr (float, optional): the learning rate as the user gave it, for the :class:`DivergenceError`
+            message (:func:`make_bpql` passes ``lr``, its optimizer holds ``lr / 2``). Defaults to the
+            optimizer's.
+
+    A batch is checked before anything changes: a NaN or inf in a floating entry the loss reads
+    (``loss.in_keys``: observations, reward, ...) raises :class:`ValueError` naming the key. A finite
+    batch whose loss comes out NaN or inf (the weights overflowed) raises :class:`DivergenceError`
+    before the optimizer steps; so does a step after which a weight is NaN or inf (one ``isfinite``
+    over the updated parameters), naming the step (:attr:`num_steps`, in the ``state_dict``) and the
+    learning rate; that step's weights are then the non-finite ones: the run is over.
     """
 
     def __init__(
-        self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None
+        self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None,
+        lr: float | None = None,
     ) -> None:
         nn.Module.__init__(self)
         object.__setattr__(self, "loss", loss)
         self.optimizer = optimizer
         self.max_grad_norm = max_grad_norm
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        self.lr = float(optimizer.param_groups[0]["lr"] if lr is None else lr)
+        self.num_steps = 0
+        """Gradient steps taken (checkpointed with the optimizer's state)."""
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "loss":
@@ -393,20 +428,43 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 
     def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
         batch = trainer_or_batch if sub_batch is None else sub_batch
+        if not isinstance(batch, TensorDictBase):
+            raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
+        read = [(key, batch.get(key, None)) for key in getattr(self.loss, "in_keys", ())]
+        read = [(key, v) for key, v in read if isinstance(v, torch.Tensor) and v.is_floating_point()]
+        if read and not all_finite([v for _, v in read]):  # before anything changes (OSELMUpdater's rule)
+            for key, value in read:
+                if not bool(torch.isfinite(value).all()):
+                    raise ValueError(f"{key!r}: contains NaN or inf; the weights were not changed.")
         losses = self.loss(batch)
         total = sum(value for key, value in losses.items() if key.startswith("loss"))
+        step = self.num_steps + 1
+        if not bool(torch.isfinite(total)):
+            raise DivergenceError(divergence_message("the loss (the Q-values)", step, self.lr), step=step)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm)
         self.optimizer.step()
+        self.num_steps = step
+        if not all_finite(self._params):
+            raise DivergenceError(divergence_message("the weights", step, self.lr), step=step)
         return TensorDict(td_loss=total.detach())
 
     def state_dict(self, *args, **kwargs):
-        return {"optimizer": self.optimizer.state_dict()}
+        return {"optimizer": self.optimizer.state_dict(), "num_steps": self.num_steps}
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         self.optimizer.load_state_dict(state_dict["optimizer"])
+        self.num_steps = int(state_dict.get("num_steps", 0))  # states written before it have none
+
+
+def all_finite(tensors) -> bool:
+    """Whether every entry of ``tensors`` is finite: one reduction per tensor, one host sync.
+
+    A sum is NaN or inf when an entry is (or when finite entries near 1e308 overflow it: divergence too).
+    """
+    return bool(torch.isfinite(torch.stack([t.detach().sum() for t in tensors])).all())
 
 
 def make_bpql(
@@ -445,4 +503,4 @@ def make_bpql(
             stacklevel=2,
         )
     optimizer = torch.optim.SGD(params, lr=lr / 2)
-    return loss, GradientUpdater(loss, optimizer)
+    return loss, GradientUpdater(loss, optimizer, lr=lr)

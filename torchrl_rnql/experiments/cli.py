@@ -81,8 +81,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from rnql_envs import WorldFileError
 
     from torchrl_rnql.experiments.checkpoints import CheckpointError
+    from torchrl_rnql.updaters import DivergenceError
 
-    return (UsageError, ConfigError, CheckpointError, WorldFileError, FileNotFoundError)
+    return (UsageError, ConfigError, CheckpointError, WorldFileError, FileNotFoundError, DivergenceError)
 
 
 def _run(prog: str, build: Callable[[], ArgumentParser], body: Callable[[Any], Any], argv=None) -> int:

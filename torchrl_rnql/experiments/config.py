@@ -241,6 +241,7 @@ def make_config(**values: Any) -> TrainConfig:
     cfg = TrainConfig(**checked)
     for name, domain in DOMAINS.items():
         domain.check(name, getattr(cfg, name))
+    _check_float32_lr(cfg.algo, cfg.lr)
     check_seed("seed", cfg.seed)
     if cfg.preset != "none" and cfg.algo != "rnql":
         raise ConfigError(f"preset: {cfg.preset!r} is a preset of rnql; use algo rnql (got {cfg.algo!r})")
@@ -297,6 +298,15 @@ class SwapArgs:
     """torch device: auto (cuda when available, else cpu), cpu, cuda, cuda:1, ... (one this machine has)"""
 
 
+FLOAT32_MAX = 3.4028234663852886e38
+"""The largest float32: DQN's network is float32, and Adam cannot apply a learning rate beyond it."""
+
+
+def _check_float32_lr(algo: str, lr: float) -> None:
+    if algo == "dqn" and lr > FLOAT32_MAX:
+        raise ConfigError(f"lr: DQN's network is float32, so its learning rate must be <= {FLOAT32_MAX:.7g}, got {lr:g}")
+
+
 ROBUST_FRAMES_PER_BATCH = 50
 """``rnql-swap-dqn --preset robust``: the Collector batch that ``frames_per_batch`` 1 becomes (docs/robust.md)."""
 
@@ -306,6 +316,7 @@ def check_swap_args(args: SwapArgs) -> SwapArgs:
     within ``total_frames``); else :class:`ConfigError` naming the option. Needs neither torch nor the env."""
     for name, domain in SWAP_DOMAINS.items():
         domain.check(name, getattr(args, name))
+    _check_float32_lr(args.algo, args.lr)
     check_seed("seed", args.seed)
     if args.preset != "none" and args.algo != "rnql":
         raise ConfigError(f"preset: {args.preset!r} is a preset of rnql; use algo rnql (got {args.algo!r})")

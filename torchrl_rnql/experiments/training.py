@@ -34,6 +34,7 @@ from torchrl_rnql.experiments.run_state import load_run_state, restore_rng, save
 from torchrl_rnql.exploration import BoltzmannModule
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.updaters import DivergenceError, divergence_message
 
 __all__ = ["TrainResult", "TrainingInterrupted", "report", "state_path_for", "train"]
 
@@ -253,6 +254,14 @@ def train(cfg: TrainConfig, out="outputs/train", *, task: Optional[BehaviourTask
                 raise TrainingInterrupted(state_path, steps)
             if cfg.checkpoint_every and steps % cfg.checkpoint_every == 0:
                 save_state()
+    except DivergenceError as err:
+        if err.step is not None:
+            raise
+        # the policy's Q-values overflowed (finite but huge weights), before the next update saw them
+        steps = counters["steps"]
+        message = (divergence_message("the Q-values", steps, cfg.lr) if cfg.algo == "bpql" else
+                   f"the Q-values became NaN or inf at learning step {steps}: the weights overflowed")
+        raise DivergenceError(message, step=steps) from None
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGINT, previous_handler)
