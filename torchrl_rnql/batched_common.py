@@ -89,7 +89,7 @@ def check_learners_finite(params: list[Tensor], step: int, lr: float) -> None:
     sums = torch.stack([p.detach().flatten(1).sum(1) for p in params], 1)  # (N, tensors)
     if bool(torch.isfinite(sums).all()):
         return
-    from torchrl_rnql.updaters import DivergenceError, divergence_message
+    from torchrl_rnql.errors import DivergenceError, divergence_message
 
     bad = (~torch.isfinite(sums).all(1)).nonzero().flatten().tolist()
     raise DivergenceError(divergence_message(f"the weights of learners {bad}", step, lr), step=step)

@@ -180,7 +180,7 @@ class BoltzmannModule(KeepBufferDtypes, TensorDictModuleBase):
         except RuntimeError:
             if bool(torch.isfinite(action_value).all()):
                 raise
-            from torchrl_rnql.updaters import DivergenceError  # the updaters import this module
+            from torchrl_rnql.errors import DivergenceError
 
             raise DivergenceError("the Q-values became NaN or inf: the weights overflowed") from None
 

@@ -7,6 +7,8 @@ Exploration lives in :mod:`torchrl_rnql.exploration`, the switch of eq. 9 in :mo
 """
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -133,3 +135,20 @@ class OSELMQNet(AtomicLoadStateDict, nn.Module):
             f"in_features={self.in_features}, num_actions={self.num_actions}, "
             f"num_hidden={self.num_hidden}"
         )
+
+
+def find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, Any]:
+    """The OSELMQNet inside a QValueActor and the tensordict key it reads (the updaters' lookup)."""
+    for module in value_network.modules():  # a TensorDictModule wrapping the net (no tensordict import here)
+        if isinstance(getattr(module, "module", None), OSELMQNet) and hasattr(module, "in_keys"):
+            if len(module.in_keys) != 1:
+                raise ValueError(
+                    f"OSELMQNet must read a single observation key, got in_keys={module.in_keys}."
+                )
+            return module.module, module.in_keys[0]
+    raise TypeError(
+        "OSELMUpdater needs a value network whose Q-values come from an OSELMQNet that reads its "
+        "observation straight from the tensordict, e.g. QValueActor(OSELMQNet(...), spec=spec). "
+        "Normalise observations with an environment transform (e.g. ObservationNorm) instead of "
+        "wrapping the network."
+    )

@@ -26,12 +26,11 @@ from torchrl.objectives.value import TD0Estimator
 from torchrl.trainers import OptimizationStepper
 
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
-from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.modules import OSELMQNet, find_oselm_net
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
 from torchrl_rnql.oselm._checks import check_state_tensor
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
-from torchrl_rnql.updaters import _find_oselm_net
 
 __all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES",
            "check_refit_options", "fitted_q_sweeps", "input_scale_tensor", "next_features", "preset_with",
@@ -242,7 +241,7 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
         check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
                             capacity=capacity)
         object.__setattr__(self, "loss", loss)
-        self.net, self.observation_key = _find_oselm_net(loss.value_network)
+        self.net, self.observation_key = find_oselm_net(loss.value_network)
         self.ridge, self.refit_every, self.sweeps = float(ridge), int(refit_every), int(sweeps)
         self.refit_fraction = float(refit_fraction)
         self.capacity, self.rls_between = int(capacity), bool(rls_between)

@@ -14,7 +14,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
@@ -24,8 +23,9 @@ from torchrl.objectives import DQNLoss
 from torchrl.trainers import OptimizationStepper
 
 from torchrl_rnql.defaults import LEARNERS
+from torchrl_rnql.errors import DivergenceError, all_finite, divergence_message, refuse_non_finite
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
-from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.modules import find_oselm_net
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
 from torchrl_rnql.oselm._checks import check_state_tensor
@@ -34,44 +34,6 @@ from torchrl_rnql.oselm.hidden import hidden_features
 
 __all__ = ["DivergenceError", "OSELMUpdater", "GradientUpdater", "make_bpql"]
 _RNQL = LEARNERS["rnql"]
-
-
-class DivergenceError(ValueError):
-    """A learner's loss or weights became NaN or inf on a finite batch: training cannot go on.
-
-    Raised by the gradient updaters' ``step`` (:class:`GradientUpdater`, the batched BPQL and DQN
-    updaters) with the step and the likely cause, e.g. a learning rate too large for the rewards and
-    observations. ``rnql-train`` and ``rnql-swap-dqn`` print it as one line and exit with status 2.
-    :class:`~torchrl_rnql.BoltzmannModule` raises it (``step`` None) when the Q-values it samples
-    from are NaN or inf; the training loop then names the step.
-    """
-
-    def __init__(self, message: str, *, step: int | None = None) -> None:
-        super().__init__(message)
-        self.step = step
-
-
-def divergence_message(what: str, step: int, lr: float) -> str:
-    """The one wording of a :class:`DivergenceError`: what became non-finite, at which step, the likely cause."""
-    return (f"{what} became NaN or inf at learning step {step}: the learning rate {lr:g} is too large for these "
-            "rewards and observations (the updates overflowed); lower --lr")
-
-
-def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
-    """The OSELMQNet inside a QValueActor and the tensordict key it reads."""
-    for module in value_network.modules():
-        if isinstance(module, TensorDictModule) and isinstance(module.module, OSELMQNet):
-            if len(module.in_keys) != 1:
-                raise ValueError(
-                    f"OSELMQNet must read a single observation key, got in_keys={module.in_keys}."
-                )
-            return module.module, module.in_keys[0]
-    raise TypeError(
-        "OSELMUpdater needs a value network whose Q-values come from an OSELMQNet that reads its "
-        "observation straight from the tensordict, e.g. QValueActor(OSELMQNet(...), spec=spec). "
-        "Normalise observations with an environment transform (e.g. ObservationNorm) instead of "
-        "wrapping the network."
-    )
 
 
 class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
@@ -184,7 +146,7 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
         # The loss is referenced, not registered: its parameters are checkpointed by the loss itself
         # (and by a Trainer's "loss_module" entry), never twice.
         object.__setattr__(self, "loss", loss)
-        self.net, self.observation_key = _find_oselm_net(loss.value_network)
+        self.net, self.observation_key = find_oselm_net(loss.value_network)
         self.init = init
         self.init_samples = int(init_samples)
         self.alpha = float(alpha)
@@ -395,30 +357,23 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 
     Keyword Args:
         max_grad_norm (float, optional): clip the gradient norm to this value. Defaults to ``None``.
-        lr (float, optional): the learning rate as the user gave it, for the :class:`DivergenceError`
-            message (:func:`make_bpql` passes ``lr``, its optimizer holds ``lr / 2``). Defaults to the
-            optimizer's.
+        lr (float, optional): the learning rate as given, for messages (make_bpql's optimizer has ``lr / 2``).
 
-    A batch is checked before anything changes: a NaN or inf in a floating entry the loss reads
-    (``loss.in_keys``: observations, reward, ...) raises :class:`ValueError` naming the key. A finite
-    batch whose loss comes out NaN or inf (the weights overflowed) raises :class:`DivergenceError`
-    before the optimizer steps; so does a step after which a weight is NaN or inf (one ``isfinite``
-    over the updated parameters), naming the step (:attr:`num_steps`, in the ``state_dict``) and the
-    learning rate; that step's weights are then the non-finite ones: the run is over.
+    A NaN or inf in a floating entry the loss reads (``loss.in_keys``) raises :class:`ValueError` naming
+    the key, before anything changes. A NaN or inf loss (before the optimizer steps) or weight (after it:
+    one ``isfinite`` over the parameters) raises :class:`DivergenceError` naming the step
+    (:attr:`num_steps`, checkpointed) and the learning rate: the run is over.
     """
 
-    def __init__(
-        self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None,
-        lr: float | None = None,
-    ) -> None:
+    def __init__(self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None,
+                 lr: float | None = None) -> None:
         nn.Module.__init__(self)
         object.__setattr__(self, "loss", loss)
         self.optimizer = optimizer
         self.max_grad_norm = max_grad_norm
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
         self.lr = float(optimizer.param_groups[0]["lr"] if lr is None else lr)
-        self.num_steps = 0
-        """Gradient steps taken (checkpointed with the optimizer's state)."""
+        self.num_steps = 0  # gradient steps taken
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "loss":
@@ -430,12 +385,7 @@ class GradientUpdater(nn.Module, OptimizationStepper):
         batch = trainer_or_batch if sub_batch is None else sub_batch
         if not isinstance(batch, TensorDictBase):
             raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
-        read = [(key, batch.get(key, None)) for key in getattr(self.loss, "in_keys", ())]
-        read = [(key, v) for key, v in read if isinstance(v, torch.Tensor) and v.is_floating_point()]
-        if read and not all_finite([v for _, v in read]):  # before anything changes (OSELMUpdater's rule)
-            for key, value in read:
-                if not bool(torch.isfinite(value).all()):
-                    raise ValueError(f"{key!r}: contains NaN or inf; the weights were not changed.")
+        refuse_non_finite(batch, getattr(self.loss, "in_keys", ()))  # before anything changes
         losses = self.loss(batch)
         total = sum(value for key, value in losses.items() if key.startswith("loss"))
         step = self.num_steps + 1
@@ -457,14 +407,6 @@ class GradientUpdater(nn.Module, OptimizationStepper):
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         self.optimizer.load_state_dict(state_dict["optimizer"])
         self.num_steps = int(state_dict.get("num_steps", 0))  # states written before it have none
-
-
-def all_finite(tensors) -> bool:
-    """Whether every entry of ``tensors`` is finite: one reduction per tensor, one host sync.
-
-    A sum is NaN or inf when an entry is (or when finite entries near 1e308 overflow it: divergence too).
-    """
-    return bool(torch.isfinite(torch.stack([t.detach().sum() for t in tensors])).all())
 
 
 def make_bpql(
