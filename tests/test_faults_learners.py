@@ -184,3 +184,87 @@ def test_rnql_train_divergence_is_one_line_exit_2(argv, message, capsys, tmp_pat
                                    "--tensorboard", "false", "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and message in err and err.count("\n") == 1, err
     assert not list((tmp_path / "o").glob("*.pt"))  # no diverged module was written
+
+
+# ---------------------------------------------------------------------------------------- clones
+_LEARNERS = [("rnql", {}), ("bpql", {}), ("dqn", {}),
+             ("rnql", dict(preset="robust", preset_options={"num_hidden": 16, "refit_every": 10, "capacity": 100}))]
+
+
+def _make(algo, kw):
+    from torchrl.data import Categorical
+
+    from torchrl_rnql import make_learner
+
+    base = dict(num_hidden=10, init_samples=8, dqn_cells=(8,)) if "preset" not in kw else {}
+    return make_learner(algo, 4, Categorical(3), **base, **kw)
+
+
+def _q(learner, x):
+    from tensordict import TensorDict
+
+    return learner.actor(TensorDict({"observation": x}, [x.shape[0]]))["action_value"].detach().clone()
+
+
+def _clone(learner, how, algo, kw):
+    import copy
+    import pickle
+
+    if how == "deepcopy":
+        return copy.deepcopy(learner)
+    if how == "pickle":
+        return pickle.loads(pickle.dumps(learner))
+    fresh = _make(algo, kw)  # state_dict round trip into a freshly built learner
+    fresh.loss.load_state_dict(learner.loss.state_dict())
+    fresh.updater.load_state_dict(learner.updater.state_dict())
+    return fresh
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle", "state_dict"])
+@pytest.mark.parametrize("algo, kw", _LEARNERS, ids=["rnql", "bpql", "dqn", "robust"])
+def test_a_cloned_learner_trains_independently(algo, kw, how):
+    """copy.deepcopy, pickle and a state_dict round trip of a learner mid-training give a working,
+    independent learner: its updates change its own actor's Q-values and not the original's (before:
+    a deep copy's updates never reached clone.net or its actor)."""
+    import torch
+
+    torch.manual_seed(0)
+    learner = _make(algo, kw)
+    for _ in range(12):
+        learner.updater.step(_transitions(4))
+    x = torch.rand(5, 4)
+    clone = _clone(learner, how, algo, kw)
+    q_original, q_clone = _q(learner, x), _q(clone, x)
+    assert torch.equal(q_original, q_clone)
+    for _ in range(30):
+        clone.updater.step(_transitions(4))
+    assert not torch.equal(_q(clone, x), q_clone)
+    assert torch.equal(_q(learner, x), q_original)
+    for _ in range(5):  # and the original still trains
+        learner.updater.step(_transitions(4))
+    assert not torch.equal(_q(learner, x), q_original)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+@pytest.mark.parametrize("algo", ["rnql", "bpql", "dqn"])
+def test_a_cloned_batched_learner_trains_independently(algo, how):
+    """The same for make_batched_learner: a deep copy or a pickle round trip trains on its own."""
+    import copy
+    import pickle
+
+    import torch
+
+    from torchrl_rnql.batched import make_batched_learner
+
+    torch.manual_seed(0)
+    learner = make_batched_learner(algo, 4, 3, seeds=[0, 1], num_hidden=10, init_samples=4, dqn_cells=(8,),
+                                   batch_size=2, replay_size=8)
+    for _ in range(6):
+        learner.updater.step(_transitions(2, dtype=torch.float64))
+    clone = copy.deepcopy(learner) if how == "deepcopy" else pickle.loads(pickle.dumps(learner))
+    x = torch.rand(2, 4, dtype=torch.float64)
+    before, original = clone.net(x).detach().clone(), learner.net(x).detach().clone()
+    for _ in range(20):
+        clone.updater.step(_transitions(2, reward=5.0, dtype=torch.float64))
+    assert not torch.equal(clone.net(x).detach(), before)
+    assert torch.equal(learner.net(x).detach(), original)

@@ -7,6 +7,7 @@ swap itself, written inline so a reader sees the three lines that change, is
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from typing import Any, Literal, Mapping
 
 import torch
@@ -40,6 +41,17 @@ class Learner:
     actor: QValueActor
     loss: LossModule
     updater: OSELMUpdater | GradientUpdater
+
+    def __deepcopy__(self, memo: dict) -> "Learner":
+        """An independent, working clone: ``copy.deepcopy`` through one pickle round trip.
+
+        A plain deep copy breaks the learner: TorchRL's loss keeps its weights in a
+        ``TensorDictParams``, whose copy does not share the clone's network parameters, so the
+        clone's updates would never reach ``clone.net`` or its actor. Pickle keeps every sharing.
+        """
+        clone = pickle.loads(pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL))
+        memo[id(self)] = clone
+        return clone
 
     @property
     def ready(self) -> bool:
