@@ -268,3 +268,23 @@ def test_a_cloned_batched_learner_trains_independently(algo, how):
         clone.updater.step(_transitions(2, reward=5.0, dtype=torch.float64))
     assert not torch.equal(clone.net(x).detach(), before)
     assert torch.equal(learner.net(x).detach(), original)
+
+
+# ---------------------------------------------------------------------------------- navigation
+def test_navigate_drives_a_dqn_module(tmp_path, capsys):
+    """rnql-navigate with a DQN module (a float32 torchrl MLP, as rnql-train --algo dqn saves it) as the
+    avoidance module: each module reads observations in its own dtype (before: a Double-vs-Float traceback)."""
+    import torch
+    from torchrl.modules import MLP
+
+    from torchrl_rnql.experiments.checkpoints import load_module, save_module, shipped_checkpoint
+
+    shipped, _ = load_module(shipped_checkpoint("avoidance"))
+    torch.manual_seed(0)
+    mlp = MLP(in_features=shipped.in_features, out_features=shipped.num_actions, num_cells=[8, 8],
+              activation_class=torch.nn.Tanh)
+    path = save_module(tmp_path / "avoidance_dqn.pt", mlp, task="avoidance", algo="dqn", config={"algo": "dqn"})
+    assert navigate_main(["--world", "simple", "--starts", "[nav_1]", "--max_steps", "20", "--avoidance", str(path),
+                          "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| simple | default | nav_1 |" in out and (tmp_path / "navigate_simple.png").is_file()

@@ -20,6 +20,14 @@ from torchrl_rnql.evaluation import GreedyQPolicy
 __all__ = ["BehaviourSwitch", "use_avoidance"]
 
 
+def _input_dtype(module: nn.Module) -> torch.dtype:
+    """The dtype a module computes in: that of its first floating parameter or buffer (float64 if none)."""
+    for tensor in (*module.parameters(), *module.buffers()):
+        if tensor.is_floating_point():
+            return tensor.dtype
+    return torch.float64
+
+
 def use_avoidance(min_range, safe_distance: float):
     """Eq. 9: the avoidance behaviour acts exactly when the nearest range is below the safe distance.
 
@@ -104,9 +112,10 @@ class BehaviourSwitch(TensorDictModuleBase):
             )
         ranges, goal = obs[..., : self.num_ranges], obs[..., self.num_ranges :]
         avoid = use_avoidance(ranges.min(-1).values * self.sensor_range, self.safe_distance)
-        # Q-values in float64, as the modules compute them: a float32 cast could flip near-ties
-        q_avoid = self.avoidance(ranges.to(torch.float64))
-        q_goal = self.goal_seeking(goal.to(torch.float64))
+        # each module reads its own dtype: float64 for an OSELMQNet (a float32 cast could flip near-ties),
+        # float32 for a DQN module (a torchrl MLP)
+        q_avoid = self.avoidance(ranges.to(_input_dtype(self.avoidance)))
+        q_goal = self.goal_seeking(goal.to(_input_dtype(self.goal_seeking)))
         index = torch.where(avoid, q_avoid.argmax(-1), q_goal.argmax(-1))
         if self._one_hot:
             action = torch.nn.functional.one_hot(index, self.spec.shape[-1]).to(self.spec.dtype)
