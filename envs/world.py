@@ -77,8 +77,16 @@ class World:
     def _validate(self) -> None:
         """The layout checks: obstacles touch the arena, starts are collision-free, goals are free."""
         src = self.source
+        bound = world_file.MAX_COORDINATE
+        for key, value in (("size[0]", self.width), ("size[1]", self.height)):
+            if not (math.isfinite(value) and 0 < value <= bound):
+                raise WorldFileError(src, key, f"must be finite, > 0 and <= {bound:g} map units "
+                                               f"(rnql_envs.world_file.MAX_COORDINATE), got {value!r}")
         for i, ob in enumerate(self.obstacles):
             xmin, ymin, xmax, ymax = extent(ob)
+            if not all(math.isfinite(v) and abs(v) <= bound for v in (xmin, ymin, xmax, ymax)):
+                raise WorldFileError(src, f"obstacles[{self.obstacle_origin[i]}]",
+                                     f"extends beyond {bound:g} map units (rnql_envs.world_file.MAX_COORDINATE)")
             if xmax <= 0 or ymax <= 0 or xmin >= self.width or ymin >= self.height:
                 raise WorldFileError(src, f"obstacles[{self.obstacle_origin[i]}]", "lies entirely outside the arena")
         space, owners = self._build_space()

@@ -52,6 +52,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .world import World
 
 __all__ = [
+    "MAX_COORDINATE",
     "MAX_OBSTACLES",
     "MAX_WORLD_FILE_BYTES",
     "WORLDS_DIR",
@@ -79,6 +80,13 @@ MAX_OBSTACLES = 10_000
 """The most obstacles a world file may describe, counted after expansion (each segment of a
 polyline is one obstacle). The shipped worlds have at most 14; a random maze of 50 x 50 cells has
 about 2,400 walls. Validating 10,000 obstacles takes about half a second."""
+
+MAX_COORDINATE = 1e6
+"""The largest magnitude of a number in a world (sizes, coordinates, radii, headings in degrees), map
+units: 1e6 cm = 10 km. The robot moves a few map units per step (its body is 8 x 6); beyond about
+1e16 a step is absorbed by float64 rounding (x + step == x), so the robot could not move yet would
+earn the forward reward. At 1e6 a step is still resolved to 1e-10 map units. The shipped worlds are
+under 400 wide."""
 
 _TOP_KEYS = {"name", "description", "size", "walls", "obstacles", "starts", "goals", "default_goal"}
 _OBSTACLE_KEYS = {
@@ -242,6 +250,9 @@ def _number(source: str, name: str, value: Any, *, positive: bool = False, nonne
     if not math.isfinite(value):
         why = "" if math.isnan(value) else " (infinity; a number beyond +-1.8e308, such as 1e400, reads as infinity too)"
         raise WorldFileError(source, name, f"expected a finite number, got {value!r}{why}")
+    if abs(value) > MAX_COORDINATE:
+        raise WorldFileError(source, name, f"{value!r} is beyond the bound of {MAX_COORDINATE:g} map units "
+                                           "(rnql_envs.world_file.MAX_COORDINATE: a robot step would be lost to rounding)")
     if positive and value <= 0:
         raise WorldFileError(source, name, f"must be > 0, got {value!r}")
     if nonnegative and value < 0:

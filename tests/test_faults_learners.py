@@ -288,3 +288,41 @@ def test_navigate_drives_a_dqn_module(tmp_path, capsys):
                           "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "| simple | default | nav_1 |" in out and (tmp_path / "navigate_simple.png").is_file()
+
+
+# ---------------------------------------------------------------------------------------- worlds
+@pytest.mark.parametrize("data, key", [
+    ({"size": [1e300, 1e300], "starts": {"nav_1": {"x": 5e299, "y": 5e299}}}, "size[0]"),
+    ({"size": [300, 2e6]}, "size[1]"),
+    ({"size": [300, 300], "obstacles": [{"type": "circle", "center": [100, 100], "radius": 1e300}]},
+     "obstacles[0].radius"),
+    ({"size": [300, 300], "obstacles": [{"type": "rectangle", "center": [100, 100], "size": [10, 1e7]}]},
+     "obstacles[0].size[1]"),
+    ({"size": [300, 300], "obstacles": [{"type": "polygon", "vertices": [[0, 0], [1e9, 0], [0, 10]]}]},
+     "obstacles[0].vertices[1][0]"),
+    ({"size": [300, 300], "starts": {"nav_1": {"x": 100, "y": 100, "heading_deg": 1e300}}}, "starts.nav_1.heading_deg"),
+])
+def test_world_files_of_absurd_size_are_refused_naming_file_and_key(tmp_path, data, key):
+    """A world whose sizes or coordinates exceed MAX_COORDINATE (1e6 map units) is refused with
+    WorldFileError naming the file and the key (before: a 1e300 world loaded, and the robot could not
+    move: its steps were absorbed by rounding)."""
+    import rnql_envs
+    from rnql_envs.world_file import MAX_COORDINATE, write_world_file
+
+    path = tmp_path / "huge.yaml"
+    write_world_file(data, path)
+    with pytest.raises(rnql_envs.WorldFileError) as exc:
+        rnql_envs.World.load(path)
+    assert exc.value.source == str(path) and exc.value.field == key and f"{MAX_COORDINATE:g}" in str(exc.value)
+
+
+def test_worlds_built_in_python_are_bounded_and_shipped_and_generated_worlds_pass():
+    """World(...) built directly checks the same bound; every shipped world and the generators still pass."""
+    import rnql_envs
+
+    with pytest.raises(rnql_envs.WorldFileError, match=r"size\[0\]: must be finite, > 0 and <= 1e\+06"):
+        rnql_envs.World(name="huge", width=1e300, height=300.0)
+    for name in rnql_envs.available_worlds():
+        rnql_envs.World.load(name)
+    rnql_envs.World.random_obstacles(seed=0)
+    rnql_envs.World.random_maze(seed=0)
