@@ -14,7 +14,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
@@ -24,33 +23,17 @@ from torchrl.objectives import DQNLoss
 from torchrl.trainers import OptimizationStepper
 
 from torchrl_rnql.defaults import LEARNERS
+from torchrl_rnql.errors import DivergenceError, all_finite, divergence_message, refuse_non_finite
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
-from torchrl_rnql.modules import OSELMQNet
+from torchrl_rnql.modules import find_oselm_net
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
 from torchrl_rnql.oselm._checks import check_state_tensor
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 
-__all__ = ["OSELMUpdater", "GradientUpdater", "make_bpql"]
+__all__ = ["DivergenceError", "OSELMUpdater", "GradientUpdater", "make_bpql"]
 _RNQL = LEARNERS["rnql"]
-
-
-def _find_oselm_net(value_network: nn.Module) -> tuple[OSELMQNet, NestedKey]:
-    """The OSELMQNet inside a QValueActor and the tensordict key it reads."""
-    for module in value_network.modules():
-        if isinstance(module, TensorDictModule) and isinstance(module.module, OSELMQNet):
-            if len(module.in_keys) != 1:
-                raise ValueError(
-                    f"OSELMQNet must read a single observation key, got in_keys={module.in_keys}."
-                )
-            return module.module, module.in_keys[0]
-    raise TypeError(
-        "OSELMUpdater needs a value network whose Q-values come from an OSELMQNet that reads its "
-        "observation straight from the tensordict, e.g. QValueActor(OSELMQNet(...), spec=spec). "
-        "Normalise observations with an environment transform (e.g. ObservationNorm) instead of "
-        "wrapping the network."
-    )
 
 
 class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
@@ -163,7 +146,7 @@ class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizatio
         # The loss is referenced, not registered: its parameters are checkpointed by the loss itself
         # (and by a Trainer's "loss_module" entry), never twice.
         object.__setattr__(self, "loss", loss)
-        self.net, self.observation_key = _find_oselm_net(loss.value_network)
+        self.net, self.observation_key = find_oselm_net(loss.value_network)
         self.init = init
         self.init_samples = int(init_samples)
         self.alpha = float(alpha)
@@ -374,16 +357,23 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 
     Keyword Args:
         max_grad_norm (float, optional): clip the gradient norm to this value. Defaults to ``None``.
+        lr (float, optional): the learning rate as given, for messages (make_bpql's optimizer has ``lr / 2``).
+
+    A NaN or inf in a floating entry the loss reads (``loss.in_keys``) raises :class:`ValueError` naming
+    the key, before anything changes. A NaN or inf loss (before the optimizer steps) or weight (after it:
+    one ``isfinite`` over the parameters) raises :class:`DivergenceError` naming the step
+    (:attr:`num_steps`, checkpointed) and the learning rate: the run is over.
     """
 
-    def __init__(
-        self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None
-    ) -> None:
+    def __init__(self, loss: nn.Module, optimizer: torch.optim.Optimizer, *, max_grad_norm: float | None = None,
+                 lr: float | None = None) -> None:
         nn.Module.__init__(self)
         object.__setattr__(self, "loss", loss)
         self.optimizer = optimizer
         self.max_grad_norm = max_grad_norm
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        self.lr = float(optimizer.param_groups[0]["lr"] if lr is None else lr)
+        self.num_steps = 0  # gradient steps taken
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "loss":
@@ -393,20 +383,30 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 
     def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
         batch = trainer_or_batch if sub_batch is None else sub_batch
+        if not isinstance(batch, TensorDictBase):
+            raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
+        refuse_non_finite(batch, getattr(self.loss, "in_keys", ()))  # before anything changes
         losses = self.loss(batch)
         total = sum(value for key, value in losses.items() if key.startswith("loss"))
+        step = self.num_steps + 1
+        if not bool(torch.isfinite(total)):
+            raise DivergenceError(divergence_message("the loss (the Q-values)", step, self.lr), step=step)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm)
         self.optimizer.step()
+        self.num_steps = step
+        if not all_finite(self._params):
+            raise DivergenceError(divergence_message("the weights", step, self.lr), step=step)
         return TensorDict(td_loss=total.detach())
 
     def state_dict(self, *args, **kwargs):
-        return {"optimizer": self.optimizer.state_dict()}
+        return {"optimizer": self.optimizer.state_dict(), "num_steps": self.num_steps}
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         self.optimizer.load_state_dict(state_dict["optimizer"])
+        self.num_steps = int(state_dict.get("num_steps", 0))  # states written before it have none
 
 
 def make_bpql(
@@ -445,4 +445,4 @@ def make_bpql(
             stacklevel=2,
         )
     optimizer = torch.optim.SGD(params, lr=lr / 2)
-    return loss, GradientUpdater(loss, optimizer)
+    return loss, GradientUpdater(loss, optimizer, lr=lr)
