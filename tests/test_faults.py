@@ -372,3 +372,33 @@ def test_killed_writers_temporaries_are_removed_by_the_next_write(tmp_path):
     atomic_write(target, b"new")
     assert target.read_bytes() == b"new"
     assert not any(p.exists() for p in litter) and live.exists() and other.exists()
+
+
+# --------------------------------------------------------------------------------- rnql-navigate
+def test_navigate_keeps_its_figure_inside_out_whatever_the_world_is_named(tmp_path, capsys):
+    """Case: a world file named ``../../escape`` made rnql-navigate write its figure outside --out."""
+    import rnql_envs
+    import yaml
+
+    from torchrl_rnql.experiments.cli import navigate_main
+
+    data = yaml.safe_load(pathlib.Path(rnql_envs.World.load("simple").source).read_text())
+    data["name"] = "../../escape"
+    world = tmp_path / "evil.yaml"
+    world.write_text(yaml.safe_dump(data))
+    out = tmp_path / "a" / "b" / "out"
+    assert navigate_main(["--world", str(world), "--starts", "[nav_1]", "--max_steps", "5", "--out", str(out)]) == 0
+    assert [p.name for p in out.iterdir()] == ["navigate__.._escape.png"]  # separators replaced
+    assert [p for p in tmp_path.rglob("*.png")] == [out / "navigate__.._escape.png"]  # nothing outside --out
+
+
+def test_navigate_into_an_unwritable_out_is_refused_before_the_runs(tmp_path, capsys):
+    """Case: rnql-navigate ran every start, then a traceback when --out could not take the figure."""
+    from torchrl_rnql.experiments.cli import navigate_main
+
+    target = tmp_path / "a_file"
+    target.write_text("x")
+    with pytest.raises(SystemExit) as info:
+        navigate_main(["--world", "simple", "--out", str(target)])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and "is a file, not a folder" in err

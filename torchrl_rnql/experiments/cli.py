@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import sys
 import typing
 from typing import Any, Callable, Optional
@@ -252,13 +253,15 @@ def _navigate(ns) -> None:
     _set_threads()
     import pathlib
 
+    from torchrl_rnql.experiments.checkpoints import check_writable
     from torchrl_rnql.experiments.navigation import navigate, plot_results, results_table
 
+    check_writable(ns.out)  # before the runs, not after them
     results = navigate(opts.world, opts.goal or None, starts, avoidance=opts.avoidance or None,
                        goal_seeking=opts.goal_seeking or None, safe_distance=opts.safe_distance,
                        max_steps=opts.max_steps)
     print(results_table(results))
-    tag = world.name + (f"_{opts.goal}" if opts.goal else "")
+    tag = re.sub(r"[^\w.-]", "_", world.name + (f"_{opts.goal}" if opts.goal else "")).lstrip(".")  # inside --out
     figure = plot_results(results, pathlib.Path(ns.out) / f"navigate_{tag}.png",
                           title=f"Combined navigation in {world.name} (switching function, eq. 9)")
     reached = sum(r.success for r in results)
