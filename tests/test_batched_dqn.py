@@ -219,7 +219,7 @@ def test_train_batch_trains_dqn_and_writes_modules(tmp_path):
         assert all(torch.equal(a, b) for a, b in zip(net.parameters(), r.net.parameters()))
 
 
-def test_rnql_train_algo_dqn_runs_one_batched_learner_and_refuses_resume(tmp_path, capsys):
+def test_rnql_train_algo_dqn_runs_one_batched_learner_and_resumes_through_train_batch(tmp_path, capsys):
     from torchrl_rnql.experiments.cli import train_main
     from torchrl_rnql.experiments.training import train
 
@@ -228,8 +228,8 @@ def test_rnql_train_algo_dqn_runs_one_batched_learner_and_refuses_resume(tmp_pat
     assert train_main([*flags, "--out", str(tmp_path)]) == 0
     assert "avoidance dqn seed 0" in capsys.readouterr().out
     load_module(tmp_path / "avoidance_dqn_seed0.pt", task="avoidance")
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit):  # --resume goes to train_batch's state files (tests/test_faults.py)
         train_main([*flags, "--resume", str(tmp_path / "x.state.pt")])
-    assert "algo dqn trains through train_batch" in capsys.readouterr().err
+    assert "no training state at" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="train_batch"):
         train(make_config(algo="dqn"), tmp_path)

@@ -211,7 +211,7 @@ def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
     assert torch.equal(batched.net.beta, beta)
 
 
-def test_rnql_train_preset_robust_refuses_resume(tmp_path, capsys):
+def test_rnql_train_preset_robust_resumes_through_train_batch_only(tmp_path, capsys):
     from torchrl_rnql.experiments.cli import train_main
 
     from torchrl_rnql.experiments.config import ConfigError, make_config
@@ -219,6 +219,6 @@ def test_rnql_train_preset_robust_refuses_resume(tmp_path, capsys):
 
     with pytest.raises(SystemExit):
         train_main(["--preset", "robust", "--resume", str(tmp_path / "x.state.pt")])
-    assert "preset robust trains through train_batch" in capsys.readouterr().err
+    assert "no training state at" in capsys.readouterr().err  # resumed by train_batch (tests/test_faults.py)
     with pytest.raises(ConfigError, match="train_batch"):
         train(make_config(preset="robust"), tmp_path)

@@ -206,7 +206,7 @@ def test_swap_runs_the_robust_preset(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["--algo", "rnql", "--preset", "robustt"], 'key "preset"'),
-    (["--algo", "dqn", "--preset", "robust"], "--preset robust: a preset of rnql"),
+    (["--algo", "dqn", "--preset", "robust"], "'robust' is a preset of rnql"),
 ])
 def test_a_bad_preset_is_one_line(argv, message, tmp_path, capsys):
     from torchrl_rnql.experiments.cli import swap_main
