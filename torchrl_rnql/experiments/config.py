@@ -219,6 +219,18 @@ def check_seed(name: str, value: Any) -> int:
     return value
 
 
+def _check_domains(options, domains: dict):
+    """``options`` (a TrainConfig or SwapArgs) if each field of ``domains`` lies in its domain, DQN's lr
+    fits float32, the seed is a seed and a preset goes with rnql; else ConfigError naming the option."""
+    for name, domain in domains.items():
+        domain.check(name, getattr(options, name))
+    _check_float32_lr(options.algo, options.lr)
+    check_seed("seed", options.seed)
+    if options.preset != "none" and options.algo != "rnql":
+        raise ConfigError(f"preset: {options.preset!r} is a preset of rnql; use algo rnql (got {options.algo!r})")
+    return options
+
+
 def make_config(**values: Any) -> TrainConfig:
     """A validated :class:`TrainConfig`: an unknown key, a wrong type or a value out of range raises
     :class:`ConfigError` naming the key.
@@ -238,13 +250,7 @@ def make_config(**values: Any) -> TrainConfig:
     checked = {name: check_type(name, value, hints[name]) for name, value in values.items()}
     if checked.get("lr") is None:  # the one field whose default is per algorithm (RNQL has none: BPQL's)
         checked["lr"] = learner_defaults(checked.get("algo", "rnql")).get("lr", LEARNERS["bpql"]["lr"])
-    cfg = TrainConfig(**checked)
-    for name, domain in DOMAINS.items():
-        domain.check(name, getattr(cfg, name))
-    _check_float32_lr(cfg.algo, cfg.lr)
-    check_seed("seed", cfg.seed)
-    if cfg.preset != "none" and cfg.algo != "rnql":
-        raise ConfigError(f"preset: {cfg.preset!r} is a preset of rnql; use algo rnql (got {cfg.algo!r})")
+    cfg = _check_domains(TrainConfig(**checked), DOMAINS)
     if cfg.forward_reward < 0:
         raise ConfigError(f"forward_reward: must be >= 0, got {cfg.forward_reward}")
     if cfg.replay_size < cfg.batch_size:
@@ -314,12 +320,7 @@ ROBUST_FRAMES_PER_BATCH = 50
 def check_swap_args(args: SwapArgs) -> SwapArgs:
     """``args`` if every option lies in its domain (:data:`SWAP_DOMAINS`, the seed, the preset, the batch
     within ``total_frames``); else :class:`ConfigError` naming the option. Needs neither torch nor the env."""
-    for name, domain in SWAP_DOMAINS.items():
-        domain.check(name, getattr(args, name))
-    _check_float32_lr(args.algo, args.lr)
-    check_seed("seed", args.seed)
-    if args.preset != "none" and args.algo != "rnql":
-        raise ConfigError(f"preset: {args.preset!r} is a preset of rnql; use algo rnql (got {args.algo!r})")
+    _check_domains(args, SWAP_DOMAINS)
     frames = swap_frames_per_batch(args)
     if frames > args.total_frames:
         given = "" if frames == args.frames_per_batch else " (the robust preset's batch for frames_per_batch 1)"

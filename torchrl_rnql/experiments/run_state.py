@@ -106,28 +106,16 @@ def load_run_state(path) -> dict[str, Any]:
     return state
 
 
-def _tensors(prefix: str, value):
-    """Every tensor under ``value`` (nested dicts and lists), with its dotted name."""
-    if isinstance(value, torch.Tensor):
+def _leaves(prefix: str, value):
+    """Every tensor and float under ``value`` (nested dicts and lists), with its dotted name."""
+    if isinstance(value, (torch.Tensor, float)):
         yield prefix, value
     elif isinstance(value, dict):
         for key, item in value.items():
-            yield from _tensors(f"{prefix}.{key}", item)
+            yield from _leaves(f"{prefix}.{key}", item)
     elif isinstance(value, (list, tuple)):
         for i, item in enumerate(value):
-            yield from _tensors(f"{prefix}.{i}", item)
-
-
-def _numbers(prefix: str, value):
-    """Every float under ``value`` (nested dicts and lists), with its dotted name."""
-    if isinstance(value, float):
-        yield prefix, value
-    elif isinstance(value, dict):
-        for key, item in value.items():
-            yield from _numbers(f"{prefix}.{key}", item)
-    elif isinstance(value, (list, tuple)):
-        for i, item in enumerate(value):
-            yield from _numbers(f"{prefix}.{i}", item)
+            yield from _leaves(f"{prefix}.{i}", item)
 
 
 def _check_contents(path, state: dict) -> None:
@@ -136,12 +124,11 @@ def _check_contents(path, state: dict) -> None:
     if not isinstance(config, dict) or state["config_sha256"] != config_digest(config):
         raise CheckpointError(f"{path}: config does not match its recorded SHA-256 (the options were edited)")
     for part in ("loss", "updater", "exploration", "counters"):
-        for name, value in _tensors(part, state[part]):
-            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-                raise CheckpointError(f"{path}: {name} contains NaN or inf")
-        for name, value in _numbers(part, state[part]):
-            if not math.isfinite(value):
+        for name, value in _leaves(part, state[part]):
+            if isinstance(value, float) and not math.isfinite(value):
                 raise CheckpointError(f"{path}: {name} is {value}, not a finite number")
+            if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise CheckpointError(f"{path}: {name} contains NaN or inf")
     counters = state["counters"]
     steps = counters.get("steps") if isinstance(counters, dict) else None
     if type(steps) is not int or steps < 0:
