@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from _numerics import assert_rel_close, cond
 from torchrl_rnql.batched import (BatchedBoltzmann, BatchedBPQLUpdater, BatchedOSELMQNet, BatchedRNQLUpdater,
                                   exploration_seed, make_batched_learner)
 from torchrl_rnql.learners import make_learner
@@ -36,8 +37,9 @@ def test_hidden_layers_are_the_single_layers(activation):
     for i, s in enumerate(seeds):
         single = RandomHiddenLayer(4, 12, activation=activation, seed=s, scale=2.0)
         assert torch.equal(layers.weight[i], single.weight) and torch.equal(layers.bias[i], single.bias)
-        torch.testing.assert_close(layers(x)[i], single(x[i]), rtol=0, atol=1e-14)
-        torch.testing.assert_close(layers(x[:, 0])[i], single(x[i, 0]), rtol=0, atol=1e-14)
+        # not bit for bit (another summation order of the 4-term x . a): a dot product's rounding, cond 1
+        assert_rel_close(layers(x)[i], single(x[i]), 1.0, 4, what="features")
+        assert_rel_close(layers(x[:, 0])[i], single(x[i, 0]), 1.0, 4, what="features of one row")
     alone = BatchedRandomHiddenLayer(4, 12, seeds[1:2], activation=activation, scale=2.0)
     assert torch.equal(layers(x)[1], alone(x[1:2])[0]) and torch.equal(layers(x[:, 0])[1], alone(x[1:2, 0])[0])
     assert isinstance(BatchedRandomHiddenLayer(4, 3, [1], trainable=True).weight, torch.nn.Parameter)
@@ -179,8 +181,8 @@ def test_bpql_step_is_the_autograd_step(activation):
     per = {"hidden.weight": params["hidden.weight"], "hidden.bias": params["hidden.bias"], "beta": params["beta"]}
     grads = vmap(grad(loss))(per, obs, nxt, a, r, term)
     upd.update(obs, a, r, nxt, term)
-    for k, v in net.named_parameters():
-        torch.testing.assert_close(v, params[k] - 0.3 * grads[k], rtol=0, atol=1e-14)
+    for k, v in net.named_parameters():  # the same sums in another order: rounding of 10-term dot products
+        assert_rel_close(v, params[k] - 0.3 * grads[k], 1.0, 10, what=k)
 
 
 def OSELMNetOf(batched):
@@ -208,9 +210,8 @@ def test_learner_i_of_a_batch_equals_the_single_run(algo, covariance, batched_ru
     for i, seed in enumerate(SEEDS):
         single, _, _ = batched_run(algo, [seed], covariance)
         got, want = _state(batch, i), _state(single, 0)
-        for k in want:
-            torch.testing.assert_close(got[k], want[k], rtol=0, atol=1e-10, msg=k)
-        assert torch.equal(got["beta"], want["beta"])  # in fact bit for bit
+        for k in want:  # bit for bit: the single run computes the batched step at N = 1
+            assert torch.equal(got[k], want[k]), k
     assert not torch.equal(batch.net.beta[0], batch.net.beta[1])
 
 
@@ -223,8 +224,10 @@ def test_the_n1_run_is_the_single_learner_pipeline(algo, covariance, batched_run
     single = make_learner(algo, 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
                           alpha=1.0, covariance=covariance or "shared", chunk_size=1, lr=0.1)
     replay_into(single, transitions)
-    torch.testing.assert_close(batch.net.beta[0], single.net.beta.detach(), rtol=0, atol=1e-11)
-    if algo == "bpql":
+    if algo == "rnql":  # the same recursive least squares, rounded in another order: P's conditioning
+        assert_rel_close(single.net.beta.detach(), batch.net.beta[0], cond(batch.updater.rls.P[0]), 50, what="beta")
+    else:  # 1,900 gradient steps, no system to take a condition number of: a fixed bound (measured 9e-16)
+        torch.testing.assert_close(batch.net.beta[0], single.net.beta.detach(), rtol=0, atol=1e-11)
         torch.testing.assert_close(batch.net.hidden.weight[0], single.net.hidden.weight.detach(), rtol=0, atol=1e-11)
 
 
@@ -266,7 +269,7 @@ def test_init_phase_is_the_lsqi_start_per_learner():
         rls = PerActionRLS(2, 6)
         beta0, lam = rls.initialize(H0, T0, alpha=0.5)
         if i == 1:
-            torch.testing.assert_close(net.beta[1].detach(), beta0, rtol=0, atol=1e-14)
+            assert torch.equal(net.beta[1].detach(), beta0)  # bit for bit
             assert upd.rls.lam[1].item() == lam
 
 
@@ -301,7 +304,7 @@ def test_learner_export_is_an_oselm_qnet():
         learner.net.hidden.weight.add_(0.1)
     x = torch.rand(2, 5, dtype=F64)
     single = learner.net.learner(1)
-    torch.testing.assert_close(single(x[1]), learner.net(x)[1], rtol=0, atol=1e-14)
+    assert_rel_close(single(x[1]), learner.net(x)[1], 1.0, 8, what="Q")  # 8-term dot products, another order
 
 
 # -- the features memo: h(s') of the update serves the policy's next call ---------------------------

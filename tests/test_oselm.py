@@ -5,6 +5,7 @@ import io
 import pytest
 import torch
 
+from _numerics import assert_rel_close, cond, tolerance
 from torchrl_rnql import OSELM, RandomHiddenLayer, RecursiveLeastSquares, lsqi, secular_equation
 
 torch.set_num_threads(1)
@@ -25,8 +26,19 @@ def _problem(n, L, m=3, seed=0, rank=None):
 
 
 def _ridge(H, T, lam):
-    L = H.shape[1]
-    return torch.linalg.solve(H.T @ H + lam * torch.eye(L, dtype=f64), H.T @ T)
+    return torch.linalg.solve(_gram(H, lam), H.T @ T)
+
+
+def _gram(H, lam=0.0):
+    """H^T H + lam I: the matrix of the (regularised) least-squares problem."""
+    return H.T @ H + lam * torch.eye(H.shape[1], dtype=f64)
+
+
+def _resolved_cond(H):
+    """cond of H^T H on the row space of H that it resolves (s_i > sqrt(L eps) s_1, as _null_projector)."""
+    s = torch.linalg.svdvals(H)
+    s = s[s > (H.shape[1] * torch.finfo(f64).eps) ** 0.5 * s[0]]
+    return float((s[0] / s[-1]) ** 2)
 
 
 # ------------------------------------------------------------------------------------- LSQI
@@ -36,7 +48,7 @@ class TestLSQI:
         ref = torch.linalg.pinv(H) @ T
         beta, lam = lsqi(H, T, alpha=10 * float(ref.norm()))
         assert lam == 0.0
-        torch.testing.assert_close(beta, ref, rtol=1e-10, atol=1e-12)
+        assert_rel_close(beta, ref, cond(_gram(H)), H.shape[1], what="beta")
 
     @pytest.mark.parametrize("n, L", [(60, 10), (10, 40)])
     def test_active_constraint_hits_the_bound_and_is_ridge(self, n, L):
@@ -46,33 +58,36 @@ class TestLSQI:
         beta, lam = lsqi(H, T, alpha)
         assert lam > 0
         assert abs(float(beta.norm()) - alpha) <= 1e-8 * alpha
-        torch.testing.assert_close(beta, _ridge(H, T, lam), rtol=1e-8, atol=1e-10)
+        assert_rel_close(beta, _ridge(H, T, lam), cond(_gram(H, lam)), L, what="beta")
 
     def test_fewer_rows_than_columns_inactive_is_minimum_norm(self):
         H, T = _problem(8, 30)
         ref = torch.linalg.pinv(H) @ T
         beta, lam = lsqi(H, T, alpha=1e6)
         assert lam == 0.0
-        torch.testing.assert_close(beta, ref, rtol=1e-9, atol=1e-10)
-        torch.testing.assert_close(H @ beta, T, rtol=1e-9, atol=1e-9)  # interpolates
+        k = cond(H @ H.T)  # the minimum-norm solution solves H H^T y = T
+        assert_rel_close(beta, ref, k, H.shape[0], what="beta")
+        assert_rel_close(H @ beta, T, k, H.shape[0], what="H beta = T")  # interpolates
 
     def test_rank_deficient(self):
         H, T = _problem(50, 20, rank=5)
         ref = torch.linalg.pinv(H, rtol=1e-10) @ T
         beta, lam = lsqi(H, T, alpha=1e6)
         assert lam == 0.0
-        torch.testing.assert_close(beta, ref, rtol=1e-7, atol=1e-9)
+        assert_rel_close(beta, ref, _resolved_cond(H), 20, what="beta (pinv, rank 5)")
         alpha = 0.1 * float(ref.norm())
         beta, lam = lsqi(H, T, alpha)
         assert abs(float(beta.norm()) - alpha) <= 1e-8 * alpha
-        torch.testing.assert_close(beta, _ridge(H, T, lam), rtol=1e-8, atol=1e-10)
+        assert_rel_close(beta, _ridge(H, T, lam), cond(_gram(H, lam)), 20, what="beta (ridge)")
 
     def test_secular_equation_is_the_norm_of_the_ridge_solution(self):
         H, T = _problem(30, 12)
         U, s, Vh = torch.linalg.svd(H, full_matrices=False)
         c = (s.unsqueeze(1) * (U.T @ T)).pow(2).sum(1)
         for lam in (0.0, 0.5, 7.0):
-            assert secular_equation(lam, s, c) == pytest.approx(float(_ridge(H, T, lam).norm() ** 2), rel=1e-9)
+            ref = _ridge(H, T, lam).norm() ** 2
+            assert_rel_close(torch.tensor(secular_equation(lam, s, c), dtype=f64), ref, cond(_gram(H, lam)), 12,
+                             what=f"||beta(lam = {lam})||^2")
 
     @pytest.mark.parametrize("alpha", [0.0, -1.0, float("nan"), float("inf")])
     def test_bad_alpha_is_an_error(self, alpha):
@@ -174,16 +189,13 @@ def test_recursive_equals_batch(activation, alpha):
     for i in range(n0, n0 + 1000):
         model.partial_fit(X[i], T[i])
     H = model.hidden(X)
-    ref = _ridge(H, T, lam)
-    scale = float(ref.abs().max())
-    assert float((model.beta - ref).abs().max()) <= 1e-8 * max(scale, 1.0)
-    # and P is the inverse of the regularised Gram matrix of every row seen
-    gram = H.T @ H + lam * torch.eye(L, dtype=f64)
-    P_ref = torch.linalg.inv(gram)
-    # the inverse's relative error is bounded by its condition number times the rounding of the
-    # updates (measured: 0.16-0.9 cond * eps over these cases); 16 cond * eps leaves room on any CPU
-    tol = 16 * float(torch.linalg.cond(gram)) * torch.finfo(f64).eps
-    assert float((model.P - P_ref).norm() / P_ref.norm()) <= tol
+    # beta is the batch ridge solution, and P the inverse of the regularised Gram matrix, of every row
+    # seen: both within the rounding the Gram matrix's conditioning allows (tests/_numerics.py; P
+    # measured 0.16-0.9 cond * eps over these cases)
+    gram = _gram(H, lam)
+    k = cond(gram)
+    assert_rel_close(model.beta, _ridge(H, T, lam), k, L, what="beta")
+    assert_rel_close(model.P, torch.linalg.inv(gram), k, L, what="P")
 
 
 def test_lsqi_start_works_with_fewer_rows_than_nodes():
@@ -194,7 +206,8 @@ def test_lsqi_start_works_with_fewer_rows_than_nodes():
     torch.linalg.cholesky(model.P)
     for i in range(10, 300):
         model.partial_fit(X[i], T[i])
-    torch.testing.assert_close(model.beta, _ridge(model.hidden(X), T, lam), rtol=1e-7, atol=1e-8)
+    H = model.hidden(X)
+    assert_rel_close(model.beta, _ridge(H, T, lam), cond(_gram(H, lam)), 50, what="beta")
 
 
 def test_lsqi_start_with_inactive_constraint_and_rank_deficient_H0_is_positive_definite():
@@ -202,7 +215,8 @@ def test_lsqi_start_with_inactive_constraint_and_rank_deficient_H0_is_positive_d
     model = OSELM(3, 2, 50, activation="tanh", seed=2)
     lam = model.initialize(X[:10], T[:10], alpha=1e6)  # inactive: 10 rows < 50 nodes
     assert lam == 0.0
-    torch.testing.assert_close(model.beta, torch.linalg.pinv(model.hidden(X[:10])) @ T[:10], rtol=1e-7, atol=1e-8)
+    H0 = model.hidden(X[:10])
+    assert_rel_close(model.beta, torch.linalg.pinv(H0) @ T[:10], _resolved_cond(H0), 10, what="beta0")
     torch.linalg.cholesky(model.P)
     model.partial_fit(X[10:], T[10:])
     assert bool(torch.isfinite(model.beta).all())
@@ -225,16 +239,17 @@ def test_original_start_of_a_rank_deficient_chunk_is_the_pseudo_inverse(n0, rank
     rls = RecursiveLeastSquares(L)
     beta0, lam = rls.initialize(H0, T0)
     assert lam == 0.0 and rls.initialized
-    assert float((beta0 - torch.linalg.pinv(H0) @ T0).abs().max()) <= 1e-10
+    k = _resolved_cond(H0)  # of the Gram matrix on the excited subspace; P0 has the same (1 / s_r^2 on the rest)
+    assert_rel_close(beta0, torch.linalg.pinv(H0) @ T0, k, L, what="beta0")
     null, s_r = _null_projector(H0)
     assert rls.P.dtype == f64 and torch.equal(rls.P, rls.P.T)
     assert float(torch.linalg.eigvalsh(rls.P).min()) > 0
     torch.linalg.cholesky(rls.P)
     excited = torch.eye(L, dtype=f64) - null
-    torch.testing.assert_close(excited @ rls.P @ excited, torch.linalg.pinv(H0.T @ H0, hermitian=True),
-                               rtol=1e-7, atol=1e-9)
-    torch.testing.assert_close(null @ rls.P @ null, null / s_r**2, rtol=1e-9, atol=1e-12)
-    torch.testing.assert_close(excited @ rls.P @ null, torch.zeros(L, L, dtype=f64), rtol=0, atol=1e-9)
+    assert_rel_close(excited @ rls.P @ excited, torch.linalg.pinv(H0.T @ H0, hermitian=True), k, L, what="P0 excited")
+    assert_rel_close(null @ rls.P @ null, null / s_r**2, k, L, what="P0 unexcited")
+    assert_rel_close(excited @ rls.P @ null, torch.zeros(L, L, dtype=f64), k, L, scale=rls.P.norm(),
+                     what="P0 cross term, relative to ||P0||")
 
 
 def test_original_start_of_an_ill_conditioned_chunk_is_the_pinv_of_its_gram_matrix():
@@ -249,7 +264,7 @@ def test_original_start_of_an_ill_conditioned_chunk_is_the_pinv_of_its_gram_matr
     rls = RecursiveLeastSquares(L)
     beta0, _ = rls.initialize(H0, T0)
     gram_pinv = torch.linalg.pinv(H0.T @ H0, hermitian=True)
-    torch.testing.assert_close(beta0, gram_pinv @ H0.T @ T0, rtol=1e-6, atol=1e-8)
+    assert_rel_close(beta0, gram_pinv @ H0.T @ T0, _resolved_cond(H0), L, what="beta0")  # cond 1e6: 1 and 1e-3
     assert float(beta0.norm()) < 1e5 < float((torch.linalg.pinv(H0) @ T0).norm())
     torch.linalg.cholesky(rls.P)
     null, s_r = _null_projector(H0)
@@ -261,8 +276,9 @@ def test_original_start_of_full_rank_is_the_inverse_gram_matrix():
     rls = RecursiveLeastSquares(20)
     beta0, lam = rls.initialize(H0, T0)
     assert lam == 0.0
-    torch.testing.assert_close(rls.P, torch.linalg.inv(H0.T @ H0), rtol=1e-10, atol=1e-13)
-    torch.testing.assert_close(beta0, torch.linalg.lstsq(H0, T0).solution, rtol=1e-10, atol=1e-12)
+    k = cond(_gram(H0))
+    assert_rel_close(rls.P, torch.linalg.inv(H0.T @ H0), k, 20, what="P0")
+    assert_rel_close(beta0, torch.linalg.lstsq(H0, T0).solution, k, 20, what="beta0")
 
 
 @pytest.mark.parametrize("k", [10, 200])
@@ -278,8 +294,9 @@ def test_original_start_with_n0_below_l_then_rows_is_least_squares_with_a_prior_
         rls.update(beta, H[i : i + 1], T[i : i + 1])
     null, s_r = _null_projector(H[:n0])
     G = H.T @ H + s_r**2 * null
-    torch.testing.assert_close(beta, torch.linalg.solve(G, H.T @ T), rtol=1e-7, atol=1e-8)
-    torch.testing.assert_close(rls.P, torch.linalg.inv(G), rtol=1e-6, atol=1e-8)
+    k = cond(G)
+    assert_rel_close(beta, torch.linalg.solve(G, H.T @ T), k, L, what="beta")
+    assert_rel_close(rls.P, torch.linalg.inv(G), k, L, what="P")
     torch.linalg.cholesky(rls.P)
     if k == 200:
         plain = torch.linalg.lstsq(H, T).solution
@@ -291,7 +308,8 @@ def test_original_start_of_an_oselm_with_fewer_rows_than_nodes():
     model = OSELM(3, 2, 50, seed=2)
     model.initialize(X[:10], T[:10])  # N0 = 10 < L = 50: the pseudo-inverse start
     assert model.initialized
-    torch.testing.assert_close(model.beta, torch.linalg.pinv(model.hidden(X[:10])) @ T[:10], rtol=1e-7, atol=1e-8)
+    H0 = model.hidden(X[:10])
+    assert_rel_close(model.beta, torch.linalg.pinv(H0) @ T[:10], _resolved_cond(H0), 10, what="beta0")
     torch.linalg.cholesky(model.P)
 
 
@@ -306,8 +324,9 @@ def test_chunks_equal_rows_one_at_a_time(chunk):
         one.partial_fit(X[i], T[i])
     for i in range(40, 400, chunk):
         many.partial_fit(X[i : i + chunk], T[i : i + chunk])
-    torch.testing.assert_close(many.beta, one.beta, rtol=1e-9, atol=1e-10)
-    torch.testing.assert_close(many.P, one.P, rtol=1e-9, atol=1e-12)
+    k = cond(one.P)  # = cond of the regularised Gram matrix both solve
+    assert_rel_close(many.beta, one.beta, k, 25, what="beta")
+    assert_rel_close(many.P, one.P, k, 25, what="P")
     assert torch.equal(many.P, many.P.T)
 
 
@@ -353,7 +372,7 @@ def test_regularised_forgetting_bounds_P_in_unexcited_directions():
         rls.update(beta, h, torch.randn(1, 1, generator=g, dtype=f64))
         if i % 97 == 0:
             top = max(top, float(torch.linalg.eigvalsh(rls.P)[-1]))
-    assert top <= 1 / (c * delta) * (1 + 1e-9)
+    assert top <= 1 / (c * delta) * (1 + tolerance(1.0, 10))  # eigvalsh: backward stable, a top eigenvalue of cond 1
     assert top >= 0.9 * (1 - lf**K) / (K * (1 - lf) * delta)  # the unexcited directions do reach the prior's level
     assert float(rls.trace) <= 1e4 * trace0 / c
     torch.linalg.cholesky(rls.P)
@@ -372,7 +391,7 @@ def test_P_stays_symmetric_positive_definite_over_1e5_updates():
         rls.update(beta, H[i : i + 1], Y[i : i + 1])
     P = rls.P
     assert P.dtype == f64
-    assert float((P - P.T).abs().max()) <= 1e-12 * float(P.abs().max())
+    assert torch.equal(P, P.T)  # symmetrised exactly at every update (0.5 (P + P^T))
     torch.linalg.cholesky(P)
     assert bool(torch.isfinite(beta).all())
     assert int(rls.num_updates) == 100_000

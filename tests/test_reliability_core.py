@@ -14,6 +14,7 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.modules import QValueActor
 
+from _numerics import assert_rel_close, cond, tolerance
 from torchrl_rnql import OSELM, OSELMQNet, OSELMUpdater, PerActionRLS, RecursiveLeastSquares, RNQLLoss, lsqi
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
 
@@ -50,11 +51,13 @@ def _started_rls(L=6, forgetting=1.0, seed=0, m=2):
 
 
 # ============================================================================ stable forgetting
-def _check_soak(r):
+def _check_soak(r, L=50):
     assert r["crashed_at"] is None, r["crash"]
-    assert r["asym"] <= 1e-12, r["asym"]  # max |P - P^T| / max |P|, between additions of the prior too
+    assert r["asym"] == 0.0, r["asym"]  # max |P - P^T| / max |P|: every update symmetrises P exactly
     assert r["cholesky_ok"] and r["min_eig"] > 0
-    assert r["beta_err"] <= 1e-8, r["beta_err"]  # against the exponentially weighted batch solution
+    # against the exponentially weighted batch solution, at the worst checkpoint; max_eig / min_eig
+    # (over all checkpoints) bounds cond(P) = cond of the Gram matrix at each
+    assert r["beta_err"] <= tolerance(r["max_eig"] / r["min_eig"], L), r
     assert r["held_back_fraction"] == 0.0  # forgetting was on at every update
 
 
@@ -84,10 +87,11 @@ def _short_soak(kind, lf, path, updates, L=50):
         ref.add(H[rows], targets, [lf] * n, [(j, math.sqrt(rho) * torch.eye(L, dtype=f64)) for j in range(K - 1, n, K)])
         b, b_ref = (beta[:, a : a + 1] if path == "per_action" else beta), ref.beta()
         P = rls.P
-        assert n % K != 0  # seen between two additions of the prior, which symmetrise P exactly
-        assert float((P - P.T).abs().max()) <= 1e-12 * float(P.abs().max())
+        assert n % K != 0  # seen between two additions of the prior
+        assert torch.equal(P, P.T)  # every update symmetrises P exactly (0.5 (P + P^T))
         torch.linalg.cholesky(P)
-        assert float((b - b_ref).norm() / b_ref.norm()) <= 1e-8
+        # P is the inverse of the weighted, regularised Gram matrix the reference solves: its cond
+        assert_rel_close(b, b_ref, cond(P), L, what=f"beta column {a}")
 
 
 # (data, lambda_f, covariance, updates): the old formulation crashed at update 3,839 (lambda_f = 0.99)
@@ -107,7 +111,7 @@ def test_forgetting_soak_short(kind, lf, path, updates):
 @pytest.mark.parametrize("lf", [0.999, 0.99])
 @pytest.mark.parametrize("kind", ["gaussian", "sigmoid"])
 def test_forgetting_soak_1e6(kind, lf, path):
-    _check_soak(SOAK.soak(kind, lf, path, 1_000_000, 50))
+    _check_soak(SOAK.soak(kind, lf, path, 1_000_000, 50), 50)
 
 
 def test_oselm_tanh_forgetting_runs_past_the_old_failure_row():
@@ -122,7 +126,7 @@ def test_oselm_tanh_forgetting_runs_past_the_old_failure_row():
     for i in range(60, n + 60):
         model.partial_fit(X[i], T[i])
     P = model.P
-    assert float((P - P.T).abs().max()) <= 1e-12 * float(P.abs().max())
+    assert torch.equal(P, P.T)  # symmetrised exactly at every update
     torch.linalg.cholesky(P)
     H = model.hidden(X)
     ref = SOAK.Reference(H[:60], T[:60], lam)
@@ -130,8 +134,7 @@ def test_oselm_tanh_forgetting_runs_past_the_old_failure_row():
     K, rho = rls.prior_period, rls.prior_period * (1 - lf) * rls.prior_precision
     prior = [(j, math.sqrt(rho) * torch.eye(20, dtype=f64)) for j in range(K - 1, n, K)]
     ref.add(H[60:], T[60:], [lf] * n, prior)
-    beta_ref = ref.beta()
-    assert float((model.beta - beta_ref).norm() / beta_ref.norm()) <= 1e-8
+    assert_rel_close(model.beta, ref.beta(), cond(P), 20, what="beta")
 
 
 def test_forgetting_one_is_plain_oselm():
@@ -338,8 +341,8 @@ def test_initialize_with_huge_targets_is_finite_and_right():
     assert math.isfinite(lam) and lam > 0
     assert abs(float(beta.norm()) - 1.0) <= 1e-10  # on the constraint, ||beta|| = alpha
     torch.linalg.cholesky(rls.P)
-    ridge = torch.linalg.solve(H0.T @ H0 + lam * torch.eye(10, dtype=f64), H0.T @ (T0 * 1e300))
-    assert float((beta - ridge).norm()) <= 1e-10
+    gram = H0.T @ H0 + lam * torch.eye(10, dtype=f64)
+    assert_rel_close(beta, torch.linalg.solve(gram, H0.T @ (T0 * 1e300)), cond(gram), 10, what="beta")
 
 
 def test_lsqi_at_extreme_scales():
@@ -348,12 +351,12 @@ def test_lsqi_at_extreme_scales():
     beta, lam = lsqi(H * 1e-200, T, 1.0)  # used to give NaN
     ref, lam_ref = lsqi(H, T, 1e-200)  # the same problem in other units: beta(c H, alpha) = beta(H, c alpha) / c
     assert bool(torch.isfinite(beta).all()) and lam > 0
-    torch.testing.assert_close(beta, ref / 1e-200, rtol=1e-10, atol=0)
+    assert_rel_close(beta, ref / 1e-200, cond(H.T @ H + lam_ref * torch.eye(10, dtype=f64)), 10, what="beta(c H)")
     assert lam == pytest.approx(lam_ref * 1e-200 * 1e-200, rel=1e-10)  # lam(c H) = c^2 lam(H, c alpha)
     beta, lam = lsqi(H, T, 1e-300)  # used to raise ZeroDivisionError
     assert math.isfinite(lam) and float((beta * 1e300).norm()) == pytest.approx(1.0, rel=1e-10)
-    ridge = torch.linalg.solve(H.T @ H + lam * torch.eye(10, dtype=f64), H.T @ T)
-    torch.testing.assert_close(beta * 1e300, ridge * 1e300, rtol=1e-10, atol=0)
+    gram = H.T @ H + lam * torch.eye(10, dtype=f64)
+    assert_rel_close(beta * 1e300, torch.linalg.solve(gram, H.T @ T) * 1e300, cond(gram), 10, what="beta")
     with pytest.raises(ValueError, match="alpha = 1e-300 is too small"):
         lsqi(H, T * 1e300, 1e-300)
     with pytest.raises(ValueError, match="lam\\* overflows"):
