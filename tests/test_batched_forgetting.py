@@ -9,6 +9,7 @@ import rnql_envs  # noqa: F401  (registers RNQL/*)
 import torch
 from torchrl.data import Categorical
 
+from _numerics import assert_rel_close, cond, tolerance
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 from torchrl_rnql.oselm.batched import BatchedRLS
@@ -19,11 +20,6 @@ COVARIANCES = ["shared", "per_action"]
 
 def _rand(*shape, g):
     return torch.rand(*shape, generator=g, dtype=F64)
-
-
-def _rel(got, want):
-    got, want = got.detach(), want.detach()
-    return float((got - want).abs().max() / want.abs().max())
 
 
 def _single_state(s, covariance):
@@ -205,8 +201,14 @@ def test_learner_i_with_forgetting_equals_its_single_run(covariance, batched_run
     single = make_learner("rnql", 5, Categorical(5), num_hidden=50, seed=seed, gamma=0.9, init_samples=100,
                           alpha=1.0, covariance=covariance, chunk_size=1, forgetting=FORGETTING)
     replay_into(single, transitions)
-    assert _rel(alone.net.beta[0], single.net.beta) < 1e-10
     P, since, updates, delta = _single_state(single.updater.rls, covariance)
     one = alone.updater.rls
-    assert _rel(one.P[0], P) < 1e-10 and one.since_prior[0].tolist() == since and one.num_updates[0].item() == updates
-    assert abs(one.delta[0].item() / delta - 1) < 1e-12  # P0 (so trace(P0)) agrees within rounding
+    k = cond(one.P[0])  # cond of the weighted, regularised Gram matrix both solve
+    assert_rel_close(alone.net.beta[0], single.net.beta, k, 50, what="beta")
+    assert_rel_close(one.P[0], P, k, 50, what="P")
+    assert one.since_prior[0].tolist() == since and one.num_updates[0].item() == updates
+    # delta = L / (1e4 trace(P0)): P0 = (H0^T H0 + lam I)^-1 of the same LSQI start, rounded in another
+    # order; trace(P0), a sum of positive terms, is as accurate as P0
+    H0 = alone.updater.init_features[0]
+    k0 = cond(H0.T @ H0 + float(one.lam[0].min()) * torch.eye(H0.shape[1], dtype=F64))
+    assert abs(one.delta[0].item() / delta - 1) <= tolerance(k0, 50), (one.delta[0].item(), delta)

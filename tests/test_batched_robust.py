@@ -6,6 +6,7 @@ from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule
 
+from _numerics import assert_rel_close, cond
 from torchrl_rnql import make_learner
 from torchrl_rnql.batched_robust import BatchedEGreedy, BatchedFittedQUpdater, make_batched_robust_learner
 from torchrl_rnql.robust import ROBUST, refit_due
@@ -67,14 +68,17 @@ def test_batched_equals_single_with_a_wrapped_ring_and_thinning_refits():
     for i, s in enumerate(singles):
         assert s.updater.num_refits == int(batched.updater.num_refits[i])
         batched.updater._flush(i)  # the rows since the last refit join the Gram matrices at the next one
-        torch.testing.assert_close(batched.updater.gram[i], s.updater.gram, rtol=0, atol=1e-9)
-        torch.testing.assert_close(batched.net.beta[i], s.net.beta, rtol=0, atol=1e-9)
+        # sums of the ring's (<= 300) outer products in another order: cond 1, one term a row; beta solves
+        # each action's regularised Gram matrix
+        assert_rel_close(batched.updater.gram[i], s.updater.gram, 1.0, 300, what="gram")
+        G = s.updater.gram + s.updater.ridge * torch.eye(s.updater.gram.shape[-1], dtype=torch.float64)
+        assert_rel_close(batched.net.beta[i], s.net.beta, cond(G), G.shape[-1], what="beta")
     # the Gram matrices are those of the ring's rows, recomputed
     up = batched.updater
     H = up._features(0, up.obs[0])
     for a in range(A):
         rows = H[up.action[0] == a]
-        torch.testing.assert_close(up.gram[0, a], rows.T @ rows, rtol=0, atol=1e-9)
+        assert_rel_close(up.gram[0, a], rows.T @ rows, 1.0, len(rows), what="gram, recomputed")
 
 
 def test_refits_thin_out_with_refit_fraction():

@@ -4,6 +4,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical
 
+from _numerics import assert_rel_close, cond
 from torchrl_rnql import FittedQUpdater, OSELMUpdater, ScaledOSELMQNet, make_learner
 from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.robust import ROBUST, INPUT_SCALES
@@ -49,12 +50,16 @@ def test_refit_equals_batch_least_squares_with_frozen_targets(sweeps):
     up.refit()
     H, Hn = features(up, data["observation"]), features(up, data["next", "observation"])
     act, r = data["action"], data["next", "reward"].squeeze(-1).double()
-    cont = 0.99 * (~data["next", "terminated"].squeeze(-1)).double()
+    # TorchRL's TD(0) estimator holds gamma in float32 (0.9900000095...): 0.99 itself would differ by 1e-8
+    cont = float(torch.tensor(0.99)) * (~data["next", "terminated"].squeeze(-1)).double()
     beta = torch.zeros(16, A, dtype=torch.float64)
     for _ in range(sweeps):  # each sweep's targets come from the previous beta, frozen
         y = r + cont * (Hn @ beta).max(-1).values
         beta = torch.stack([ridge_lstsq(H[act == a], y[act == a], 0.5) for a in range(A)], -1)
-    assert torch.allclose(lr.net.beta.double(), beta, atol=1e-8, rtol=0)
+    eye = torch.eye(16, dtype=torch.float64)
+    k = max(cond(H[act == a].T @ H[act == a] + 0.5 * eye) for a in range(A))
+    # each sweep's solve adds its rounding, carried into the next sweep's targets: n = 16 per sweep
+    assert_rel_close(lr.net.beta, beta, k, 16 * sweeps, what="beta")
     assert up.num_refits == 1 and up.initialized
 
 
@@ -65,8 +70,8 @@ def test_incremental_gram_equals_recomputed_including_a_wrapped_ring():
     assert up.replay_size == 50
     H = features(up, up.obs)
     for a in range(A):
-        rows = H[up.action == a]
-        assert torch.allclose(up.gram[a], rows.T @ rows, atol=1e-9, rtol=0)
+        rows = H[up.action == a]  # sums of the same outer products in another order: cond 1, one term a row
+        assert_rel_close(up.gram[a], rows.T @ rows, 1.0, len(rows), what="gram")
     assert up.gram.dtype == torch.float64
     assert torch.linalg.eigvalsh(up.gram + up.ridge * torch.eye(16, dtype=torch.float64)).min() > 0
 
@@ -79,7 +84,8 @@ def test_rls_between_refits_keeps_P_the_inverse_of_the_regularised_gram():
     assert up.num_refits == 1
     eye = torch.eye(16, dtype=torch.float64)
     for a in range(A):
-        assert torch.allclose(up.P[a], torch.linalg.inv(up.gram[a] + up.ridge * eye), atol=1e-9, rtol=0)
+        G = up.gram[a] + up.ridge * eye
+        assert_rel_close(up.P[a], torch.linalg.inv(G), cond(G), 16, what="P")
         assert torch.linalg.eigvalsh(up.P[a]).min() > 0
 
 
