@@ -10,6 +10,7 @@ from torchrl.data import Categorical, OneHot
 from torchrl.modules import QValueActor
 
 import rnql_envs  # noqa: F401
+from _numerics import assert_rel_close
 from torchrl_rnql import BehaviourSwitch, GreedyQPolicy, OSELMQNet, greedy_rollout, summarize_trials, use_avoidance
 
 torch.set_num_threads(1)
@@ -29,7 +30,8 @@ def test_numpy_greedy_policy_matches_the_torchrl_actor(activation):
     obs = torch.rand(200, 5, generator=torch.Generator().manual_seed(1))
     torch_actions = actor(TensorDict(observation=obs, batch_size=[200]))["action"]
     policy = GreedyQPolicy(net)
-    np.testing.assert_allclose(policy.q_values(obs.numpy()), net(obs.double()).detach().numpy(), rtol=1e-12, atol=1e-12)
+    # numpy's and torch's 16-term dot products, summed in their own orders (cond 1)
+    assert_rel_close(torch.as_tensor(policy.q_values(obs.numpy())), net(obs.double()), 1.0, 16, what="Q")
     assert [policy(o) for o in obs.numpy()] == torch_actions.tolist()
 
 

@@ -17,6 +17,8 @@ from torchrl.envs import GymWrapper
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
+from _numerics import assert_rel_close, cond
+
 from torchrl_rnql import (
     BoltzmannModule,
     lsqi,
@@ -309,13 +311,14 @@ class TestOSELMUpdater:
         if init == "lsqi":
             beta0, lam = lsqi(H0, T0, 0.3)
             assert lam > 0 and metrics["lsqi_lambda"].item() == pytest.approx(lam)
-            P0 = torch.linalg.inv(H0.T @ H0 + lam * torch.eye(HID, dtype=torch.float64))
+            G0 = H0.T @ H0 + lam * torch.eye(HID, dtype=torch.float64)
         else:
             beta0 = torch.linalg.pinv(H0) @ T0
-            P0 = torch.linalg.inv(H0.T @ H0)
+            G0 = H0.T @ H0
             assert metrics["lsqi_lambda"].item() == 0.0
-        torch.testing.assert_close(net.beta.detach(), beta0, rtol=1e-6, atol=1e-8)
-        torch.testing.assert_close(updater.rls.P, P0, rtol=1e-5, atol=1e-6)
+        k = cond(G0)
+        assert_rel_close(net.beta, beta0, k, HID, what="beta0")
+        assert_rel_close(updater.rls.P, torch.linalg.inv(G0), k, HID, what="P0")
 
     def test_original_init_with_fewer_samples_than_nodes_is_the_pseudo_inverse(self):
         n0 = HID // 2  # N0 = L/2: H0^T H0 is singular, the original start uses pinv (spec §2)
@@ -326,7 +329,7 @@ class TestOSELMUpdater:
         T0 = torch.zeros(n0, ACT, dtype=torch.float64)
         T0[torch.arange(n0), data["action"]] = data["next", "reward"].squeeze(-1).double()
         H0 = net.features(data["observation"]).double()
-        torch.testing.assert_close(net.beta.detach().double(), torch.linalg.pinv(H0) @ T0, rtol=1e-6, atol=1e-8)
+        assert_rel_close(net.beta, torch.linalg.pinv(H0) @ T0, cond(H0 @ H0.T), HID, what="beta0")  # H0 H0^T: N0 < L
         torch.linalg.cholesky(updater.rls.P)
 
     @pytest.mark.parametrize("kind", KINDS)
@@ -345,12 +348,14 @@ class TestOSELMUpdater:
         metrics = updater.step(td)
         assert metrics["td_loss"].item() == pytest.approx(float((y - q_old[a]) ** 2))
         untaken = [j for j in range(ACT) if j != a]
-        torch.testing.assert_close(net.beta.detach()[:, untaken], beta_old[:, untaken], rtol=0, atol=1e-12)
+        assert torch.equal(net.beta.detach()[:, untaken], beta_old[:, untaken])  # not written at all
         # RLS: the new prediction moves by the gain h^T P h / (1 + h^T P h) of the eq. 14 step
         hPh = h @ P @ h
         q_new = h @ net.beta.detach()
         expected = q_old[a] + hPh / (1 + hPh) * eta * (y - q_old[a])
-        torch.testing.assert_close(q_new[a], expected, rtol=1e-10, atol=1e-10)
+        # a dot product h . beta_a has the condition number sum |h_i beta_ia| / |h . beta_a|
+        k = float((h.abs() @ net.beta.detach().abs())[a] / q_new[a].abs())
+        assert_rel_close(q_new[a], expected, k, HID, what="Q(s, a) after the step")
 
     def test_chunk_overflowing_the_initial_phase(self):
         updater, loss, net = _updater(init_samples=6)
@@ -390,7 +395,8 @@ class TestOSELMUpdater:
             expected = td["next", "reward"].squeeze(-1).double() + 0.9 * (
                 net.features(td["next", "observation"]) @ beta0
             ).max(-1).values
-        torch.testing.assert_close(loss.value_target(td).double(), expected, rtol=1e-6, atol=1e-6)
+        # TorchRL computes the target in float32 (reward, gamma): float32's rounding of r + gamma max Q
+        assert_rel_close(loss.value_target(td), expected, 1.0, 2, eps=torch.finfo(torch.float32).eps, what="target")
         updater.step(td)
         assert not torch.equal(net.beta.detach(), beta0) and torch.equal(target, beta0)
         target_updater.step()
@@ -665,8 +671,9 @@ class TestPerActionCovariance:
             Ha, ya = H[a_j == a], r[a_j == a]  # eta = 1 and terminal: y_j = r_j
             A = H0.T @ H0 + lam * eye + Ha.T @ Ha
             expected = torch.linalg.solve(A, H0.T @ T0[:, a] + Ha.T @ ya)
-            torch.testing.assert_close(net.beta[:, a].detach().to(torch.float64), expected, atol=1e-8, rtol=0)
-            torch.testing.assert_close(updater.rls.columns[a].P, torch.linalg.inv(A), atol=1e-8, rtol=0)
+            k = cond(A)
+            assert_rel_close(net.beta[:, a], expected, k, HID, what=f"beta column {a}")
+            assert_rel_close(updater.rls.columns[a].P, torch.linalg.inv(A), k, HID, what=f"P of column {a}")
 
     def test_sample_of_one_action_leaves_the_others_unchanged(self):
         updater, loss, net = _updater(init_samples=self.N0, covariance="per_action")
