@@ -50,6 +50,7 @@ def assert_rel_close(got: torch.Tensor, want: torch.Tensor, cond: float, n: int 
                      eps: float = EPS64, factor: float = FACTOR, scale: float | None = None) -> float:
     """Assert ``||got - want|| <= tolerance(cond, n) * ||want||`` (``* scale`` in place of ``||want||``
     where ``want`` is zero, or where the error is relative to another quantity); return error / tolerance."""
+    assert got.shape == want.shape, f"{what or 'result'}: shape {tuple(got.shape)}, expected {tuple(want.shape)}"
     got, want = got.detach().to(torch.float64), want.detach().to(torch.float64)
     norm = float(want.norm()) if scale is None else float(scale)
     err = float((got - want).norm()) / norm

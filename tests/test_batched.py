@@ -70,7 +70,8 @@ def test_batched_rls_equals_separate_single_updates(covariance):
         assert torch.equal(beta[i], betas[i]) and torch.equal(rls.P[i], Ps)
         assert rls.num_updates[i].item() == s.num_updates
     assert torch.equal(rls.P, rls.P.mT)  # exactly symmetric
-    torch.testing.assert_close(rls.trace, torch.stack([s.trace for s in singles]), rtol=1e-14, atol=0)
+    # the same P, its diagonal summed in another order: a sum of 15 positive terms, cond 1
+    assert_rel_close(rls.trace, torch.stack([s.trace for s in singles]), 1.0, L, what="trace")
 
 
 @pytest.mark.parametrize("covariance", ["shared", "per_action"])

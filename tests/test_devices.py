@@ -17,6 +17,8 @@ from torchrl.data import Categorical, OneHot
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import QValueActor
 
+from _numerics import assert_rel_close, cond
+
 from torchrl_rnql import (
     OSELM,
     BehaviourSwitch,
@@ -113,8 +115,9 @@ def test_oselm_casts_keep_P_float64_and_it_still_learns(name, cast, dtype):
     ref = OSELM(OBS, 2, HID, seed=0)
     ref.initialize(X[:30], T[:30], alpha=1.0)
     ref.partial_fit(X[30:61], T[30:61])
-    tol = 1e-4 if dtype == f32 else 1e-10
-    torch.testing.assert_close(model.predict(X).double(), ref.predict(X), rtol=tol, atol=tol)
+    # the same least-squares problem, its rows in other chunks and (float32) H and beta rounded to dtype:
+    # within dtype's eps times the conditioning of its Gram matrix (P is float64 in both)
+    assert_rel_close(model.predict(X), ref.predict(X), cond(ref.P), HID, eps=torch.finfo(dtype).eps, what="Q")
 
 
 def test_oselm_cast_before_initialize_and_round_trip():
