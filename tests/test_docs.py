@@ -60,7 +60,7 @@ EXPECT_IMPORT = "from _doc_expect import expect as __expect__  # added by tests/
 # the warm interpreter: reads one JSON request a line ({"script", "stdout", "stderr"}), forks, and the
 # child runs the script as `python script` would; the parent answers with the child's exit status
 WARM_SERVER = '''\
-import atexit, json, os, runpy, sys, threading
+import atexit, json, os, runpy, signal, sys, threading
 import torch, tensordict, torchrl  # noqa: F401  (the slow imports, once; nothing of this project)
 import torchrl.collectors, torchrl.data, torchrl.envs, torchrl.modules, torchrl.objectives  # noqa: F401, E401
 print("ready", flush=True)
@@ -70,6 +70,7 @@ for line in sys.stdin:
     sys.stderr.flush()
     pid = os.fork()
     if pid == 0:
+        signal.alarm(request["timeout"])  # a hanging example is killed (SIGALRM), as subprocess.run's timeout does
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
@@ -113,9 +114,12 @@ class _WarmPython:
                                           stdout=subprocess.PIPE, text=True, env=_env())
             assert self._proc.stdout.readline().strip() == "ready"
         out, err = script.with_suffix(".stdout"), script.with_suffix(".stderr")
-        self._proc.stdin.write(json.dumps({"script": str(script), "stdout": str(out), "stderr": str(err)}) + "\n")
+        request = {"script": str(script), "stdout": str(out), "stderr": str(err), "timeout": TIMEOUT_S}
+        self._proc.stdin.write(json.dumps(request) + "\n")
         self._proc.stdin.flush()
-        code = json.loads(self._proc.stdout.readline())
+        answer = self._proc.stdout.readline()
+        assert answer, f"the warm interpreter exited ({self._proc.wait()}) while running {script}"
+        code = json.loads(answer)
         return subprocess.CompletedProcess([sys.executable, script.name], code, out.read_text(), err.read_text())
 
     def close(self):
