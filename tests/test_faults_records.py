@@ -580,3 +580,17 @@ def test_sensitivity_start_up_never_rewrites_its_records(tmp_path, monkeypatch):
         S.run_sensitivity(path, out=tmp_path / "m", seeds=[0], workers=1, hidden=[6, 10], multiples=[0.5],
                           progress=False, log=lambda *_: None)
     assert path.read_bytes() == before
+
+
+@pytest.mark.integration
+def test_an_unguarded_script_starting_workers_is_told_about_the_guard(tmp_path):
+    """Case: run_sweep from a script without ``if __name__ == "__main__":`` ended in a bare
+    BrokenProcessPool (each spawned worker re-ran the script's top level)."""
+    script = tmp_path / "unguarded.py"
+    script.write_text("from torchrl_rnql.experiments.sweep import SweepSpec, run_sweep\n"
+                      "spec = SweepSpec(grid={'alpha': [0.5]}, seeds=[1000], base={'max_train_steps': 50,\n"
+                      "    'init_samples': 20, 'num_hidden': 8, 'progress': False, 'tensorboard': False})\n"
+                      f"run_sweep(spec, {str(tmp_path / 'out')!r}, backend='local', workers=1)\n")
+    proc = subprocess.run([sys.executable, str(script)], env=ENV, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 1
+    assert 'put it under `if __name__ == "__main__":`' in proc.stderr.strip().splitlines()[-1]

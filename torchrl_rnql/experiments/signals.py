@@ -159,7 +159,7 @@ def worker_pool(workers: int):
                                        initializer=die_with_parent)
     try:
         yield pool
-    except BaseException:
+    except BaseException as err:
         processes = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
@@ -172,6 +172,11 @@ def worker_pool(workers: int):
                     process.kill()
         with contextlib.suppress(Exception):  # the pool sees its workers gone and frees its queues
             pool.shutdown(wait=True)
+        main = getattr(__import__("sys").modules.get("__main__"), "__file__", None)
+        if isinstance(err, futures.process.BrokenProcessPool) and main:
+            raise RuntimeError(f"a spawned worker process died ({err}); the workers re-import {main}: where the "
+                               "call that starts them runs at its top level, put it under "
+                               "`if __name__ == \"__main__\":` (docs/sweeps.md, \"From Python\")") from err
         raise
     else:
         pool.shutdown(wait=True)
