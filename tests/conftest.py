@@ -4,6 +4,10 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame windows (render_mode="human") without a display
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# one thread for the small networks and matrices of the tests, here and in every subprocess they start
+# (commands, spawned workers, doc examples): on 2 cores, two BLAS threads per process only contend
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402

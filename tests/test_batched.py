@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from _numerics import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close, cond
 from torchrl_rnql.batched import (BatchedBoltzmann, BatchedBPQLUpdater, BatchedOSELMQNet, BatchedRNQLUpdater,
                                   exploration_seed, make_batched_learner)
 from torchrl_rnql.learners import make_learner

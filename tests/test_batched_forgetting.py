@@ -9,7 +9,7 @@ import rnql_envs  # noqa: F401  (registers RNQL/*)
 import torch
 from torchrl.data import Categorical
 
-from _numerics import assert_rel_close, cond, tolerance
+from torchrl_rnql.testing import assert_rel_close, cond, tolerance
 from torchrl_rnql.learners import make_learner
 from torchrl_rnql.oselm import PerActionRLS, RecursiveLeastSquares
 from torchrl_rnql.oselm.batched import BatchedRLS

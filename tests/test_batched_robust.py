@@ -6,7 +6,7 @@ from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule
 
-from _numerics import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close, cond
 from torchrl_rnql import make_learner
 from torchrl_rnql.batched_robust import BatchedEGreedy, BatchedFittedQUpdater, make_batched_robust_learner
 from torchrl_rnql.robust import ROBUST, refit_due

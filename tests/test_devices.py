@@ -17,7 +17,7 @@ from torchrl.data import Categorical, OneHot
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import QValueActor
 
-from _numerics import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close, cond
 
 from torchrl_rnql import (
     OSELM,

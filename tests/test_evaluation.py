@@ -10,7 +10,7 @@ from torchrl.data import Categorical, OneHot
 from torchrl.modules import QValueActor
 
 import rnql_envs  # noqa: F401
-from _numerics import assert_rel_close
+from torchrl_rnql.testing import assert_rel_close
 from torchrl_rnql import BehaviourSwitch, GreedyQPolicy, OSELMQNet, greedy_rollout, summarize_trials, use_avoidance
 
 torch.set_num_threads(1)

@@ -17,7 +17,7 @@ from torchrl.envs import GymWrapper
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from _numerics import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close, cond
 
 from torchrl_rnql import (
     BoltzmannModule,

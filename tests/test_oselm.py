@@ -5,7 +5,7 @@ import io
 import pytest
 import torch
 
-from _numerics import assert_rel_close, cond, tolerance
+from torchrl_rnql.testing import assert_rel_close, cond, tolerance
 from torchrl_rnql import OSELM, RandomHiddenLayer, RecursiveLeastSquares, lsqi, secular_equation
 
 torch.set_num_threads(1)
@@ -190,7 +190,7 @@ def test_recursive_equals_batch(activation, alpha):
         model.partial_fit(X[i], T[i])
     H = model.hidden(X)
     # beta is the batch ridge solution, and P the inverse of the regularised Gram matrix, of every row
-    # seen: both within the rounding the Gram matrix's conditioning allows (tests/_numerics.py; P
+    # seen: both within the rounding the Gram matrix's conditioning allows (torchrl_rnql.testing; P
     # measured 0.16-0.9 cond * eps over these cases)
     gram = _gram(H, lam)
     k = cond(gram)

@@ -14,7 +14,7 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.modules import QValueActor
 
-from _numerics import assert_rel_close, cond, tolerance
+from torchrl_rnql.testing import assert_rel_close, cond, tolerance
 from torchrl_rnql import OSELM, OSELMQNet, OSELMUpdater, PerActionRLS, RecursiveLeastSquares, RNQLLoss, lsqi
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
 

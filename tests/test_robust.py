@@ -4,7 +4,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical
 
-from _numerics import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close, cond
 from torchrl_rnql import FittedQUpdater, OSELMUpdater, ScaledOSELMQNet, make_learner
 from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.robust import ROBUST, INPUT_SCALES

@@ -1,4 +1,4 @@
-"""The one rule for the tests' numerical tolerances: an error bound that follows from the conditioning.
+"""Numerical tolerances that follow from the conditioning: the one rule of the project's tests, for yours too.
 
 A backward-stable solve of an order-``n`` system whose matrix has condition number ``cond`` returns an
 ``x`` with ``||x - x*|| / ||x*|| <= c * n * cond * eps`` (Higham, *Accuracy and Stability of Numerical
@@ -20,10 +20,11 @@ how the measured ratios in the report were taken.
 """
 from __future__ import annotations
 
-import json
 import os
 
 import torch
+
+__all__ = ["EPS64", "FACTOR", "assert_rel_close", "cond", "rel_err", "tolerance"]
 
 EPS64 = torch.finfo(torch.float64).eps
 FACTOR = 16.0
@@ -64,6 +65,7 @@ def assert_rel_close(got: torch.Tensor, want: torch.Tensor, cond: float, n: int 
 def _log(what, err, tol, cond, n):
     path = os.environ.get("RNQL_NUMERICS_LOG")
     if path:
+        from torchrl_rnql.experiments.jsonlines import append_record
+
         test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
-        with open(path, "a") as f:  # a measurement log of the test run, not a result file
-            f.write(json.dumps(dict(test=test, what=what, err=err, tol=tol, cond=cond, n=n, ratio=err / tol)) + "\n")
+        append_record(path, dict(test=test, what=what, err=err, tol=tol, cond=cond, n=n, ratio=err / tol))
