@@ -119,7 +119,8 @@ def main() -> None:
                 batched_cpu = n * args.steps / (time.process_time() - cpu)
                 t = time.perf_counter()
                 for cfg in ([] if args.batched_only else cfgs):
-                    train_batch([cfg], tmp) if algo == "dqn" else train(cfg, tmp)
+                    # the batched run's modules are there: a timing run replaces them
+                    train_batch([cfg], tmp, overwrite=True) if algo == "dqn" else train(cfg, tmp, overwrite=True)
                 sequential = n * args.steps / (time.perf_counter() - t) if not args.batched_only else float("nan")
             per_learner = 1e6 / batched
             records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),

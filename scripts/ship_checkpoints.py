@@ -67,7 +67,7 @@ def main(argv=None):
                                   check_every=proto.check_every, tensorboard=False, progress=False,
                                   success_steps=cap, max_train_steps=steps)
                 # one folder per algorithm: rnql and rnql-pa share a run name
-                result = train(cfg, args.work / algo)
+                result = train(cfg, args.work / algo, overwrite=True)  # --work is this script's scratch folder
                 if result.converged:
                     paths[task.name].append(pathlib.Path(result.checkpoint))
                 print(f"{label} {task.name} seed {seed}: converged={result.converged} steps={result.train_steps}",
