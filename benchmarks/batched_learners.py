@@ -6,8 +6,9 @@ For RNQL (per-action P, L = 50), BPQL and (with ``--algos dqn``) DQN (MLP 64x64,
 minibatch 32) on RNQL/Avoidance-v0, at each N:
 
 * batched: ``train_batch`` on N seeds, ``--steps`` learning steps each (no greedy checks);
-* sequential: N single ``train`` runs of the same configuration, one after another (for DQN, which
-  ``train`` does not run, N ``train_batch`` runs of one learner, as ``rnql-train --algo dqn`` does);
+* sequential: N single ``train`` runs of the same configuration, one after another (``train`` is
+  ``train_batch`` with one learner, as ``rnql-train`` runs it; the tables of December 2026 before the
+  22nd measured ``train``'s own loop, a TorchRL ``Collector`` of one ``GymEnv``, for RNQL and BPQL);
 * ratio = batched / sequential trial-steps per second;
 * batched per CPU second: the batched run's trial-steps over the process's CPU time
   (``time.process_time``, one torch thread), the steadier figure on a machine other jobs share.
@@ -120,7 +121,7 @@ def main() -> None:
                 t = time.perf_counter()
                 for cfg in ([] if args.batched_only else cfgs):
                     # the batched run's modules are there: a timing run replaces them
-                    train_batch([cfg], tmp, overwrite=True) if algo == "dqn" else train(cfg, tmp, overwrite=True)
+                    train(cfg, tmp, overwrite=True)
                 sequential = n * args.steps / (time.perf_counter() - t) if not args.batched_only else float("nan")
             per_learner = 1e6 / batched
             records.append(dict(algo=algo, n=n, batched_sps=round(batched, 1), sequential_sps=round(sequential, 1),

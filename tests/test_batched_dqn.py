@@ -231,5 +231,9 @@ def test_rnql_train_algo_dqn_runs_one_batched_learner_and_resumes_through_train_
     with pytest.raises(SystemExit):  # --resume goes to train_batch's state files (tests/test_faults.py)
         train_main([*flags, "--resume", str(tmp_path / "x.state.pt")])
     assert "no training state at" in capsys.readouterr().err
-    with pytest.raises(ConfigError, match="train_batch"):
-        train(make_config(algo="dqn"), tmp_path)
+    cfg = make_config(algo="dqn", lr=0.001, dqn_cells=8, batch_size=8, max_train_steps=120, check_every=60,
+                      success_steps=50, progress=False, tensorboard=False)
+    alone = train(cfg, tmp_path / "train")  # train is train_batch with one learner, the command's too
+    command = load_module(tmp_path / "avoidance_dqn_seed0.pt", task="avoidance")[0].state_dict()
+    for (name, a), b in zip(alone.net.state_dict().items(), command.values(), strict=True):
+        assert torch.equal(a, b), name

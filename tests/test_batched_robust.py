@@ -215,14 +215,16 @@ def test_a_refit_that_fails_leaves_the_whole_step_undone(monkeypatch):
     assert torch.equal(batched.net.beta, beta)
 
 
-def test_rnql_train_preset_robust_resumes_through_train_batch_only(tmp_path, capsys):
+def test_rnql_train_preset_robust_resumes_through_train_batch(tmp_path, capsys):
     from torchrl_rnql.experiments.cli import train_main
 
-    from torchrl_rnql.experiments.config import ConfigError, make_config
+    from torchrl_rnql.experiments.batched_training import train_batch
+    from torchrl_rnql.experiments.config import make_config
     from torchrl_rnql.experiments.training import train
 
     with pytest.raises(SystemExit):
         train_main(["--preset", "robust", "--resume", str(tmp_path / "x.state.pt")])
     assert "no training state at" in capsys.readouterr().err  # resumed by train_batch (tests/test_faults.py)
-    with pytest.raises(ConfigError, match="train_batch"):
-        train(make_config(preset="robust"), tmp_path)
+    cfg = make_config(preset="robust", max_train_steps=60, check_every=30, progress=False, tensorboard=False)
+    alone, (batch,) = train(cfg, tmp_path / "a"), train_batch([cfg], tmp_path / "b")  # train: train_batch, N = 1
+    assert torch.equal(alone.net.beta, batch.net.beta) and alone.train_steps == batch.train_steps == 60

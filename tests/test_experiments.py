@@ -99,18 +99,23 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
 
 
 def test_training_uses_the_papers_setting_without_a_target_copy(tmp_path, monkeypatch):
-    import torchrl_rnql.experiments.training as training
+    """The paper's setting: RNQL bootstraps from the online network (no target copy), one row a step."""
+    import torchrl_rnql.experiments.batched_training as batched_training
+    from torchrl_rnql.batched import BatchedRNQLUpdater
 
     seen = {}
-    real = training.make_learner
+    real = batched_training.make_batched_learner
 
     def spy(*args, **kwargs):
-        seen.update(kwargs)
-        return real(*args, **kwargs)
+        seen["learner"] = real(*args, **kwargs)
+        return seen["learner"]
 
-    monkeypatch.setattr(training, "make_learner", spy)
-    train(make_config(**{**TINY, "max_train_steps": 30}, tensorboard=False), tmp_path)
-    assert seen["delay_value"] is False and seen["chunk_size"] == 1
+    monkeypatch.setattr(batched_training, "make_batched_learner", spy)
+    result = train(make_config(**{**TINY, "max_train_steps": 30}, tensorboard=False), tmp_path)
+    updater = seen["learner"].updater
+    assert isinstance(updater, BatchedRNQLUpdater) and result.train_steps == 30
+    assert [k for k in updater.state_dict() if "target" in k] == ["init_targets"]  # the LSQI start's T0 only
+    assert int(updater.rls.num_updates[0]) == 30 - updater.init_samples  # one recursive update a step
 
 
 # ------------------------------------------------------------------------------------- checkpoints

@@ -20,7 +20,7 @@ from torchrl_rnql.experiments.cli import train_main
 from torchrl_rnql.experiments.config import make_config
 from torchrl_rnql.experiments.run_state import load_run_state
 from torchrl_rnql.experiments.training import TrainingInterrupted, state_path_for, train
-from torchrl_rnql.exploration import BoltzmannModule
+from torchrl_rnql.exploration import BatchedBoltzmann
 
 RUN = dict(num_hidden=12, init_samples=30, max_train_steps=600, check_every=10_000, progress=False,
            tensorboard=False, checkpoint_every=200)
@@ -45,14 +45,14 @@ def _one_line_error(capsys, argv, match):
 
 
 def _interrupt_at(monkeypatch, step, signum=signal.SIGINT):
-    real = BoltzmannModule.step
+    real = BatchedBoltzmann.step  # the training loop's exploration (train is train_batch with N = 1)
 
-    def step_and_maybe_interrupt(self, frames=1):
-        real(self, frames)
-        if int(self.frames) == step:
+    def step_and_maybe_interrupt(self, frames=1, active=None):
+        real(self, frames, active)
+        if int(self.frames[0]) == step:
             os.kill(os.getpid(), signum)
 
-    monkeypatch.setattr(BoltzmannModule, "step", step_and_maybe_interrupt)
+    monkeypatch.setattr(BatchedBoltzmann, "step", step_and_maybe_interrupt)
 
 
 @pytest.fixture(scope="module")

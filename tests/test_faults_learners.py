@@ -170,6 +170,29 @@ def test_a_diverging_batched_updater_raises_divergence_error_naming_the_learners
             learner.updater.step(_transitions(2, reward=100.0, dtype=torch.float64))
 
 
+def test_batched_boltzmann_refuses_non_finite_q_values_naming_the_learners():
+    """NaN or inf Q-values of some learners: DivergenceError naming them, nothing drawn (before: the
+    inverse CDF of a NaN row picked action 0, silently)."""
+    import copy
+
+    import torch
+
+    from torchrl_rnql import DivergenceError
+    from torchrl_rnql.exploration import BatchedBoltzmann
+
+    explore = BatchedBoltzmann([0, 1, 2])
+    explore.sample(torch.zeros(3, 4))
+    before = copy.deepcopy(explore.state_dict())
+    q = torch.zeros(3, 4)
+    q[1, 2], q[2, 0] = float("nan"), float("inf")
+    with pytest.raises(DivergenceError, match=r"the Q-values of learners \[1, 2\] became NaN or inf"):
+        explore.sample(q)
+    after = explore.state_dict()
+    assert before.keys() == after.keys()
+    for k, v in after.items():  # the generators and their unused uniforms too: nothing was drawn
+        assert torch.equal(v, before[k]) if torch.is_tensor(v) else repr(v) == repr(before[k]), k
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--algo", "bpql", "--lr", "1e300"], "the learning rate 1e+300 is too large"),
     (["--algo", "dqn", "--lr", "1e300"], "lr: DQN's network is float32, so its learning rate must be <= 3.402823e+38"),

@@ -13,7 +13,7 @@ from torchrl_rnql.experiments.checkpoints import CheckpointError, load_module
 from torchrl_rnql.experiments.config import ConfigError, make_config
 from torchrl_rnql.experiments.run_state import load_run_state
 from torchrl_rnql.experiments.training import TrainingInterrupted, state_path_for, train
-from torchrl_rnql.exploration import BoltzmannModule
+from torchrl_rnql.exploration import BatchedBoltzmann
 
 # No greedy check ever passes (check_every beyond the cap), so every run goes to the same step count.
 RUN = dict(num_hidden=12, init_samples=30, max_train_steps=900, check_every=10_000, progress=False,
@@ -22,14 +22,14 @@ RUN = dict(num_hidden=12, init_samples=30, max_train_steps=900, check_every=10_0
 
 def _interrupt_at(monkeypatch, step):
     """Send SIGINT to this process when the exploration schedule reaches ``step``."""
-    real = BoltzmannModule.step
+    real = BatchedBoltzmann.step  # the training loop's exploration (train is train_batch with N = 1)
 
-    def step_and_maybe_interrupt(self, frames=1):
-        real(self, frames)
-        if int(self.frames) == step:
+    def step_and_maybe_interrupt(self, frames=1, active=None):
+        real(self, frames, active)
+        if int(self.frames[0]) == step:
             os.kill(os.getpid(), signal.SIGINT)
 
-    monkeypatch.setattr(BoltzmannModule, "step", step_and_maybe_interrupt)
+    monkeypatch.setattr(BatchedBoltzmann, "step", step_and_maybe_interrupt)
 
 
 @pytest.mark.parametrize("algo, covariance", [("rnql", "per_action"), ("rnql", "shared"), ("bpql", "per_action")])

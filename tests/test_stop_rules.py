@@ -9,7 +9,7 @@ import torch
 
 from torchrl_rnql.evaluation import GreedyQPolicy, greedy_rollout
 from rnql_envs.robot_env import RobotEnv
-from torchrl_rnql.experiments import batched_training, checkpoints, protocol as P, training
+from torchrl_rnql.experiments import batched_training, checkpoints, protocol as P
 from torchrl_rnql.experiments.batched_training import train_batch
 from torchrl_rnql.experiments.behaviours import AVOIDANCE, GOAL_SEEKING, BehaviourTask, StallDetector
 from torchrl_rnql.experiments.checkpoints import load_module, shipped_checkpoint
@@ -167,7 +167,7 @@ def _spy(monkeypatch):
     return seen
 
 
-@pytest.mark.parametrize("loop, seed", [("train", 8), ("train_batch", 2)])
+@pytest.mark.parametrize("loop, seed", [("train", 2), ("train_batch", 2)])
 def test_both_loops_stop_by_the_shared_check_and_record_its_learning_curve(tmp_path, monkeypatch, loop, seed):
     """Seeds whose module passes from nav_1 at some check (then converged by the paper's rule) but
     fails from another start there (measured when this test was written)."""
@@ -223,17 +223,15 @@ def test_forward_reward_reaches_the_environment_of_training_and_checks(tmp_path,
     assert "forward_reward" not in GOAL_SEEKING.env_options(make_config(task="goal_seeking", forward_reward=0.0))
 
     made = []
-    real_gym, real_vec = training.GymEnv, batched_training.SeededVectorEnv
-    monkeypatch.setattr(training, "GymEnv", lambda *a, **kw: made.append(("train", kw)) or real_gym(*a, **kw))
+    real_vec = batched_training.SeededVectorEnv
     monkeypatch.setattr(batched_training, "SeededVectorEnv",
-                        lambda *a, **kw: made.append(("batch", kw)) or real_vec(*a, **kw))
+                        lambda *a, **kw: made.append(kw) or real_vec(*a, **kw))
     cfg = make_config(**{**TINY, "max_train_steps": 100}, forward_reward=0.0, seed=1)
     a = train(cfg, tmp_path / "a")
-    b = train_batch([cfg], tmp_path / "b")[0]
-    assert [(k, kw["forward_reward"]) for k, kw in made] == [("train", 0.0), ("batch", 0.0)]
+    assert [kw["forward_reward"] for kw in made] == [0.0]
     assert load_module(a.checkpoint)[1]["config"]["forward_reward"] == 0.0
-    assert not torch.equal(b.net.beta, train_batch([dataclasses.replace(cfg, forward_reward=0.1)],
-                                                   tmp_path / "c")[0].net.beta)  # the reward changed learning
+    assert not torch.equal(a.net.beta, train(dataclasses.replace(cfg, forward_reward=0.1),
+                                             tmp_path / "c").net.beta)  # the reward changed learning
 
 
 # ------------------------------------------------------------------------------------------ protocol

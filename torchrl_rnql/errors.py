@@ -16,8 +16,8 @@ class DivergenceError(ValueError):
     Raised by the gradient updaters' ``step`` (:class:`GradientUpdater`, the batched BPQL and DQN
     updaters) with the step and the likely cause, e.g. a learning rate too large for the rewards and
     observations. ``rnql-train`` and ``rnql-swap-dqn`` print it as one line and exit with status 2.
-    :class:`~torchrl_rnql.BoltzmannModule` raises it (``step`` None) when the Q-values it samples
-    from are NaN or inf; the training loop then names the step.
+    :class:`~torchrl_rnql.BoltzmannModule` and :class:`~torchrl_rnql.batched.BatchedBoltzmann` raise it
+    (``step`` None) when the Q-values they sample from are NaN or inf; the training loop then names the step.
     """
 
     def __init__(self, message: str, *, step: int | None = None) -> None:

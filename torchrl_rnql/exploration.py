@@ -283,6 +283,11 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
         if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
             raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
         cdf = self.probabilities(action_value).cumsum(-1)
+        if not bool(torch.isfinite(cdf[..., -1]).all()):  # else every NaN row would pick action 0
+            from torchrl_rnql.errors import DivergenceError
+
+            bad = (~torch.isfinite(cdf[..., -1]).reshape(self.num_learners, -1).all(1)).nonzero().flatten().tolist()
+            raise DivergenceError(f"the Q-values of learners {bad} became NaN or inf: the weights overflowed")
         u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
         index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
         return index.clamp_max(cdf.shape[-1] - 1)

@@ -1,6 +1,7 @@
 """N behaviour modules trained in one pipeline: the seeds of one configuration, side by side.
 
-:func:`train_batch` is :func:`~torchrl_rnql.experiments.training.train` for ``N`` seeds at once::
+The one training loop: :func:`~torchrl_rnql.experiments.training.train` is :func:`train_batch` with one
+learner (``N = 1``), for every algorithm and preset::
 
     SeededVectorEnv (N seeded env copies, one TorchRL env of batch [N])
         -> BatchedOSELMQNet + BatchedBoltzmann (N learners, each with its own RNG stream)
@@ -33,6 +34,7 @@ from torchrl_rnql.experiments.behaviours import TASKS, BehaviourTask
 from torchrl_rnql.experiments.checkpoints import OutputError, check_fresh_output, save_module
 from torchrl_rnql.experiments.config import PRESENTATION_OPTIONS, ConfigError, TrainConfig
 from torchrl_rnql.experiments.run_state import check_run_state, load_run_state, restore_rng, save_run_state
+from torchrl_rnql.errors import DivergenceError, divergence_message
 from torchrl_rnql.experiments.signals import stop_signals
 from torchrl_rnql.experiments.training import TrainingInterrupted, TrainResult, state_path_for
 from torchrl_rnql.robust import preset_with
@@ -95,7 +97,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     ``gamma`` among them replaces the task's); they are saved in each module's checkpoint.
 
     Writes ``<out>/<run_name>.pt`` per learner and, with ``tensorboard``, one TensorBoard run per
-    learner under ``<out>/tensorboard/``. As :func:`~torchrl_rnql.experiments.training.train`, every
+    learner under ``<out>/tensorboard/``. Every
     ``checkpoint_every`` steps and on SIGINT, SIGTERM or SIGHUP it writes the batch's whole state
     (:func:`batch_state_path`; a signal then raises
     :class:`~torchrl_rnql.experiments.training.TrainingInterrupted`), ``resume=`` that file continues
@@ -203,19 +205,29 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
         except (OSError, RuntimeError) as err:
             last = (f"the last good state is {state_path} (step {saved_at[0]})" if saved_at[0] is not None
                     else "no state was saved before")
-            raise OutputError(f"could not write the batch state {state_path} at step {step}: "
+            raise OutputError(f"could not write the {'run' if n == 1 else 'batch'} state {state_path} at learning step {step}: "
                               f"{' '.join(str(err).split()) or type(err).__name__}; {last}") from None
         saved_at[0] = step
     bar = tqdm(total=cfg.max_train_steps, desc=f"{cfg.run_name.rsplit('_seed', 1)[0]} x{n}",
                disable=not cfg.progress, mininterval=0.5)
     t_start = time.perf_counter()
+    window = [t_start]  # charts/SPS: frames per second over the last 100 steps
     if state is not None:  # the time already spent counts
         t_start -= float(state["counters"]["elapsed"]) + check_time
         bar.update(first - 1)
+    step = first - 1
     with stop_signals() as stop:
         for step in range(first, cfg.max_train_steps + 1):
             with torch.no_grad():
-                td = policy(td)
+                try:
+                    td = policy(td)
+                except DivergenceError as err:  # the Q-values overflowed (finite but huge weights)
+                    if err.step is not None:
+                        raise
+                    what = str(err).split(" became")[0]  # "the Q-values of learners [...]"
+                    raise DivergenceError(divergence_message(what, step - 1, cfg.lr) if cfg.algo != "rnql" else
+                                          f"{what} became NaN or inf at learning step {step - 1}: the weights "
+                                          "overflowed", step=step - 1) from None
             actions.append(td["action"].reshape(n).to(torch.int8).clone())
             transition, td = env.step_and_maybe_reset(td)
             metrics = updater.step(transition, active)
@@ -236,11 +248,19 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             if writers and step % 100 == 0:
                 boltzmann = hasattr(exploration, "temperature")  # else the robust preset's epsilon-greedy
                 temps = (exploration.temperature if boltzmann else exploration.eps).tolist()
+                now = time.perf_counter()
+                sps, window[:] = 100 / max(now - window[0], 1e-9), [now]
+                trace = torch.diagonal(updater.rls.P, dim1=-2, dim2=-1).reshape(n, -1).sum(1).tolist() \
+                    if hasattr(updater, "rls") else None
                 for i in active.nonzero().flatten().tolist():
                     writers[i].add_scalar("losses/td_loss", float(metrics["td_error"][i]) ** 2, int(steps[i]))
                     writers[i].add_scalar("losses/q_values", float(metrics["q_value"][i]), int(steps[i]))
                     writers[i].add_scalar("charts/temperature" if boltzmann else "charts/epsilon", temps[i], int(steps[i]))
                     writers[i].add_scalar("charts/collisions", int(collisions[i]), int(steps[i]))
+                    writers[i].add_scalar("charts/SPS", sps, int(steps[i]))
+                    if trace is not None:
+                        writers[i].add_scalar("rnql/trace_P", trace[i], int(steps[i]))
+                        writers[i].add_scalar("rnql/lsqi_lambda", float(updater.rls.lam[i]), int(steps[i]))
             if step % cfg.check_every == 0:
                 ready = active if cfg.algo == "bpql" else active & updater.initialized.reshape(n).cpu()
                 t_check = time.perf_counter()
@@ -277,9 +297,19 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
         if writers:
             writers[i].add_scalar("charts/converged", float(converged[i]), int(steps[i]))
             writers[i].close()
-        path = save_module(out / f"{c.run_name}.pt", net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
-                           train_steps=int(steps[i]), converged=converged[i],
-                           **({"preset_options": preset_options} if preset_options else {}))
+        module_path = out / f"{c.run_name}.pt"
+        try:
+            path = save_module(module_path, net, task=task.name, algo=c.algo, config=dataclasses.asdict(c),
+                               train_steps=int(steps[i]), converged=converged[i],
+                               **({"preset_options": preset_options} if preset_options else {}))
+        except (OSError, RuntimeError) as err:  # a full disk: torch.save raises RuntimeError ("unexpected pos")
+            try:
+                save_state(step)
+                kept = f"the run's state is saved in {state_path}: resume it once there is room"
+            except OutputError as again:
+                kept = str(again)
+            raise OutputError(f"could not write the module {module_path}: "
+                              f"{' '.join(str(err).split()) or type(err).__name__}; {kept}") from None
         lam = float(updater.rls.lam[i]) if hasattr(updater, "rls") else 0.0
         results.append(TrainResult(
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,

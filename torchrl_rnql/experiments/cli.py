@@ -177,12 +177,7 @@ def _train(ns) -> None:
     _set_threads()
     from torchrl_rnql.experiments.training import report, train
 
-    if cfg.algo == "dqn" or cfg.preset != "none":  # batched, one learner (docs/batched.md, docs/robust.md)
-        from torchrl_rnql.experiments.batched_training import train_batch
-
-        report(train_batch([cfg], out, overwrite=ns.overwrite, resume=ns.resume)[0])
-    else:
-        report(train(cfg, out, resume=ns.resume, overwrite=ns.overwrite))
+    report(train(cfg, out, resume=ns.resume, overwrite=ns.overwrite))
 
 
 def train_main(argv=None) -> int:

@@ -158,7 +158,8 @@ def run_cells(cells: list[Cell], root: str) -> list[dict]:
 
     Cells that differ in their seeds only train as one batch of learners
     (:func:`~torchrl_rnql.experiments.batched_training.train_batch`, forgetting < 1 included); others (or
-    a batch whose start fails) train one after another with :func:`~torchrl_rnql.experiments.training.train`.
+    a batch whose start fails) train one after another, each a batch of one
+    (:func:`~torchrl_rnql.experiments.training.train`).
     """
     import time
 
