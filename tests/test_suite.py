@@ -9,6 +9,7 @@ import pytest
 from torchrl_rnql.bench import gym_runs, records, report, robot_runs, tuning
 from torchrl_rnql.bench.cli import bench_main
 from torchrl_rnql.bench.records import SCHEMA
+from torchrl_rnql.bench.tasks import ZOO_COMMIT
 from torchrl_rnql.experiments.jsonlines import append_record, read_records
 
 SCHEMA = set(SCHEMA)
@@ -159,7 +160,7 @@ def _synthetic():
             for s in range(19)]
     runs.append(rec("CartPole-v1", "rnql-robust", 19, False, None, 30.0, [[1000, 50.0], [25_000, 300.0]]))
     runs += [rec("CartPole-v1", "sb3-dqn", s, s < 10, 50_000, 60.0, [[50_000, 480.0 if s < 10 else 10.0]],
-                 budget=200_000)
+                 budget=200_000, options=dict(zoo_commit=ZOO_COMMIT))  # the current zoo's (no history label)
              for s in range(20)]
     nav = [dict(start=f"nav_{i}", reached=i != 4) for i in range(1, 5)]
     runs += [rec("RNQL/Navigation-v0:simple", "rnql", s, False, None, 5.0, [[9000, 0.75]], threshold=1.0, runs=nav)

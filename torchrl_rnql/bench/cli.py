@@ -1,6 +1,6 @@
 """``rnql-bench``: the learning benchmark suite's command (docs/benchmarks.md).
 
-    rnql-bench run --tasks CartPole-v1 --algos rnql-robust sb3-dqn --seeds 0 1 --records runs.jsonl --page runs.md
+    rnql-bench run --tasks CartPole-v1 --algos rnql-robust sb3-dqn sb3-ppo --seeds 0 1 --records runs.jsonl --page runs.md
     rnql-bench report --records runs.jsonl --page runs.md          # the page, from the records only
     rnql-bench merge piece1.jsonl piece2.jsonl --records all.jsonl  # add pieces run elsewhere
     rnql-bench drop rnql-robust --records runs.jsonl               # forget an algorithm's runs
@@ -35,7 +35,9 @@ def _run_parser() -> ArgumentParser:
     p = _parser(f"{PROG} run", "Run every (task, algorithm, seed) missing from --records; each run's record "
                                "is appended as it finishes (calls may run in parallel on one file).")
     p.add_argument("--tasks", nargs="+", type=str, required=True, help=f"any of {', '.join(TASKS)}")
-    p.add_argument("--algos", nargs="+", type=str, required=True, help=f"any of {', '.join(ALGOS)}")
+    p.add_argument("--algos", nargs="+", type=str, required=True,
+                   help=f"any of {', '.join(ALGOS)} (sb3-dqn, sb3-ppo: Stable-Baselines3 with rl-baselines3-zoo's "
+                        "hyperparameters; sb3-ppo on the gym tasks only)")
     p.add_argument("--seeds", nargs="+", type=int, required=True, help="distinct seeds >= 0")
     _records(p, "the run records (JSON Lines): read, and each new run appended")
     p.add_argument("--frames", type=Optional[int], default=None,

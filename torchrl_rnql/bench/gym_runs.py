@@ -10,23 +10,42 @@ from __future__ import annotations
 import time
 
 from torchrl_rnql.bench.records import BenchError, record
-from torchrl_rnql.bench.tasks import BATCHED_GYM, BOLTZMANN, EVAL_EPISODES, THRESHOLDS
+from torchrl_rnql.bench.tasks import BATCHED_GYM, BOLTZMANN, EVAL_EPISODES, FINAL_EPISODES, THRESHOLDS
 
 
-def greedy_mean(act, task: str, seed: int, episodes: int = EVAL_EPISODES) -> float:
+EVAL_SEED_BASE, EVAL_SEED_BLOCK, FINAL_SEED_OFFSET = 10_000, 100, 50
+"""Run seed ``s`` owns the reset seeds 10000 + 100 s + [0, 100): its in-training evaluations take the
+offsets 0-9 (:func:`greedy_mean`), its held-out :func:`final_score` 50-69, disjoint from the in-training
+seeds of every run."""
+
+
+def reset_seeds(seed: int, episodes: int = EVAL_EPISODES, offset: int = 0) -> list[int]:
+    """The evaluation reset seeds 10000 + 100 ``seed`` + ``offset`` + i, i < ``episodes`` (within the run's block)."""
+    if not (0 <= offset and offset + episodes <= EVAL_SEED_BLOCK):
+        raise ValueError(f"reset seeds beyond the run's block of {EVAL_SEED_BLOCK} (offset {offset}, {episodes} episodes)")
+    return [EVAL_SEED_BASE + EVAL_SEED_BLOCK * seed + offset + i for i in range(episodes)]
+
+
+def greedy_mean(act, task: str, seed: int, episodes: int = EVAL_EPISODES, offset: int = 0) -> float:
     """Mean return of the greedy policy ``act(obs) -> int`` over ``episodes`` episodes of ``task``
-    (:func:`~torchrl_rnql.greedy_rollout` each, to the task's own time limit; reset seeds
-    10000 + 100 seed + i)."""
+    (:func:`~torchrl_rnql.greedy_rollout` each, to the task's own time limit; :func:`reset_seeds`: the
+    same 10 at every in-training evaluation of a run)."""
     import gymnasium as gym
 
     from torchrl_rnql.evaluation import greedy_rollout
 
+    seeds = reset_seeds(seed, episodes, offset)
     env = gym.make(task)
     cap = env.spec.max_episode_steps  # the task's own time limit ends each episode
-    total = sum(greedy_rollout(env, act, max_steps=cap, seed=10_000 + 100 * seed + ep).total_reward
-                for ep in range(episodes))
+    total = sum(greedy_rollout(env, act, max_steps=cap, seed=s).total_reward for s in seeds)
     env.close()
     return total / episodes
+
+
+def final_score(act, task: str, seed: int) -> float:
+    """The held-out score of a trained run (suite v2): :func:`greedy_mean` over ``FINAL_EPISODES`` (20)
+    episodes whose reset seeds no in-training evaluation uses (:data:`FINAL_SEED_OFFSET`)."""
+    return greedy_mean(act, task, seed, FINAL_EPISODES, offset=FINAL_SEED_OFFSET)
 
 
 def net_act(net, dtype=None, scale=None):

@@ -9,9 +9,9 @@ import os
 import pathlib
 import statistics
 
-from torchrl_rnql.bench import tuning
-from torchrl_rnql.bench.tasks import (ALGOS, GYM_TASKS, NAV_TASKS, NOT_APPLICABLE, TASKS, THRESHOLDS, ZOO_DQN,
-                                      default_frames)
+from torchrl_rnql.bench import protocol_v2, tuning
+from torchrl_rnql.bench.tasks import (ALGOS, GYM_TASKS, NAV_TASKS, NOT_APPLICABLE, PPO_FRAME_CAP, TASKS, THRESHOLDS,
+                                      ZOO_COMMIT, ZOO_DQN, ZOO_OLD_COMMIT, default_frames, zoo_url)
 
 # two-sided 95% Student t quantiles, df = 1..30 (beyond: 1.96)
 _T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
@@ -65,6 +65,23 @@ def run_wall(runs) -> float:
     return (sum(batches.values()) + sum(alone)) / len(runs)
 
 
+HISTORY_ZOO = f"zoo {ZOO_OLD_COMMIT[:7]} (June 2020 settings), history"
+"""The label of the sb3 gym records made before ``options.zoo_commit`` (with zoo 019107e's settings)."""
+
+
+def old_zoo(r: dict) -> bool:
+    """An sb3 record on a gym task without ``options.zoo_commit``: made with zoo 019107e's settings."""
+    options = r.get("options") if isinstance(r.get("options"), dict) else {}
+    return r["algo"].startswith("sb3-") and r["task"] in GYM_TASKS and not options.get("zoo_commit")
+
+
+def groups(algo: str, runs) -> list[tuple[str, list]]:
+    """``(label, runs)`` of one cell: the current runs as ``algo``, those of :func:`old_zoo` apart, labelled
+    with :data:`HISTORY_ZOO`."""
+    old, new = [r for r in runs if old_zoo(r)], [r for r in runs if not old_zoo(r)]
+    return ([(algo, new)] if new else []) + ([(f"{algo} ({HISTORY_ZOO})", old)] if old else [])
+
+
 def by_cell(records) -> dict:
     cells: dict = {}
     for r in records:
@@ -78,22 +95,26 @@ def task_rows(task: str, cells: dict) -> list[str]:
             "| wall per run s | median final greedy | solved at | budget | errors |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for algo in ALGOS:
-        runs = cells.get(algo, [])
-        if not runs:
+        if not cells.get(algo):
             reason = NOT_APPLICABLE.get((task, algo))
             rows.append(f"| {algo} | 0 | {'not applicable' if reason else 'not run'} | - | - | - | - | - | - | - | - |")
             continue
-        solved = [r["frames_to_solve"] for r in runs if r["solved"]]
-        walls = [r["wall_s"] for r in runs]
-        finals = [r["final_greedy_return"] for r in runs if r["final_greedy_return"] is not None]
-        budgets = sorted({r["budget"] for r in runs})
-        thresholds = ", ".join(f"{t:,g}" for t in sorted({r["threshold"] for r in runs}))
-        tag = "" if len(runs) >= FULL_SCALE else " (smoke)"
-        rows.append(f"| {algo} | {len(runs)}{tag} | {len(solved)}/{len(runs)} | {_median(solved)} | "
-                    f"{_median(walls, '{:.1f}')} | {statistics.mean(walls):.1f} | {run_wall(runs):.1f} | "
-                    f"{_median(finals, '{:.2f}')} | "
-                    f"{thresholds} | {', '.join(f'{b:,}' for b in budgets)} | {sum(bool(r.get('error')) for r in runs)} |")
+        rows += [_row(label, runs) for label, runs in groups(algo, cells[algo])]
     return rows
+
+
+def _row(algo: str, runs) -> str:
+    """One row of :func:`task_rows`: the runs ``runs`` under the label ``algo``."""
+    solved = [r["frames_to_solve"] for r in runs if r["solved"]]
+    walls = [r["wall_s"] for r in runs]
+    finals = [r["final_greedy_return"] for r in runs if r["final_greedy_return"] is not None]
+    budgets = sorted({r["budget"] for r in runs})
+    thresholds = ", ".join(f"{t:,g}" for t in sorted({r["threshold"] for r in runs}))
+    tag = "" if len(runs) >= FULL_SCALE else " (smoke)"
+    return (f"| {algo} | {len(runs)}{tag} | {len(solved)}/{len(runs)} | {_median(solved)} | "
+            f"{_median(walls, '{:.1f}')} | {statistics.mean(walls):.1f} | {run_wall(runs):.1f} | "
+            f"{_median(finals, '{:.2f}')} | "
+            f"{thresholds} | {', '.join(f'{b:,}' for b in budgets)} | {sum(bool(r.get('error')) for r in runs)} |")
 
 
 def curve_band(runs) -> tuple[list, list, list, list]:
@@ -124,13 +145,10 @@ def plot_task(task: str, cells: dict, path: pathlib.Path, threshold) -> pathlib.
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for algo in ALGOS:
-        runs = cells.get(algo, [])
-        if not runs:
-            continue
+    for label, runs in ((lb, rs) for algo in ALGOS for lb, rs in groups(algo, cells.get(algo, []))):
         xs, mean, lo, hi = curve_band(runs)
         style = "o-" if len(xs) <= 2 else "-"
-        ax.plot(xs, mean, style, label=f"{algo} (N={len(runs)})")
+        ax.plot(xs, mean, style, label=f"{label} (N={len(runs)})")
         ax.fill_between(xs, lo, hi, alpha=0.2)
     if threshold is not None:
         ax.axhline(threshold, color="k", ls="--", lw=0.8, label="solved")
@@ -149,7 +167,7 @@ def targets(records) -> list[dict]:
     """The issue's targets, each judged from the records: met, missed, or open (too few runs to tell)."""
     cells, out = by_cell(records), []
     for name, task, need, cap in COUNT_TARGETS:
-        for algo, runs in sorted(cells.get(task, {}).items()):
+        for algo, runs in ((lb, rs) for a, cell in sorted(cells.get(task, {}).items()) for lb, rs in groups(a, cell)):
             n = len(runs)
             ok = sum(r["solved"] and (cap is None or r["frames_to_solve"] <= cap) for r in runs)
             if n >= FULL_SCALE:
@@ -173,16 +191,16 @@ def targets(records) -> list[dict]:
                         result=f"{sum(reached)}/{len(reached)} = {frac:.1%}",
                         status=_scaled("met" if frac >= NAV_TARGET else "missed", len(nav_seeds[algo])),
                         margin=f"{100 * (frac - NAV_TARGET):+.1f} points"))
-    for task in TASKS:
-        ours, sb3 = cells.get(task, {}).get("rnql-robust"), cells.get(task, {}).get("sb3-dqn")
-        if not (ours and sb3):
+    for task, (label, sb3) in ((t, g) for t in TASKS for g in groups("sb3-dqn", cells.get(t, {}).get("sb3-dqn", []))):
+        ours = cells.get(task, {}).get("rnql-robust")
+        if not ours:
             continue
         rate_o, rate_s = (sum(r["solved"] for r in rs) / len(rs) for rs in (ours, sb3))
         wall_o, wall_s = run_wall(ours), run_wall(sb3)
         ratio = wall_o / wall_s if wall_s > 0 else math.inf
-        short = task in ZOO_DQN and min(r["budget"] for r in sb3) < ZOO_DQN[task]["n_timesteps"]
+        short = task in ZOO_DQN and not old_zoo(sb3[0]) and min(r["budget"] for r in sb3) < ZOO_DQN[task]["n_timesteps"]
         out.append(dict(target=f"{task}: rnql-robust success >= sb3-dqn's at <= 1/3 of its wall time",
-                        algo="rnql-robust vs sb3-dqn",
+                        algo=f"rnql-robust vs {label}",
                         result=f"success {rate_o:.0%} (N={len(ours)}) vs {rate_s:.0%} (N={len(sb3)}); "
                                f"wall per run {wall_o:.1f} s vs {wall_s:.1f} s",
                         status=_scaled("met" if rate_o >= rate_s and ratio <= 1 / 3 else "missed",
@@ -209,7 +227,7 @@ def tuning_section(records, tuning_dir=tuning.TUNE_DIR) -> list[str]:
             f"{tuning.TUNING_SEEDS[0]}-{tuning.TUNING_SEEDS[-1]} (the table below; `bench.tuning.GRIDS`); "
             "`bench.tuning.choose` takes the most solved, then the fewest median frames to solve, then the best "
             "mean final greedy return, the defaults winning a tie. MountainCar-v0 was tuned for no algorithm. "
-            "sb3-dqn takes rl-baselines3-zoo's tuned hyperparameters on the gym tasks. Configurations the "
+            "sb3-dqn and sb3-ppo take rl-baselines3-zoo's tuned hyperparameters on the gym tasks. Configurations the "
             f"reported runs used (`options.tuned`): {used}.", "",
             "    rnql-bench tune    # the grid's missing cells", "",
             tuning.table(tuning_dir) if pathlib.Path(tuning_dir).is_dir()
@@ -223,11 +241,13 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str, 
              f"Generated by `rnql-bench report` from the {len(records)} run records in `{source}`; "
              "every number below is computed from those records (do not edit by hand). A cell with fewer "
              f"than {FULL_SCALE} runs is marked *(smoke)*: read it as a smoke test, not a result.", "",
+             *protocol_v2.section(),
              "## How the runs were made", "",
-             "- **Gym tasks** (CartPole-v1, Acrobot-v1, MountainCar-v0): the task's own reward. Every `--eval_every` "
+             "*History: the v1 protocol the records below were made under (the v2 protocol is above).*", "",
+             f"- **Gym tasks** ({', '.join(GYM_TASKS)}): the task's own reward. Every `--eval_every` "
              "frames the greedy policy plays 10 episodes (reset seeds 10000 + 100 seed + i); a run is *solved* at the "
              "first evaluation whose mean reaches gymnasium's registered `reward_threshold` (CartPole 475, Acrobot "
-             "-100, MountainCar -110: the threshold gymnasium registers for MountainCar-v0, the 'solved' level of "
+             "-100, MountainCar -110, LunarLander 200: the threshold gymnasium registers for MountainCar-v0, the 'solved' level of "
              "the classic Gym leaderboard) and stops there (a learner of a batch freezes). The wall time is training only.",
              "- **rnql / bpql / dqn** on the gym tasks: the seeds of one algorithm as one batch of learners "
              "(`run_gym_batch`: `SeededVectorEnv`, `make_batched_learner`, `BatchedBoltzmann`, one transition per "
@@ -245,13 +265,21 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str, 
              "protocol's gamma 0.9) on the robot tasks. Options are in each record's `options`; records whose "
              "options lack `batched` are per-seed `Collector` runs of `make_learner(..., preset=\"robust\")`.",
              "- **sb3-dqn**: Stable-Baselines3 DQN with rl-baselines3-zoo's hyperparameters "
-             "([hyperparams/dqn.yml](https://github.com/DLR-RM/rl-baselines3-zoo/blob/"
-             "019107eb14187e85dd4cc72076390376662609b4/hyperparams/dqn.yml)); budgets "
+             f"([hyperparams/dqn.yml]({zoo_url()}) at {ZOO_COMMIT[:7]}, recorded in `options.zoo_commit`); budgets "
              + ", ".join(f"{t} {ZOO_DQN[t]['n_timesteps']:,}" for t in GYM_TASKS) + " frames (the zoo's n_timesteps). "
+             f"Gym records without `options.zoo_commit` are labelled *{HISTORY_ZOO}*: they were made with the "
+             f"[settings of zoo {ZOO_OLD_COMMIT[:7]}]({zoo_url(ZOO_OLD_COMMIT)}) (budgets CartPole-v1 200,000, "
+             "Acrobot-v1 150,000, MountainCar-v0 120,000), which the zoo has since replaced. "
              "The zoo has no entry for the robot tasks: there sb3-dqn takes the protocol's tuned TorchRL DQN "
              "hyperparameters (two tanh layers of 64, Adam 1e-4, gamma 0.9, replay 10k, batch 32, target "
              "update 500, clipping 10) and SB3's own epsilon-greedy schedule and Huber loss, one seed at a time "
              "(`torchrl_rnql.bench.sb3`), with the same environment, caps and stop-rule checks as the others.",
+             "- **sb3-ppo** (gym tasks only: the zoo has no PPO entry for the robot tasks): Stable-Baselines3 PPO "
+             f"with the zoo's [hyperparams/ppo.yml]({zoo_url(algo='ppo')}) at {ZOO_COMMIT[:7]} (`n_envs` "
+             "environments, `VecNormalize` where the entry says `normalize`, `lin_X` a linear schedule to 0); "
+             f"budget the zoo's n_timesteps up to {PPO_FRAME_CAP:,} frames (a shorter run records "
+             "`options.budget_capped_from`); evaluated as sb3-dqn (normalized observations with the training "
+             "statistics, the task's own reward).",
              "- **Robot tasks**: the seeds of one algorithm trained as one batch of learners by `train_batch` "
              "(sb3-dqn: one seed at a time, as above) "
              "(the protocol's configuration, `check_starts=\"all\"`, a stall is a failure). Avoidance is solved "
@@ -261,7 +289,13 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str, 
              "a batched learner's wall time is the batch's until that learner converged.",
              "- **Records**: one JSON object per run (task, algorithm, seed), one line each in a JSON Lines "
              "file (`torchrl_rnql.bench.records`), appended in one write as the run finishes; `rnql-bench run` "
-             "skips the runs a file holds, `rnql-bench merge`, `drop` and `report` read it (`rnql-bench --help`).",
+             "skips the runs a file holds, `rnql-bench merge`, `drop` and `report` read it (`rnql-bench --help`). "
+             "`rnql-bench run` only appends: it never overwrites or deletes a record (only `drop`, asked by name, "
+             "removes any, in one atomic rewrite), so running the same command again is its resume. SIGINT, "
+             "SIGTERM and SIGHUP stop it with the finished runs kept: one line, exit 130, 143 or 129. A torn line "
+             "of a record file is skipped with a warning naming the file and the line; a JSON line that is not a "
+             "run record is one line naming them, exit 2. Seeds are distinct ints in [0, 2**32 - 1]; `--frames`, "
+             "`--eval_every`, `--frames_per_batch`, `--success_steps` and `--num_hidden` are >= 1.",
              "- **Columns**: *solved at* is the run's threshold (gym: the greedy mean; avoidance: the stop rule's "
              "collision-free steps; goal seeking and navigation: the fraction of starts reaching the goal, 1 = all); "
              "*median final greedy* is the last evaluation in the same unit; wall times are training only; "
@@ -300,7 +334,8 @@ def render(records, figures: pathlib.Path, page_dir: pathlib.Path, source: str, 
     lines += [f"    {c}" for c in SCALE_COMMANDS]
     lines += ["", "Pieces written to separate files merge with `rnql-bench merge A.jsonl B.jsonl --records all.jsonl`.", ""]
     lines += ["Default budgets (frames; `--frames` overrides): " + "; ".join(
-        f"{t} {default_frames(t, 'rnql'):,} (sb3-dqn {default_frames(t, 'sb3-dqn'):,})" for t in GYM_TASKS)
+        f"{t} {default_frames(t, 'rnql'):,} (sb3-dqn {default_frames(t, 'sb3-dqn'):,}, "
+        f"sb3-ppo {default_frames(t, 'sb3-ppo'):,})" for t in GYM_TASKS)
         + "; avoidance 15,000 and goal seeking 5,000 learning steps (navigation: both modules).", ""]
     return "\n".join(lines)
 

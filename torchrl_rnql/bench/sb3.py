@@ -1,7 +1,16 @@
-"""Stable-Baselines3 DQN, the suite's peer (``sb3-dqn``): on the gym tasks with rl-baselines3-zoo's
-hyperparameters (:func:`run_sb3`), on the robot tasks trained and judged as the suite's other algorithms
-there (:func:`train_sb3`). Stable-Baselines3 comes with the ``bench`` extra:
-``pip install 'torchrl-rnql[bench]'``; without it, :func:`require_sb3` says so in one line.
+"""Stable-Baselines3 DQN and PPO, the suite's peers (``sb3-dqn``, ``sb3-ppo``): on the gym tasks with
+rl-baselines3-zoo's hyperparameters at ``tasks.ZOO_COMMIT`` (:func:`run_sb3`; sb3-ppo only there), and
+sb3-dqn on the robot tasks trained and judged as the suite's other algorithms there (:func:`train_sb3`).
+Stable-Baselines3 comes with the ``bench`` extra: ``pip install 'torchrl-rnql[bench]'``; without it,
+:func:`require_sb3` says so in one line.
+
+On the gym tasks a model is built as the zoo builds it (:func:`zoo_model`): sb3-dqn on one environment,
+sb3-ppo on ``make_vec_env(task, n_envs, seed)``, wrapped in ``VecNormalize(gamma=<the entry's>)`` where the
+entry says ``normalize: true``; ``lin_X`` is a linear schedule from X to 0. SB3 trains whole rollouts,
+so a run may pass its budget by less than one rollout (``train_freq`` steps; ``n_steps x n_envs``
+frames); the record's ``frames`` is what it trained. The greedy evaluations are :func:`greedy_mean`'s
+(deterministic actions; sb3-ppo with ``normalize``: observations normalized with the training
+statistics, which ``VecNormalize.normalize_obs`` reads without updating, and the environment's own reward).
 
 On the robot tasks rl-baselines3-zoo has no hyperparameters, so SB3 gets those of the protocol's
 tuned TorchRL DQN (issue 11's 24-configuration tuning on seeds 1000-1004; ``protocol._train_config``):
@@ -20,62 +29,113 @@ import dataclasses
 import pathlib
 import time
 
-from torchrl_rnql.bench.gym_runs import greedy_mean
+from torchrl_rnql.bench.gym_runs import final_score, greedy_mean
 from torchrl_rnql.bench.records import BenchError, record
-from torchrl_rnql.bench.tasks import THRESHOLDS, ZOO_DQN
+from torchrl_rnql.bench.tasks import THRESHOLDS, ZOO_ALGOS, ZOO_COMMIT
 
 
-def require_sb3():
+def require_sb3(algo: str = "sb3-dqn"):
     """The ``stable_baselines3`` module; BenchError naming the extra where it is not installed."""
     try:
         import stable_baselines3
     except ImportError:
-        raise BenchError("sb3-dqn needs Stable-Baselines3, in the bench extra: "
+        raise BenchError(f"{algo} needs Stable-Baselines3, in the bench extra: "
                          "pip install 'torchrl-rnql[bench]'") from None
     return stable_baselines3
 
 
-def run_sb3(task, seed, budget, eval_every, progress=True) -> dict:
-    """Stable-Baselines3 DQN with the zoo's hyperparameters, evaluated and stopped as :func:`run_gym`."""
+def schedule(value):
+    """The zoo's ``lin_X`` as SB3 takes it (``progress_remaining`` goes 1 -> 0: X -> 0); a number as it is."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[len("lin_"):])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def zoo_options(task: str, algo: str, budget: int) -> dict:
+    """A gym record's ``options``: the zoo entry as written, its commit, and ``budget_capped_from`` (the
+    zoo's ``n_timesteps`` where the run's budget is below it, else None)."""
+    entry = ZOO_ALGOS[algo][task]
+    capped = entry["n_timesteps"] if budget < entry["n_timesteps"] else None
+    return dict(entry, zoo_commit=ZOO_COMMIT, budget_capped_from=capped)
+
+
+def zoo_model(task: str, algo: str, seed: int):
+    """``(model, act)``: SB3 ``DQN`` (sb3-dqn) or ``PPO`` (sb3-ppo) with the zoo's entry for ``task``, and
+    its greedy action ``act(obs) -> int`` on one raw observation (see the module docstring)."""
     import gymnasium as gym
+
+    require_sb3(algo)
+    from stable_baselines3 import DQN, PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    entry = {k: v for k, v in ZOO_ALGOS[algo][task].items() if k != "n_timesteps"}
+    norm = None
+    if algo == "sb3-dqn":
+        model = DQN("MlpPolicy", gym.make(task), seed=seed, device="cpu", verbose=0, **entry)
+    else:
+        n_envs, normalize = entry.pop("n_envs", 1), entry.pop("normalize", False)
+        env = make_vec_env(task, n_envs=n_envs, seed=seed)
+        if normalize:
+            env = norm = VecNormalize(env, gamma=entry["gamma"])
+        model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                    **{k: schedule(v) for k, v in entry.items()})
+
+    def act(obs) -> int:
+        return int(model.predict(obs if norm is None else norm.normalize_obs(obs), deterministic=True)[0])
+    return model, act
+
+
+def run_sb3(task, seed, budget, eval_every, progress=True, algo="sb3-dqn") -> dict:
+    """sb3-dqn or sb3-ppo with the zoo's hyperparameters, evaluated and stopped as :func:`run_gym`:
+    :func:`greedy_mean` at each multiple of ``eval_every`` frames passed before ``budget`` and at the end
+    of training, stopping at the first that reaches the threshold; then :func:`final_score` (not in the
+    wall time, as the evaluations)."""
     import torch
     import tqdm
 
-    require_sb3()
-    from stable_baselines3 import DQN
+    require_sb3(algo)
     from stable_baselines3.common.callbacks import BaseCallback
 
-    hp = {k: v for k, v in ZOO_DQN[task].items() if k != "n_timesteps"}
-    threshold, state = THRESHOLDS[task], dict(curve=[], solved_at=None, wall=0.0)
-    bar = tqdm.tqdm(total=budget, desc=f"{task} sb3-dqn seed {seed}", disable=not progress, mininterval=1.0,
+    threshold, state = THRESHOLDS[task], dict(curve=[], solved_at=None, wall=0.0, next=eval_every)
+    bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} seed {seed}", disable=not progress, mininterval=1.0,
                     leave=False)
+
+    def evaluate(n) -> bool:
+        """One greedy evaluation at frame ``n``; True if it reached the threshold."""
+        score = greedy_mean(act, task, seed)
+        state["curve"].append((n, score))
+        bar.set_postfix(greedy=f"{score:.1f}")
+        if score >= threshold:
+            state["solved_at"] = n
+        return score >= threshold
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
-            bar.update(1)
             n = self.num_timesteps
-            if n % eval_every and n < budget:
+            bar.update(n - bar.n)
+            if n < state["next"] or n >= budget:
                 return True
+            state["next"] = (n // eval_every + 1) * eval_every
             state["wall"] += time.perf_counter() - state["t0"]
-            score = greedy_mean(lambda obs: int(self.model.predict(obs, deterministic=True)[0]), task, seed)
-            state["curve"].append((n, score))
-            bar.set_postfix(greedy=f"{score:.1f}")
+            solved = evaluate(n)
             state["t0"] = time.perf_counter()
-            if score >= threshold:
-                state["solved_at"] = n
-                return False
-            return True
+            return not solved
 
     torch.manual_seed(seed)
-    model = DQN("MlpPolicy", gym.make(task), seed=seed, device="cpu", verbose=0, **hp)
+    model, act = zoo_model(task, algo, seed)
     state["t0"] = time.perf_counter()
     model.learn(total_timesteps=budget, callback=Evaluate())
     state["wall"] += time.perf_counter() - state["t0"]
+    if state["solved_at"] is None:
+        evaluate(int(model.num_timesteps))  # the end of training
     bar.close()
     curve = state["curve"]
-    return record(task, "sb3-dqn", seed, solved=state["solved_at"] is not None, frames_to_solve=state["solved_at"],
-                  final=curve[-1][1] if curve else None, threshold=threshold, wall_s=state["wall"], curve=curve,
-                  budget=budget, frames=int(model.num_timesteps), options=dict(ZOO_DQN[task]), error=None)
+    return record(task, algo, seed, solved=state["solved_at"] is not None, frames_to_solve=state["solved_at"],
+                  final=curve[-1][1], threshold=threshold, wall_s=state["wall"], curve=curve, budget=budget,
+                  frames=int(model.num_timesteps), options=zoo_options(task, algo, budget),
+                  final_score=final_score(act, task, seed), error=None)
 
 
 def sb3_options(cfg) -> dict:

@@ -76,10 +76,16 @@ def check(o: SuiteOptions) -> None:
                     tuning.choose(task, algo, tuning.TUNE_DIR if o.tuning_dir is None else o.tuning_dir)
                 except tuning.TuningError as err:
                     raise BenchError(f"--tuned: {err}") from None
-    if "sb3-dqn" in o.algos:
+    for algo in (a for a in ("sb3-dqn", "sb3-ppo") if a in o.algos):
         from torchrl_rnql.bench.sb3 import require_sb3
 
-        require_sb3()
+        require_sb3(algo)
+    if "LunarLander-v3" in o.tasks:
+        try:
+            import Box2D  # noqa: F401
+        except ImportError:
+            raise BenchError("LunarLander-v3 needs Box2D, in the bench extra: pip install 'torchrl-rnql[bench]' "
+                             "(or pip install box2d)") from None
     load_records(o.records)  # a file that is not a record file: said now, not after the first run
 
 
@@ -200,10 +206,10 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
                                                 o.overrides, o.tuned, o.tuning_dir))
                     continue
                 for s in todo:
-                    if algo == "sb3-dqn":
+                    if algo in ("sb3-dqn", "sb3-ppo"):
                         from torchrl_rnql.bench.sb3 import run_sb3
 
-                        keep([run_sb3(task, s, budget, o.eval_every, o.progress)])
+                        keep([run_sb3(task, s, budget, o.eval_every, o.progress, algo=algo)])
                     else:
                         keep([gym_runs.run_gym(task, algo, s, budget, o.eval_every, o.frames_per_batch, o.progress)])
             elif task in ROBOT_KINDS:
