@@ -57,6 +57,13 @@ def _run_parser() -> ArgumentParser:
                    help="the tuning records of --tuned (default: benchmarks/results/gym_tune)")
     p.add_argument("--per_seed", action="store_true",
                    help="rnql-robust on a gym task: one Collector run per seed (make_learner) instead of a batch")
+    p.add_argument("--protocol", type=str, default="v1",
+                   help="v1 (default): a gym run stops at its first solve; v2 (docs/benchmarks.md, \"Suite v2 "
+                        "protocol\"; gym tasks only): every run trains its whole budget, judged by a held-out final "
+                        "score, with the learning-curve metrics in its record")
+    p.add_argument("--alone", action="store_true",
+                   help="with --protocol v2: rnql/rnql-robust/bpql/dqn run each seed as its own batch of one (the "
+                        "wall time alone; without it the seeds share one batch)")
     p.add_argument("--page", type=Optional[str], default=None,
                    help="then write the page of every record in --records (as rnql-bench report)")
     p.add_argument("--progress", type=bool, default=True, help="show progress bars")
@@ -188,7 +195,7 @@ def _dispatch(command: str, ns, argv) -> None:
             eval_every=ns.eval_every, frames_per_batch=ns.frames_per_batch, success_steps=ns.success_steps,
             robust=suite.robust_fields(ns.robust), tuned=ns.tuned, tuning_dir=ns.tuning_dir, per_seed=ns.per_seed,
             overrides=suite.batched_fields(ns.overrides, [a for a in ns.algos if a in BATCHED_FIELDS]),
-            progress=ns.progress)
+            progress=ns.progress, protocol=ns.protocol, alone=ns.alone)
         runs = suite.run_suite(options, argv=argv)
         if ns.page:
             _write_page(runs, ns)

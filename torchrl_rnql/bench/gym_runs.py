@@ -4,12 +4,14 @@ The seeds of one algorithm run as one batch of learners (:func:`run_gym_batch`);
 run one seed at a time through a TorchRL ``Collector`` (:func:`run_gym`, ``--per_seed``). Every
 ``eval_every`` frames a learner's frozen greedy policy plays :func:`greedy_mean`'s episodes (not in
 the wall time); a learner is solved at the first evaluation that reaches its task's threshold.
+Under ``protocol="v2"`` (``rnql-bench run --protocol v2``; :mod:`.protocol_v2`) no run stops at a solve:
+each trains its whole budget and is judged by :func:`final_score` (:func:`~.records.v2_record`).
 """
 from __future__ import annotations
 
 import time
 
-from torchrl_rnql.bench.records import BenchError, record
+from torchrl_rnql.bench.records import BenchError, record, v2_record
 from torchrl_rnql.bench.tasks import BATCHED_GYM, BOLTZMANN, EVAL_EPISODES, FINAL_EPISODES, THRESHOLDS
 
 
@@ -74,9 +76,10 @@ def _gym_agent(task, algo, seed, spec, n_obs):
     return learner, robust_exploration(spec), dict(preset="robust", input_scale=scale)
 
 
-def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
+def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True, protocol="v1") -> dict:
     """One run of rnql-robust (its FittedQUpdater has no batched version): :func:`collector_run` of the
-    preset with the task's input scale; stops when solved or at ``budget``."""
+    preset with the task's input scale; stops when solved or at ``budget`` (``protocol="v2"``: trains
+    the whole ``budget``, then :func:`final_score`; a :func:`~torchrl_rnql.bench.records.v2_record`)."""
     import torch
     from torchrl.envs import GymEnv
 
@@ -85,20 +88,27 @@ def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True) -> dict:
     env.set_seed(seed)
     spec, n_obs = env.action_spec, env.observation_spec["observation"].shape[-1]
     learner, explore, options = _gym_agent(task, algo, seed, spec, n_obs)
+    v2 = protocol == "v2"
     curve, solved_at, frame, wall, error = collector_run(env, learner, explore, task, seed, budget, eval_every, fpb,
-                                                         progress=progress, desc=f"{task} {algo} seed {seed}")
+                                                         progress=progress, desc=f"{task} {algo} seed {seed}",
+                                                         stop_at_solve=not v2)
+    error = None if error is None else " ".join(error.split())[:300]
+    if v2:
+        return v2_record(task, algo, seed, curve=curve, final_score=final_score(net_act(learner.net), task, seed),
+                         threshold=THRESHOLDS[task], wall_s=wall, budget=budget, frames=frame, alone=True,
+                         options=options, error=error)
     return record(task, algo, seed, solved=solved_at is not None, frames_to_solve=solved_at,
                   final=curve[-1][1] if curve else None, threshold=THRESHOLDS[task], wall_s=wall, curve=curve,
-                  budget=budget, frames=frame, options=options,
-                  error=None if error is None else " ".join(error.split())[:300])
+                  budget=budget, frames=frame, options=options, error=error)
 
 
 def collector_run(env, learner, explore, task, seed, budget, eval_every, fpb, *, progress=False, desc="",
-                  evaluate_at_budget=True, act=None):
+                  evaluate_at_budget=True, act=None, stop_at_solve=True):
     """Train ``learner`` through a TorchRL ``Collector`` of ``fpb`` frames per batch, each batch to
     ``learner.updater.step``; every ``eval_every`` frames (and at ``budget`` if ``evaluate_at_budget``)
     :func:`greedy_mean` of ``act`` (default: :func:`net_act` of ``learner.net``), not in the wall time;
-    stop at the first evaluation that reaches the task's threshold. A diverged fit (``ValueError`` or
+    stop at the first evaluation that reaches the task's threshold (``stop_at_solve``; else train the whole
+    ``budget``, ``solved_at`` the first evaluation that reached it). A diverged fit (``ValueError`` or
     ``RuntimeError``: non-finite targets or Q-values) ends the run with its message.
 
     Returns ``(curve, solved_at, frames, wall_s, error)``: ``curve`` the ``(frame, greedy mean)`` pairs.
@@ -125,9 +135,10 @@ def collector_run(env, learner, explore, task, seed, budget, eval_every, fpb, *,
                 curve.append((frame, score))
                 bar.set_postfix(greedy=f"{score:.1f}")
                 t0 = time.perf_counter()
-                if score >= threshold:
+                if score >= threshold and solved_at is None:
                     solved_at = frame
-                    break
+                    if stop_at_solve:
+                        break
     except (ValueError, RuntimeError) as err:
         error = str(err)
     wall += time.perf_counter() - t0
@@ -174,7 +185,7 @@ def batched_options(task, algo, overrides=None, tuned=False, tuning_dir=None) ->
 
 
 def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None, overrides=None,
-                  tuned=False, tuning_dir=None) -> list[dict]:
+                  tuned=False, tuning_dir=None, protocol="v1", alone=False) -> list[dict]:
     """The seeds of rnql/rnql-robust/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
 
     ``SeededVectorEnv`` (copy i reset first with seed i) -> ``make_batched_learner`` + ``BatchedBoltzmann``
@@ -224,15 +235,23 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
                     score = greedy_mean(GreedyQPolicy(learner.net.learner(i)), task, seeds[i])
                     curves[i].append((frame, score))
                     walls[i], frames[i] = wall, frame
-                    if score >= threshold:
+                    if score >= threshold and solved_at[i] is None:
                         solved_at[i] = frame
-                        active[i] = False
+                        active[i] = protocol == "v2"  # v2: a solved learner keeps learning
                 bar.set_postfix(solved=sum(s is not None for s in solved_at))
                 t0 = time.perf_counter()
     except (ValueError, RuntimeError) as err:  # a diverged fit: the unsolved learners end here
         error = " ".join(str(err).split())[:300]
     bar.close()
     env.close()
+    if protocol == "v2":
+        if error:  # a diverged fit stopped the batch: its training since the last evaluation counts
+            wall += time.perf_counter() - t0
+        batch = dict(seeds=seeds, n=n, wall_s=round(wall, 3))
+        return [v2_record(task, algo, seed, curve=curves[i], threshold=threshold, wall_s=wall, budget=budget,
+                          frames=frame, alone=alone, batch=batch, options=options, error=error,
+                          final_score=final_score(GreedyQPolicy(learner.net.learner(i)), task, seed))
+                for i, seed in enumerate(seeds)]
     batch = dict(seeds=seeds, wall_s=round(max(walls), 3))  # the whole batch's training wall time
     return [record(task, algo, seed, solved=solved_at[i] is not None, frames_to_solve=solved_at[i],
                    final=curves[i][-1][1] if curves[i] else None, threshold=threshold, wall_s=walls[i],

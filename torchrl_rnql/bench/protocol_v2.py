@@ -41,8 +41,8 @@ def _budgets(algo: str, zoo: dict) -> str:
     return ", ".join(out)
 
 
-def section() -> list[str]:
-    """The markdown lines of the page's "Suite v2 protocol" section."""
+def section(v2_records: int = 0) -> list[str]:
+    """The markdown lines of the page's "Suite v2 protocol" section (``v2_records``: how many the page has)."""
     lo, hi = REPORTED_SEEDS[0], REPORTED_SEEDS[-1]
     thresholds = ", ".join(f"{t} {THRESHOLDS[t]:g}" for t in GYM_TASKS)
     targets = "; ".join(f"{t}: {need}/20 " + (f"at >= {THRESHOLDS[t]:g} within {cap // 1000}k frames" if cap else
@@ -51,8 +51,10 @@ def section() -> list[str]:
     commit = ZOO_COMMIT[:7]
     return [
         "## Suite v2 protocol", "",
-        "**The protocol the suite's v2 records will follow, written before any v2 run (issue 22).** No v2 "
-        "record exists yet: every table and target below this section is *history*, made under the old (v1) "
+        "**The protocol the suite's v2 records follow, written before any v2 run (issue 22).** "
+        + ("No v2 record exists yet: every" if not v2_records else
+           f"The {v2_records} v2 records are in \"Suite v2 results\" below; every other")
+        + " table and target below this section is *history*, made under the old (v1) "
         "protocol (reported seeds 0-19, a run stopped at its first solve, solved judged by the in-training "
         "evaluation, sb3-dqn with the June 2020 settings of zoo commit 019107e).", "",
         f"- **Seeds.** Reported: {lo}-{hi} ({len(REPORTED_SEEDS)} per cell), never run or looked at before. "
@@ -71,13 +73,25 @@ def section() -> list[str]:
         f"run (seed {lo}: in-training {eval_reset_seeds(lo)[0]}-{eval_reset_seeds(lo)[-1]}, held-out "
         f"{final_reset_seeds(lo)[0]}-{final_reset_seeds(lo)[-1]}). Training environments are seeded with the "
         "run seed (plus the copy index in a vector of environments), below 10,000, outside every block.",
-        "- **Beside the score.** *Frames to threshold*: the first in-training evaluation (10 episodes) at or "
-        "above the threshold. *Area under the learning curve*: the mean of the in-training evaluations, "
-        "every `--eval_every` frames over the whole budget. *Stays solved*: the share of the in-training "
-        "evaluations after the first hit still at or above the threshold.",
+        "- **Beside the score** (`records.curve_metrics`, one function for every runner). The *learning curve* "
+        "is the in-training evaluations (10 episodes each) at every multiple of `--eval_every` frames up to the "
+        "budget, and at the end of training where the budget is not a multiple. *Frames to threshold*: the frame "
+        "of the first evaluation at or above the threshold (none if no evaluation reached it). *AUC* (area under "
+        "the learning curve): the arithmetic mean of the curve's greedy means, in the task's return (evaluations "
+        "evenly spaced: the area under the curve held at each evaluation's value over the frames up to it, "
+        "divided by the frames). *Stays solved*: the share of the evaluations strictly after the first hit that "
+        "are still at or above the threshold (1 = never fell back, 0 = never again); none if never hit, or if "
+        "the first hit is the last evaluation.",
         "- **Wall time.** Each run alone (one process on the machine), one thread, training only "
-        "(evaluations excluded); algorithms that run their seeds as a batch of learners (rnql, rnql-robust, "
-        "bpql, dqn) also get a *batched wall per run* column (the batch's training wall over its runs).",
+        "(evaluations and the final score excluded): the record's `wall_s`; for rnql, rnql-robust, bpql and dqn "
+        "a run alone is a batch of one (`--alone`). Algorithms that run their seeds as a batch of learners also "
+        "get a *batched wall per run* column: a batch of N learners, each trained to the full budget, takes "
+        "the batch's training wall / N (`batched_wall_per_run_s`; the batch in `batch`).",
+        "- **Running it.** `rnql-bench run --protocol v2` (gym tasks; `--alone` for the runs alone). A v2 record "
+        "has `protocol: \"v2\"`, `final_score`, `solved` (by the final score), `frames_to_threshold`, `auc`, "
+        "`stays_solved`, `alone`, `batch` and `batched_wall_per_run_s`; `frames_to_solve` and "
+        "`final_greedy_return` keep their v1 meaning (the first evaluation at the threshold, the last one). A "
+        "seed's v1, v2 batched and v2 alone runs are distinct records (`records.key`).",
         f"- **Peers.** SB3 DQN: rl-baselines3-zoo's current `dqn.yml` ([{commit}]({zoo_url()})), the zoo's "
         f"budget ({_budgets('sb3-dqn', ZOO_DQN)}), the commit in each record's `options.zoo_commit`. SB3 PPO: "
         f"the zoo's `ppo.yml` ([{commit}]({zoo_url(algo='ppo')})), budget the zoo's up to "

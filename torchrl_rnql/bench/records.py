@@ -21,7 +21,16 @@ class BenchError(ValueError):
 
 
 def key(record: dict) -> tuple:
-    return record["task"], record["algo"], int(record["seed"])
+    """``(task, algo, seed)`` of a v1 record; a v2 record (``protocol == "v2"``) adds ``"v2"`` or
+    ``"v2-alone"`` (its ``alone``), so a seed's v1, v2 batched and v2 alone runs are three runs."""
+    return run_key(record["task"], record["algo"], record["seed"], record.get("protocol", "v1"),
+                   bool(record.get("alone")))
+
+
+def run_key(task, algo, seed, protocol: str = "v1", alone: bool = False) -> tuple:
+    """The :func:`key` of the record a run of ``(task, algo, seed)`` under ``protocol`` will write."""
+    base = task, algo, int(seed)
+    return base if protocol != "v2" else base + ("v2-alone" if alone else "v2",)
 
 
 def record(task, algo, seed, *, solved, frames_to_solve, final, threshold, wall_s, curve, budget, **extra) -> dict:
@@ -31,6 +40,42 @@ def record(task, algo, seed, *, solved, frames_to_solve, final, threshold, wall_
                 final_greedy_return=None if final is None else float(final), threshold=float(threshold),
                 wall_s=round(float(wall_s), 3), curve=[[int(f), float(v)] for f, v in curve], budget=int(budget),
                 **extra)
+
+
+def curve_metrics(curve, threshold) -> dict:
+    """The v2 learning-curve metrics of one run (``protocol_v2``'s definitions; every runner's).
+
+    ``curve``: the in-training evaluations ``(frame, greedy mean)`` in frame order. Returns
+    ``frames_to_threshold`` (the frame of the first evaluation >= ``threshold``, else None), ``auc``
+    (the mean of the greedy means of all the evaluations) and ``stays_solved`` (the share of the
+    evaluations strictly after the first hit that are still >= ``threshold``; None if never hit or
+    if the first hit is the last evaluation). ValueError on an empty curve (no evaluation: no metric).
+    """
+    curve = [(int(f), float(v)) for f, v in curve]
+    if not curve:
+        raise ValueError("curve_metrics: an empty curve (no in-training evaluation) has no metrics")
+    hit = next((i for i, (_, v) in enumerate(curve) if v >= threshold), None)
+    after = [] if hit is None else [v for _, v in curve[hit + 1:]]
+    return dict(frames_to_threshold=None if hit is None else curve[hit][0],
+                auc=sum(v for _, v in curve) / len(curve),
+                stays_solved=sum(v >= threshold for v in after) / len(after) if after else None)
+
+
+def v2_record(task, algo, seed, *, curve, final_score, threshold, wall_s, budget, frames, alone: bool,
+              batch=None, **extra) -> dict:
+    """A suite v2 run's record: :func:`record`'s fields with their v1 meanings (``frames_to_solve``: the
+    first in-training evaluation at the threshold, ``final_greedy_return``: the last one), but ``solved``
+    = ``final_score`` >= ``threshold``; then ``protocol="v2"``, ``final_score``, :func:`curve_metrics`,
+    ``alone`` (a run of one: a batch of one, a per-seed run or a peer), ``batch`` (batched runs:
+    ``seeds``, ``n``, the batch's training ``wall_s``) and ``batched_wall_per_run_s`` (the batch's
+    training wall over its ``n`` runs; ``wall_s`` for a run alone). ``wall_s``: training only."""
+    none = dict(frames_to_threshold=None, auc=None, stays_solved=None)  # an error before the first evaluation
+    m = curve_metrics(curve, threshold) if curve else none
+    per_run = wall_s if batch is None else batch["wall_s"] / batch["n"]
+    return record(task, algo, seed, solved=final_score >= threshold, frames_to_solve=m["frames_to_threshold"],
+                  final=curve[-1][1] if curve else None, threshold=threshold, wall_s=wall_s, curve=curve,
+                  budget=budget, frames=int(frames), protocol="v2", final_score=float(final_score), **m, alone=bool(alone),
+                  batch=batch, batched_wall_per_run_s=round(float(per_run), 3), **extra)
 
 
 def load_records(path) -> list[dict]:

@@ -30,7 +30,7 @@ import pathlib
 import time
 
 from torchrl_rnql.bench.gym_runs import final_score, greedy_mean
-from torchrl_rnql.bench.records import BenchError, record
+from torchrl_rnql.bench.records import BenchError, record, v2_record
 from torchrl_rnql.bench.tasks import THRESHOLDS, ZOO_ALGOS, ZOO_COMMIT
 
 
@@ -87,11 +87,12 @@ def zoo_model(task: str, algo: str, seed: int):
     return model, act
 
 
-def run_sb3(task, seed, budget, eval_every, progress=True, algo="sb3-dqn") -> dict:
+def run_sb3(task, seed, budget, eval_every, progress=True, algo="sb3-dqn", protocol="v1") -> dict:
     """sb3-dqn or sb3-ppo with the zoo's hyperparameters, evaluated and stopped as :func:`run_gym`:
     :func:`greedy_mean` at each multiple of ``eval_every`` frames passed before ``budget`` and at the end
     of training, stopping at the first that reaches the threshold; then :func:`final_score` (not in the
-    wall time, as the evaluations)."""
+    wall time, as the evaluations). ``protocol="v2"``: no stop at a solve (the whole budget), and a
+    :func:`~torchrl_rnql.bench.records.v2_record` (a run alone)."""
     import torch
     import tqdm
 
@@ -107,9 +108,9 @@ def run_sb3(task, seed, budget, eval_every, progress=True, algo="sb3-dqn") -> di
         score = greedy_mean(act, task, seed)
         state["curve"].append((n, score))
         bar.set_postfix(greedy=f"{score:.1f}")
-        if score >= threshold:
+        if score >= threshold and state["solved_at"] is None:
             state["solved_at"] = n
-        return score >= threshold
+        return score >= threshold and protocol != "v2"  # v2: training goes on after a solve
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
@@ -128,10 +129,14 @@ def run_sb3(task, seed, budget, eval_every, progress=True, algo="sb3-dqn") -> di
     state["t0"] = time.perf_counter()
     model.learn(total_timesteps=budget, callback=Evaluate())
     state["wall"] += time.perf_counter() - state["t0"]
-    if state["solved_at"] is None:
+    if state["solved_at"] is None or protocol == "v2":
         evaluate(int(model.num_timesteps))  # the end of training
     bar.close()
     curve = state["curve"]
+    if protocol == "v2":
+        return v2_record(task, algo, seed, curve=curve, final_score=final_score(act, task, seed), threshold=threshold,
+                         wall_s=state["wall"], budget=budget, frames=int(model.num_timesteps), alone=True,
+                         options=zoo_options(task, algo, budget), error=None)
     return record(task, algo, seed, solved=state["solved_at"] is not None, frames_to_solve=state["solved_at"],
                   final=curve[-1][1], threshold=threshold, wall_s=state["wall"], curve=curve, budget=budget,
                   frames=int(model.num_timesteps), options=zoo_options(task, algo, budget),

@@ -14,9 +14,11 @@ import os
 import pathlib
 from typing import Optional
 
-from torchrl_rnql.bench.records import BenchError, append_records, key, load_records, meta
+from torchrl_rnql.bench.records import BenchError, append_records, key, load_records, meta, run_key
 from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS, NOT_APPLICABLE,
                                       ROBOT_KINDS, TASKS, THRESHOLDS, default_frames)
+
+PROTOCOLS = ("v1", "v2")
 
 __all__ = ["SuiteOptions", "batched_fields", "check", "merge", "robust_fields", "run_suite"]
 
@@ -43,6 +45,10 @@ class SuiteOptions:
     tuning_dir: Optional[str] = None
     per_seed: bool = False
     progress: bool = True
+    protocol: str = "v1"
+    """"v1": a gym run stops at its first solve; "v2" (:mod:`.protocol_v2`): the whole budget, a final score"""
+    alone: bool = False
+    """v2, the batched algorithms: each seed as its own batch of one (the protocol's wall time alone)"""
 
 
 def check(o: SuiteOptions) -> None:
@@ -61,6 +67,13 @@ def check(o: SuiteOptions) -> None:
             raise BenchError(f"--{name}: must be >= 1, got {value}")
     if o.eval_every % o.frames_per_batch:
         raise BenchError(f"--eval_every ({o.eval_every}) must be a multiple of --frames_per_batch ({o.frames_per_batch})")
+    if o.protocol not in PROTOCOLS:
+        raise BenchError(f"--protocol: expected one of {list(PROTOCOLS)}, got {o.protocol!r}")
+    if o.protocol == "v2" and any(t not in GYM_TASKS for t in o.tasks):
+        raise BenchError(f"--protocol v2 applies to the gym tasks {list(GYM_TASKS)} (the robot tasks keep their "
+                         "stop rule)")
+    if o.alone and o.protocol != "v2":
+        raise BenchError("--alone: a v2 option (the v2 records' wall time alone); add --protocol v2")
     if o.overrides and any(t not in GYM_TASKS for t in o.tasks):
         raise BenchError("--set applies to the gym tasks (the robot tasks run the protocol's tuned options)")
     if o.tuned and o.overrides:
@@ -151,6 +164,9 @@ def batched_fields(pairs, algos) -> dict:
 
 def _say(r: dict) -> None:
     solved = f"solved at {r['frames_to_solve']}" if r["solved"] else "not solved"
+    if r.get("protocol") == "v2":
+        solved = (f"v2 final score {r['final_score']:.1f} ({'solved' if r['solved'] else 'not solved'}), "
+                  f"first at the threshold {r['frames_to_threshold']}, auc {r['auc']}, stays {r['stays_solved']}")
     print(f"{r['task']} {r['algo']} seed {r['seed']}: {solved}, final {r['final_greedy_return']}, "
           f"{r['wall_s']:.1f} s{'; error: ' + r['error'] if r.get('error') else ''}", flush=True)
 
@@ -166,8 +182,9 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
     modules = path.with_name(path.stem + "_modules")
     records, m = load_records(path), meta(argv)
 
-    def done(task, algo, seed):
-        return any(key(r) == (task, algo, seed) for r in records)
+    def done(task, algo, seed):  # v2: a batched algorithm's record is "alone" with --alone; the others' always
+        alone = o.protocol == "v2" and (o.alone or algo not in BATCHED_GYM and (algo != "rnql-robust" or o.per_seed))
+        return any(key(r) == run_key(task, algo, seed, o.protocol, alone) for r in records)
 
     def keep(new):
         nonlocal records
@@ -202,16 +219,18 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
                     raise BenchError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
                 budget = o.frames or default_frames(task, algo)
                 if (algo in BATCHED_GYM or algo == "rnql-robust" and not o.per_seed) and todo:  # one batch
-                    keep(gym_runs.run_gym_batch(task, algo, todo, budget, o.eval_every, o.progress, o.robust,
-                                                o.overrides, o.tuned, o.tuning_dir))
+                    for batch in ([[s] for s in todo] if o.alone else [todo]):  # --alone: batches of one
+                        keep(gym_runs.run_gym_batch(task, algo, batch, budget, o.eval_every, o.progress, o.robust,
+                                                    o.overrides, o.tuned, o.tuning_dir, o.protocol, o.alone))
                     continue
                 for s in todo:
                     if algo in ("sb3-dqn", "sb3-ppo"):
                         from torchrl_rnql.bench.sb3 import run_sb3
 
-                        keep([run_sb3(task, s, budget, o.eval_every, o.progress, algo=algo)])
+                        keep([run_sb3(task, s, budget, o.eval_every, o.progress, algo=algo, protocol=o.protocol)])
                     else:
-                        keep([gym_runs.run_gym(task, algo, s, budget, o.eval_every, o.frames_per_batch, o.progress)])
+                        keep([gym_runs.run_gym(task, algo, s, budget, o.eval_every, o.frames_per_batch, o.progress,
+                                               o.protocol)])
             elif task in ROBOT_KINDS:
                 robot(task, algo, todo)
             elif todo:  # navigation: the two modules of each seed (trained here as batches when missing)
