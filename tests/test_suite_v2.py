@@ -168,3 +168,18 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
     assert "from the 7 run records" in page and "The 6 v2 records are in" in page
     history = page[page.index("## CartPole-v1"):]
     assert "| rnql | 1 (smoke) |" in history and "| rnql-robust | 0 | not run |" in history  # v1 tables: v1 only
+
+
+@pytest.mark.integration
+def test_the_robust_preset_solves_cartpole_under_the_final_criterion(tmp_path):
+    """The preset's learning check (issue 22): rnql-robust on CartPole-v1, tuning seeds 1000 and 1001 (no
+    reported seed), the default 25k-frame budget trained whole, judged by the held-out final score (20
+    episodes on reset seeds no in-training evaluation uses). Measured when written: 500.0 on both."""
+    path = tmp_path / "v2.jsonl"
+    assert bench_main(["run", "--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "1000", "1001",
+                       "--eval_every", "5000", "--records", str(path), "--progress", "false", "--protocol", "v2"]) == 0
+    recs = _lines(path)
+    assert [r["seed"] for r in recs] == [1000, 1001]
+    for r in recs:  # in-training evaluations every 5k frames only (they are not the score): the test's time
+        assert r["frames"] == r["budget"] == 25_000 and r["threshold"] == 475.0 and len(r["curve"]) == 5
+        assert r["final_score"] >= 475.0 and r["solved"], r
