@@ -174,7 +174,8 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
 def test_the_robust_preset_solves_cartpole_under_the_final_criterion(tmp_path):
     """The preset's learning check (issue 22): rnql-robust on CartPole-v1, tuning seeds 1000 and 1001 (no
     reported seed), the default 25k-frame budget trained whole, judged by the held-out final score (20
-    episodes on reset seeds no in-training evaluation uses). Measured when written: 500.0 on both."""
+    episodes on reset seeds no in-training evaluation uses), with v2's input scale "auto" (no per-task
+    constant). Measured when written: 500.0 on both."""
     path = tmp_path / "v2.jsonl"
     assert bench_main(["run", "--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "1000", "1001",
                        "--eval_every", "5000", "--records", str(path), "--progress", "false", "--protocol", "v2"]) == 0

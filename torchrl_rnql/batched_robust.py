@@ -109,6 +109,32 @@ class BatchedEGreedy(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
         return tensordict.set(self.action_key, self.sample(q) if explore else q.argmax(-1))
 
 
+UNBOUNDED = 1e10
+"""A space bound of this magnitude or more counts as no bound (``Box`` spaces write ``inf``, or float32's
+largest number, for an unbounded entry)."""
+
+
+def bounds_scale(low, high) -> torch.Tensor:
+    """``input_scale="auto"``'s rule for the bounded entries of an observation space: ``max(|low_i|, |high_i|)``
+    where both bounds are finite (below :data:`UNBOUNDED`), NaN where not (those entries take their scale
+    from the first frames instead: :class:`BatchedFittedQUpdater`, ``input_scale``).
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> space = gym.make("CartPole-v1").observation_space
+        >>> [round(v, 3) for v in bounds_scale(space.low, space.high).tolist()]
+        [4.8, nan, 0.419, nan]
+    """
+    low = torch.as_tensor(low, dtype=torch.float64).flatten()
+    high = torch.as_tensor(high, dtype=torch.float64).flatten()
+    if low.shape != high.shape:
+        raise ValueError(f"observation bounds: low and high differ in shape ({tuple(low.shape)}, {tuple(high.shape)})")
+    scale = torch.maximum(low.abs(), high.abs())
+    bounded = torch.isfinite(scale) & (scale < UNBOUNDED) & (scale > 0)
+    return torch.where(bounded, scale, torch.full_like(scale, float("nan")))
+
+
+
 class BatchedFittedQUpdater(_BatchedUpdater):
     """:class:`~torchrl_rnql.robust.FittedQUpdater` for ``N`` learners, one transition per learner and step.
 
@@ -137,7 +163,7 @@ class BatchedFittedQUpdater(_BatchedUpdater):
     ``initialized`` (refitted at least once) and ``refit`` (refitted at this step), each ``(N,)``.
     """
 
-    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram")
+    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "input_scale")
 
     def __init__(self, net: BatchedOSELMQNet, *, gamma: float = ROBUST.gamma, ridge: float = ROBUST.ridge,
                  refit_every: int = ROBUST.refit_every, refit_fraction: float = ROBUST.refit_fraction,
@@ -160,6 +186,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         self.register_buffer("action", torch.zeros(N, self.capacity, dtype=torch.int64, device=dev))
         self.register_buffer("terminated", torch.zeros(N, self.capacity, dtype=torch.bool, device=dev))
         self.register_buffer("gram", torch.zeros(N, A, L, L, **f64))
+        # the scale folded into each learner's hidden weights, per input entry (1: none); NaN until the
+        # learner's first refit, which takes it from its replay (input_scale="auto", :meth:`_scale_from_replay`)
+        self.register_buffer("input_scale", torch.ones(N, d, **f64))
         # per learner: frames stored (all time), frames whose rows are in the Gram matrices, frames since
         # the last refit, refits done
         self.register_buffer("counters", torch.zeros(N, 4, dtype=torch.int64, device=dev))
@@ -219,6 +248,7 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         rows, counters), and a function that puts it back."""
         grams = {i: self.gram[i].clone() for i in touched}
         beta, counters = self.net.beta.data[touched].clone(), self.counters.clone()
+        weight, scale = self.net.hidden.weight.data[touched].clone(), self.input_scale[touched].clone()
         rows = [(t, t[learners, slots].clone()) for t in (self.obs, self.next_obs, self.reward, self.action,
                                                            self.terminated)]
 
@@ -226,6 +256,7 @@ class BatchedFittedQUpdater(_BatchedUpdater):
             for i, g in grams.items():
                 self.gram[i].copy_(g)
             self.net.beta.data[touched] = beta
+            self.net.hidden.weight.data[touched], self.input_scale[touched] = weight, scale
             self.counters.copy_(counters)
             for t, old in rows:
                 t[learners, slots] = old
@@ -241,8 +272,24 @@ class BatchedFittedQUpdater(_BatchedUpdater):
             self.gram[i, a].addmm_(rows.T, rows)
         self.counters[i, 1] = stored
 
+    def _scale_from_replay(self, i: int) -> None:
+        """``input_scale="auto"``: learner ``i``'s entries that no space bound scales (NaN in
+        ``input_scale``) are divided by their largest ``|x|`` over its replay (observations and next
+        observations: its first frames), once, at its first refit, before any of its features is built
+        (beta is zero until then, so nothing it did depended on them)."""
+        pending = torch.isnan(self.input_scale[i])
+        if not bool(pending.any()):
+            return
+        size = self.replay_size(i)
+        seen = torch.maximum(self.obs[i, :size].abs().amax(0), self.next_obs[i, :size].abs().amax(0))[pending]
+        scale = torch.where(seen > 0, seen, torch.ones_like(seen))
+        w = self.net.hidden.weight.data[i]  # (L, in), a view
+        w[:, pending] = w[:, pending] / scale.to(w.dtype)
+        self.input_scale[i, pending] = scale
+
     def _refit(self, i: int) -> None:
         """Learner ``i``'s fitted-Q sweeps over its replay; beta is written only when all is finite."""
+        self._scale_from_replay(i)
         self._flush(i)
         size = self.replay_size(i)
         obs, nxt = self.obs[i, :size], self.next_obs[i, :size]
@@ -271,14 +318,17 @@ class BatchedFittedQUpdater(_BatchedUpdater):
 
 
 def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: Sequence[int], *,
-                                preset: RobustPreset = ROBUST, in_key: str = "observation",
-                                device=None, **options) -> tuple[BatchedLearner, BatchedEGreedy]:
+                                preset: RobustPreset = ROBUST, in_key: str = "observation", device=None,
+                                observation_bounds=None, **options) -> tuple[BatchedLearner, BatchedEGreedy]:
     """``N = len(seeds)`` learners of the robust preset and their epsilon-greedy exploration.
 
     ``options`` override fields of ``preset`` (as ``make_learner``'s ``preset_options``; an unknown
     name raises :class:`ValueError`). The net is a :class:`BatchedOSELMQNet` whose hidden weights
     are divided by ``input_scale`` (as :class:`~torchrl_rnql.robust.ScaledOSELMQNet` folds it), so
-    ``net.learner(i)`` computes learner ``i``'s features from raw observations.
+    ``net.learner(i)`` computes learner ``i``'s features from raw observations. ``input_scale="auto"``
+    takes the scale of each entry from ``observation_bounds`` (``(low, high)``, e.g. the gymnasium
+    space's; :func:`bounds_scale`) where they bound it, and from each learner's first frames otherwise
+    (:class:`BatchedFittedQUpdater`); the updater's ``input_scale`` buffer holds what was folded.
 
     Examples:
         >>> from torchrl_rnql.batched_robust import make_batched_robust_learner
@@ -289,15 +339,24 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
     p = preset_with(options, preset)
     if p.rls_between:
         raise ValueError("rls_between is not batched: use FittedQUpdater (make_learner) for it")
-    scale = input_scale_tensor(p.input_scale, observation_size, p.activation)
+    auto = isinstance(p.input_scale, str)
+    if auto and p.input_scale != "auto":
+        raise ValueError(f"input_scale: numbers, None or 'auto', got {p.input_scale!r}")
+    scale = input_scale_tensor(None if auto else p.input_scale, observation_size, p.activation)
+    if auto:
+        scale = torch.full((observation_size,), float("nan"), dtype=torch.float64) if observation_bounds is None \
+            else bounds_scale(*observation_bounds)
+        if scale.shape != (observation_size,):
+            raise ValueError(f"observation_bounds: {observation_size} entries expected, got {tuple(scale.shape)}")
     net = BatchedOSELMQNet(observation_size, num_actions, p.num_hidden, seeds, activation=p.activation,
                            hidden_scale=p.hidden_scale, device=device)
     if p.input_scale is not None:
         with torch.no_grad():
-            net.hidden.weight.div_(scale.to(net.hidden.weight))
+            net.hidden.weight.div_(torch.nan_to_num(scale, nan=1.0).to(net.hidden.weight))
     updater = BatchedFittedQUpdater(net, gamma=p.gamma, ridge=p.ridge, refit_every=p.refit_every,
                                     refit_fraction=p.refit_fraction, sweeps=p.sweeps, capacity=p.capacity,
                                     observation_key=in_key)
+    updater.input_scale.copy_(scale.to(updater.input_scale).expand_as(updater.input_scale))
     explore = BatchedEGreedy(seeds, eps_init=p.eps_init, eps_end=p.eps_end, eps_frames=p.eps_frames, device=device)
     actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])
     return BatchedLearner(algo="rnql-robust", net=net, actor=actor, updater=updater), explore

@@ -52,13 +52,16 @@ class RobustPreset:
     """The values of the robust RNQL preset (measured on CartPole-v1, docs/robust.md).
 
     ``input_scale=None`` leaves the inputs as they are; pass the task's scale (e.g.
-    ``INPUT_SCALES["CartPole-v1"]``) through ``preset_options``.
+    ``INPUT_SCALES["CartPole-v1"]``) through ``preset_options``, or ``"auto"`` (batched learners) for the
+    rule with no per-task constant: each entry is divided by its space bound where the observation
+    space bounds it (:func:`~torchrl_rnql.batched_robust.bounds_scale`), otherwise by the largest ``|x|`` of the first frames, those
+    of the first refit (docs/robust.md, "Input scales without a table").
     """
 
     num_hidden: int = 512
     hidden_scale: float = 4.0
     activation: str = "sigmoid"
-    input_scale: tuple[float, ...] | None = None
+    input_scale: tuple[float, ...] | str | None = None
     gamma: float = 0.99
     ridge: float = 1.0
     refit_every: int = 100
@@ -91,6 +94,9 @@ def input_scale_tensor(input_scale, in_features: int, activation: str) -> torch.
     finite, and only for additive nodes, into whose weights it is folded."""
     if activation == "rbf":
         raise ValueError("input_scale is folded into additive nodes: use activation 'sigmoid' or 'tanh'.")
+    if isinstance(input_scale, str):
+        raise ValueError(f"input_scale {input_scale!r}: the rule 'auto' is the batched learner's "
+                         "(make_batched_robust_learner, train_batch, rnql-bench); give numbers here.")
     scale = torch.ones(in_features, dtype=torch.float64) if input_scale is None else \
         torch.as_tensor(input_scale, dtype=torch.float64).flatten()
     if scale.shape != (in_features,) or not bool((torch.isfinite(scale) & (scale > 0)).all()):

@@ -65,6 +65,11 @@ def section(v2_records: int = 0) -> list[str]:
         f"*Score* = the greedy mean return over {FINAL_EPISODES} held-out episodes at the end of training "
         f"(`gym_runs.final_score`); *solved* = score >= the task's threshold (gymnasium's `reward_threshold`: "
         f"{thresholds}).",
+        "- **The preset has no per-task constant.** Under v2 rnql-robust's input scale is `\"auto\"`: each "
+        "observation entry divided by its space bound where the observation space bounds it, by its largest "
+        "|x| over the learner's first frames (those of its first refit) where not (docs/robust.md, \"Input "
+        "scales without a table\", chosen there on the tuning seeds). The per-task table `INPUT_SCALES` is an "
+        "ablation (`--robust input_scale=[...]`).",
         f"- **Evaluation reset seeds.** Run seed s owns the reset seeds {EVAL_SEED_BASE} + {EVAL_SEED_BLOCK} s + "
         f"0..{EVAL_SEED_BLOCK - 1}. In-training evaluations ({EVAL_EPISODES} episodes every `--eval_every` "
         f"frames, `gym_runs.greedy_mean`, as in v1): offsets 0..{EVAL_EPISODES - 1}, the same ten at every "

@@ -117,7 +117,7 @@ def robust_fields(pairs) -> dict:
         if not sep or name not in known:
             raise BenchError(f"--robust: expected FIELD=VALUE with FIELD one of {sorted(known)}, got {pair!r}")
         try:
-            parsed = json.loads(value)
+            parsed = "auto" if (name, value) == ("input_scale", "auto") else json.loads(value)
         except json.JSONDecodeError:
             raise BenchError(f"--robust {name}: {value!r} is not a number, list or true/false") from None
         out[name] = tuple(parsed) if isinstance(parsed, list) else parsed

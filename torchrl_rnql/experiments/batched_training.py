@@ -137,7 +137,9 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     n_obs = env.observation_spec["observation"].shape[-1]
     n_actions = int(env.action_spec.space.n)
     if cfg.preset == "robust":  # docs/robust.md: the preset's learner and epsilon-greedy, the task's gamma
-        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds,
+        spec = env.observation_spec["observation"]  # its bounds serve input_scale="auto"
+        bounds = (spec.low, spec.high) if hasattr(spec, "low") else None
+        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds, observation_bounds=bounds,
                                                            **{"gamma": cfg.gamma, **preset_options})
     else:
         learner, exploration = _learner(cfg, n_obs, n_actions, seeds)
