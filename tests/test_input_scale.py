@@ -114,3 +114,19 @@ def test_auto_is_refused_where_it_is_not_built():
         make_batched_robust_learner(D, A, [0], input_scale="max")
     with pytest.raises(ValueError, match="4 entries expected"):
         make_batched_robust_learner(D, A, [0], input_scale="auto", observation_bounds=([0.0], [1.0]))
+
+
+def test_train_batch_gives_auto_the_envs_space_bounds(tmp_path):
+    """rnql-train's loop with input_scale "auto" and two learners: the robot env's space bounds every range
+    (0 to 1), so each learner's scale is 1 and its module equals the raw-input one's, bit for bit."""
+    from torchrl_rnql.experiments.batched_training import train_batch
+    from torchrl_rnql.experiments.config import make_config
+
+    cfgs = [make_config(task="avoidance", algo="rnql", preset="robust", seed=s, max_train_steps=150, check_every=100,
+                        success_steps=50, tensorboard=False, progress=False) for s in (0, 1)]
+    small = {"num_hidden": 16, "refit_every": 50}
+    auto = train_batch(cfgs, tmp_path / "auto", preset_options={**small, "input_scale": "auto"})
+    raw = train_batch(cfgs, tmp_path / "raw", preset_options=small)
+    for a, r in zip(auto, raw):
+        assert a.train_steps == r.train_steps and torch.equal(a.net.beta, r.net.beta)
+        assert float(a.net.beta.abs().max()) > 0  # it refitted

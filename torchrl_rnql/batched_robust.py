@@ -134,7 +134,6 @@ def bounds_scale(low, high) -> torch.Tensor:
     return torch.where(bounded, scale, torch.full_like(scale, float("nan")))
 
 
-
 class BatchedFittedQUpdater(_BatchedUpdater):
     """:class:`~torchrl_rnql.robust.FittedQUpdater` for ``N`` learners, one transition per learner and step.
 

@@ -287,7 +287,8 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
             from torchrl_rnql.errors import DivergenceError
 
             bad = (~torch.isfinite(cdf[..., -1]).reshape(self.num_learners, -1).all(1)).nonzero().flatten().tolist()
-            raise DivergenceError(f"the Q-values of learners {bad} became NaN or inf: the weights overflowed")
+            what = f"the Q-values of learners {bad}"
+            raise DivergenceError(f"{what} became NaN or inf: the weights overflowed", what=what)
         u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
         index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
         return index.clamp_max(cdf.shape[-1] - 1)

@@ -147,7 +147,7 @@ def collector_run(env, learner, explore, task, seed, budget, eval_every, fpb, *,
     return curve, solved_at, frame, wall, error
 
 
-def _robust_batch(task, n_obs, n_act, seeds, robust: dict, protocol: str = "v1"):
+def _robust_batch(task, space, n_act, seeds, robust: dict, protocol: str = "v1"):
     """(learner, exploration, options) of rnql-robust for a batch of seeds; ``robust`` overrides preset fields.
 
     The input scale: under suite v2 the rule with no per-task constant (``"auto"``, docs/robust.md, "Input
@@ -158,13 +158,9 @@ def _robust_batch(task, n_obs, n_act, seeds, robust: dict, protocol: str = "v1")
     from torchrl_rnql.robust import INPUT_SCALES, ROBUST
 
     fields = dict(dict(input_scale="auto" if protocol == "v2" else INPUT_SCALES.get(task)), **robust)
-    bounds = None
-    if fields["input_scale"] == "auto":  # the rule with no per-task constant: the space's bounds, then the replay
-        import gymnasium as gym
-
-        space = gym.make(task).observation_space
-        bounds = space.low, space.high
-    learner, explore = make_batched_robust_learner(n_obs, n_act, seeds, observation_bounds=bounds, **fields)
+    # input_scale="auto" (no per-task constant) reads the space's bounds, then the replay
+    learner, explore = make_batched_robust_learner(space.shape[-1], n_act, seeds,
+                                                   observation_bounds=(space.low, space.high), **fields)
     options = dict(dataclasses.asdict(dataclasses.replace(ROBUST, **fields)), preset="robust", batched=True,
                    changed=sorted(robust))
     return learner, explore, options
@@ -217,7 +213,7 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
     env = SeededVectorEnv(task, seeds)
     n_obs, n_act = env.observation_spec["observation"].shape[-1], int(env.action_spec.space.n)
     if algo == "rnql-robust":  # the preset (and the task's input scale), epsilon-greedy per learner
-        learner, explore, options = _robust_batch(task, n_obs, n_act, seeds, robust or {}, protocol)
+        learner, explore, options = _robust_batch(task, env.envs[0].observation_space, n_act, seeds, robust or {}, protocol)
     else:
         fields, boltzmann, options = batched_options(task, algo, overrides, tuned, tuning_dir)
         learner = make_batched_learner(algo, n_obs, n_act, seeds, **fields)

@@ -137,9 +137,9 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     n_obs = env.observation_spec["observation"].shape[-1]
     n_actions = int(env.action_spec.space.n)
     if cfg.preset == "robust":  # docs/robust.md: the preset's learner and epsilon-greedy, the task's gamma
-        spec = env.observation_spec["observation"]  # its bounds serve input_scale="auto"
-        bounds = (spec.low, spec.high) if hasattr(spec, "low") else None
-        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds, observation_bounds=bounds,
+        space = env.envs[0].observation_space  # its bounds serve input_scale="auto"
+        learner, exploration = make_batched_robust_learner(n_obs, n_actions, seeds,
+                                                           observation_bounds=(space.low, space.high),
                                                            **{"gamma": cfg.gamma, **preset_options})
     else:
         learner, exploration = _learner(cfg, n_obs, n_actions, seeds)
@@ -213,7 +213,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     bar = tqdm(total=cfg.max_train_steps, desc=f"{cfg.run_name.rsplit('_seed', 1)[0]} x{n}",
                disable=not cfg.progress, mininterval=0.5)
     t_start = time.perf_counter()
-    window = [t_start]  # charts/SPS: frames per second over the last 100 steps
+    t_window = t_start  # charts/SPS: frames per second over the last 100 steps
     if state is not None:  # the time already spent counts
         t_start -= float(state["counters"]["elapsed"]) + check_time
         bar.update(first - 1)
@@ -226,10 +226,10 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                 except DivergenceError as err:  # the Q-values overflowed (finite but huge weights)
                     if err.step is not None:
                         raise
-                    what = str(err).split(" became")[0]  # "the Q-values of learners [...]"
+                    what = err.what or "the Q-values"
                     raise DivergenceError(divergence_message(what, step - 1, cfg.lr) if cfg.algo != "rnql" else
                                           f"{what} became NaN or inf at learning step {step - 1}: the weights "
-                                          "overflowed", step=step - 1) from None
+                                          "overflowed", step=step - 1, what=what) from None
             actions.append(td["action"].reshape(n).to(torch.int8).clone())
             transition, td = env.step_and_maybe_reset(td)
             metrics = updater.step(transition, active)
@@ -251,7 +251,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                 boltzmann = hasattr(exploration, "temperature")  # else the robust preset's epsilon-greedy
                 temps = (exploration.temperature if boltzmann else exploration.eps).tolist()
                 now = time.perf_counter()
-                sps, window[:] = 100 / max(now - window[0], 1e-9), [now]
+                sps, t_window = 100 / max(now - t_window, 1e-9), now
                 trace = torch.diagonal(updater.rls.P, dim1=-2, dim2=-1).reshape(n, -1).sum(1).tolist() \
                     if hasattr(updater, "rls") else None
                 for i in active.nonzero().flatten().tolist():
