@@ -34,7 +34,8 @@ exclude_patterns = ["_build", "**/.ipynb_checkpoints", "sweeps/modules"]
 
 # The narrative pages of docs/, in order; docs/index.md stays a plain Markdown page that reads well
 # on GitHub, and gets this (hidden) table of contents only when Sphinx reads it (see `_add_nav`).
-NARRATIVE = ["oselm", "torchrl", "worlds", "experiments", "batched", "sweeps", "reliability", "results", "performance", "robust", "benchmarks"]
+NARRATIVE = ["oselm", "torchrl", "worlds", "experiments", "batched", "sweeps", "reliability", "results", "performance", "robust", "benchmarks",
+             "unknown_worlds", "unknown_worlds_results"]
 
 # -- MyST: the Markdown pages --------------------------------------------------------------------
 myst_heading_anchors = 4  # GitHub-style slugs: the pages link to `worlds.md#the-tasks-and-...`

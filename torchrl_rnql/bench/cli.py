@@ -143,9 +143,34 @@ def _robust_remedies_parser() -> ArgumentParser:
     return p
 
 
+def _worlds_parser() -> ArgumentParser:
+    p = _parser(f"{PROG} worlds", "Navigation on generated unknown worlds: every controller from every planner-proven "
+                                  "pair of a world set, one record per run (docs/benchmarks.md, \"Unknown worlds\").")
+    _records(p, "the run records (JSON Lines): read, and each new run appended (trajectories beside it)")
+    p.add_argument("--set", type=str, default="reported", help="tuning or reported")
+    p.add_argument("--levels", nargs="+", type=str, default=["sparse", "dense", "maze"], help="difficulty levels")
+    p.add_argument("--limit", type=Optional[int], default=None, help="the first worlds of each level only (a smoke run)")
+    p.add_argument("--controllers", nargs="*", type=str, default=[],
+                   help="reactive controllers (apf, bug) and the shipped modules (rnql-shipped, bpql-shipped)")
+    p.add_argument("--suite_records", type=Optional[str], default=None,
+                   help="the records of rnql-bench run on RNQL/Avoidance-v0 and RNQL/GoalSeeking-v0 whose modules "
+                        "to drive (with --algos and --seeds)")
+    p.add_argument("--algos", nargs="*", type=str, default=[], help="the suite algorithms whose modules to drive")
+    p.add_argument("--seeds", nargs="*", type=int, default=[], help="their training seeds")
+    p.add_argument("--max_steps", type=int, default=2000, help="the step cap of a run (its ending: timeout)")
+    p.add_argument("--check", action="store_true", help="run nothing: regenerate the set, compare it with the "
+                                                       "committed manifest and print its hash")
+    p.add_argument("--write_worlds", type=Optional[str], default=None,
+                   help="also write the set's world files (JSON) into this folder, for rnql-navigate --world PATH")
+    p.add_argument("--page", type=Optional[str], default=None, help="then write the page of every record in --records")
+    p.add_argument("--progress", type=bool, default=True, help="show a progress bar")
+    return p
+
+
 SUBCOMMANDS = {"run": _run_parser, "report": _report_parser, "merge": _merge_parser, "drop": _drop_parser,
                "tune": _tune_parser, "robust-table": _robust_table_parser, "remedies": _remedies_parser,
-               "robust-remedies": _robust_remedies_parser}
+               "robust-remedies": _robust_remedies_parser,
+               "worlds": _worlds_parser}
 
 
 def _bench_parser() -> ArgumentParser:
@@ -218,11 +243,40 @@ def _dispatch(command: str, ns, argv) -> None:
         if not ns.table_only:
             tuning.run(ns.tasks, ns.algos, ns.dir, ns.progress, argv=argv)
         print(tuning.table(ns.dir))
+    elif command == "worlds":
+        _worlds(ns, argv)
     elif command == "robust-table":
         _check_files(ns.files)
         print(tuning.robust_table(ns.files))
     else:
         _remedies(command, ns)
+
+
+def _worlds(ns, argv) -> None:
+    from torchrl_rnql.bench import world_bench, worlds
+
+    if ns.set not in worlds.SETS:
+        raise UsageError(f"--set: expected one of {list(worlds.SETS)}, got {ns.set!r}")
+    if ns.check:
+        print(f"set {ns.set!r}: matches the manifest, hash {worlds.check_set(ns.set, ns.levels, ns.limit)}")
+        return
+    if ns.write_worlds:
+        paths = worlds.save_worlds(worlds.world_set(ns.set, ns.levels, ns.limit), ns.write_worlds)
+        print(f"wrote {len(paths)} world files to {ns.write_worlds}")
+    o = world_bench.WorldBenchOptions(records=ns.records, set=ns.set, levels=tuple(ns.levels), limit=ns.limit,
+                                      controllers=tuple(ns.controllers), suite_records=ns.suite_records,
+                                      algos=tuple(ns.algos), seeds=tuple(ns.seeds), max_steps=ns.max_steps,
+                                      progress=ns.progress)
+    if o.controllers or o.algos or o.seeds or o.suite_records:
+        _set_threads()
+        world_bench.run_world_bench(o, argv=argv)
+    elif not ns.page and not ns.write_worlds:
+        raise UsageError("nothing to do: give --controllers, --suite_records with --algos and --seeds, --page or --check")
+    if ns.page:
+        from torchrl_rnql.bench.world_report import write_page
+
+        _check_files([ns.records])
+        print(f"wrote {write_page(ns.records, ns.page)}")
 
 
 def _remedies(command: str, ns) -> None:

@@ -1,0 +1,180 @@
+"""``rnql-bench worlds``: every controller on every pair of a generated world set, one record per run.
+
+A *unit* is one controller with one training seed (reactive controllers and the shipped modules have
+no seed). Its runs are appended to ``--records`` as they end (JSON Lines, one atomic line each), after
+one ``unit`` line holding the command, the commit, the machine and the controller's configuration; a
+unit whose runs are all in the file is not run again, so the command resumes. The compact
+trajectories go to ``<records stem>_trajectories.jsonl`` beside it. The set is regenerated from its
+seeds and checked against the committed manifest before anything runs (docs/benchmarks.md,
+"Unknown worlds").
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Optional
+
+from torchrl_rnql.bench.records import BenchError, meta
+from torchrl_rnql.experiments.jsonlines import append_record, read_records
+
+__all__ = ["SHIPPED", "WorldBenchOptions", "controller_units", "run_world_bench", "trajectories_path"]
+
+SHIPPED = {"rnql-shipped": "rnql", "bpql-shipped": "bpql"}
+"""The paper's modules shipped with the package (``rnql-navigate``'s defaults), by controller name."""
+LEARNED_TASKS = ("RNQL/Avoidance-v0", "RNQL/GoalSeeking-v0")
+
+
+@dataclasses.dataclass
+class WorldBenchOptions:
+    records: str
+    set: str = "reported"
+    levels: tuple = ("sparse", "dense", "maze")
+    limit: Optional[int] = None
+    controllers: tuple = ()
+    """reactive controllers and shipped modules (:func:`controller_names`)"""
+    suite_records: Optional[str] = None
+    """the suite's robot records whose modules to drive (``rnql-bench run`` on the two robot tasks)"""
+    algos: tuple = ()
+    seeds: tuple = ()
+    max_steps: int = 2000
+    progress: bool = True
+
+
+def controller_names() -> list:
+    from torchrl_rnql.bench import reactive
+
+    return sorted(reactive.CONTROLLERS) + sorted(SHIPPED)
+
+
+def trajectories_path(records) -> pathlib.Path:
+    path = pathlib.Path(records)
+    return path.with_name(path.stem + "_trajectories.jsonl")
+
+
+def _shipped_unit(name: str):
+    from torchrl_rnql.bench.world_runs import learned_controller
+    from torchrl_rnql.experiments.checkpoints import shipped_checkpoint
+    from torchrl_rnql.experiments.navigation import load_behaviours
+
+    algo = SHIPPED[name]
+    paths = shipped_checkpoint("avoidance", algo), shipped_checkpoint("goal_seeking", algo)
+    return dict(algo=name, seed=None, config=dict(modules=[p.name for p in paths]),
+                make=lambda: learned_controller(*load_behaviours(*paths)))
+
+
+def _reactive_unit(name: str):
+    from torchrl_rnql.bench import reactive
+
+    cls = reactive.CONTROLLERS[name]
+    return dict(algo=name, seed=None, config=dict(reactive.DEFAULTS[name]), make=lambda: cls.for_env)
+
+
+def _suite_units(o: WorldBenchOptions) -> list:
+    from torchrl_rnql.bench.world_runs import learned_controller
+    from torchrl_rnql.experiments.navigation import load_behaviours
+
+    path = pathlib.Path(o.suite_records)
+    if not path.is_file():
+        raise BenchError(f"--suite_records: no record file {path}")
+    modules = path.with_name(path.stem + "_modules")
+    by = {(r["task"], r["algo"], r["seed"]): r for r in read_records(path) if r.get("protocol", "v1") == "v1"}
+    units = []
+    for algo in o.algos:
+        for seed in o.seeds:
+            recs = [by.get((task, algo, int(seed))) for task in LEARNED_TASKS]
+            missing = [t for t, r in zip(LEARNED_TASKS, recs) if r is None]
+            if missing:
+                raise BenchError(f"{path}: no {missing} record of {algo} seed {seed} (train it with rnql-bench run "
+                                 f"--tasks {' '.join(LEARNED_TASKS)} --algos {algo} --seeds {seed})")
+            paths = [modules / r["module"] if r.get("module") else None for r in recs]
+            config = dict(modules=[str(p.relative_to(modules)) if p else None for p in paths],
+                          solved=[bool(r["solved"]) for r in recs],
+                          train_wall_s=round(sum(r["wall_s"] for r in recs), 3),
+                          train_frames=sum(int(r.get("frames", 0)) for r in recs),
+                          batch_wall_s=[(r.get("batch") or {}).get("wall_s") for r in recs])
+            if None in paths:
+                config["error"] = "a module is missing: its training failed (" + "; ".join(
+                    str(r.get("error")) for r in recs if not r.get("module")) + ")"
+            units.append(dict(algo=algo, seed=int(seed), config=config,
+                              make=(lambda p=paths: learned_controller(*load_behaviours(*p))) if None not in paths else None))
+    return units
+
+
+def controller_units(o: WorldBenchOptions) -> list:
+    """The units of ``o``: each ``dict(algo, seed, config, make)``, ``make()`` giving ``env -> policy``
+    (None: the unit has no controller, its runs count as failures)."""
+    units = []
+    for name in o.controllers:
+        if name in SHIPPED:
+            units.append(_shipped_unit(name))
+        elif name in controller_names():
+            units.append(_reactive_unit(name))
+        else:
+            raise BenchError(f"--controllers: unknown {name!r}; choose from {controller_names()}")
+    if o.algos or o.seeds or o.suite_records:
+        if not (o.algos and o.seeds and o.suite_records):
+            raise BenchError("--suite_records, --algos and --seeds go together (the learned modules to drive)")
+        units += _suite_units(o)
+    if not units:
+        raise BenchError("nothing to run: give --controllers, or --suite_records with --algos and --seeds")
+    return units
+
+
+def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
+    """Run every missing unit of ``o`` on its world set; all the run records of ``o.records``."""
+    from torchrl_rnql.bench.world_runs import no_module_record, run_worlds
+    from torchrl_rnql.bench.worlds import LEVELS, SETS, check_set, world_set
+
+    if o.set not in SETS:
+        raise BenchError(f"--set: expected one of {list(SETS)}, got {o.set!r}")
+    bad = [lv for lv in o.levels if lv not in LEVELS]
+    if bad or not o.levels:
+        raise BenchError(f"--levels: expected some of {list(LEVELS)}, got {list(o.levels)}")
+    if o.limit is not None and o.limit < 1:
+        raise BenchError(f"--limit: expected >= 1, got {o.limit}")
+    if o.max_steps < 1:
+        raise BenchError(f"--max_steps: expected >= 1, got {o.max_steps}")
+    units = controller_units(o)
+    set_hash = check_set(o.set, o.levels, o.limit)  # the regenerated worlds are those of the manifest
+    worlds = list(world_set(o.set, o.levels, o.limit))
+    pairs = [(bw.name, p.start) for bw in worlds for p in bw.pairs]
+    done = {}
+    for r in read_records(o.records):
+        if r.get("kind") == "run":
+            done.setdefault((r["algo"], r["seed"]), set()).add((r["world"], r["start"]))
+    m = meta(argv)
+    bar = None
+    if o.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(units) * len(pairs), desc="rnql-bench worlds", unit="run")
+    for unit in units:
+        have = done.get((unit["algo"], unit["seed"]), set())
+        todo = [bw for bw in worlds if any((bw.name, p.start) not in have for p in bw.pairs)]
+        if bar is not None:
+            bar.update(len(pairs) - sum(len(bw.pairs) for bw in todo))
+        if not todo:
+            continue
+        head = dict(kind="unit", algo=unit["algo"], seed=unit["seed"], set=o.set, set_hash=set_hash,
+                    levels=list(o.levels), limit=o.limit, max_steps=o.max_steps, config=unit["config"], meta=m)
+        append_record(o.records, head)
+        base = dict(kind="run", algo=unit["algo"], seed=unit["seed"], set=o.set)
+
+        def keep(rec, traj, base=base):
+            append_record(o.records, dict(base, **rec))
+            append_record(trajectories_path(o.records), dict(algo=base["algo"], seed=base["seed"], world=rec["world"],
+                                                             start=rec["start"], ending=rec["ending"], xy=traj))
+            if bar is not None:
+                bar.update(1)
+
+        if unit["make"] is None:  # no module to drive: every run is a failure, recorded as such
+            for bw in todo:
+                for p in bw.pairs:
+                    if (bw.name, p.start) not in have:
+                        keep(no_module_record(bw, p), [])
+            continue
+        run_worlds(todo, unit["make"](), max_steps=o.max_steps, on_run=keep, skip=have)
+    if bar is not None:
+        bar.close()
+    return [r for r in read_records(o.records) if r.get("kind") == "run"]
+
