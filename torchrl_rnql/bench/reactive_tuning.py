@@ -143,7 +143,8 @@ def main(argv=None) -> int:
     if args.hand_built:
         for name, params in DEFAULTS.items():
             result = score(name, params, [(w, s, g) for w, g, s in HAND_BUILT])
-            print(f"{name}: {result['success']}/{result['runs']} reached; by run "
+            steps = "-" if result["mean_steps"] is None else f"{result['mean_steps']:.0f}"
+            print(f"{name}: {result['success']}/{result['runs']} reached (mean steps {steps}); by run "
                   + ", ".join(f"{w}/{g}/{s}={o}" for (w, g, s), o in zip(HAND_BUILT, result["outcomes"])))
         return 0
     from torchrl_rnql.bench.records import meta
