@@ -8,7 +8,9 @@
 * :mod:`~torchrl_rnql.bench.suite` - which runs a call makes, and the options they take;
 * :mod:`~torchrl_rnql.bench.tuning` - equal tuning budgets on the gym tasks, and the robust tuning tables;
 * :mod:`~torchrl_rnql.bench.report` - the page, computed from the records only;
-* :mod:`~torchrl_rnql.bench.cli` - the ``rnql-bench`` command.
+* :mod:`~torchrl_rnql.bench.cli` - the ``rnql-bench`` command;
+* :mod:`~torchrl_rnql.bench.reactive`, :mod:`~torchrl_rnql.bench.reactive_tuning` - two navigators that
+  learn nothing (a potential field, a bug-style follower), the baselines of the learned one, and their tuning.
 
 The bench composes the package (:mod:`torchrl_rnql`, :mod:`torchrl_rnql.experiments`) and the worlds
 (:mod:`rnql_envs`); nothing below it imports it. Importing this package imports nothing else.

@@ -54,7 +54,7 @@ GRIDS = {
             for f in (10.0, 15.0, 20.0) for b in (10.0, 18.0) for side in ("near", "right")},
 }
 """``GRIDS[controller][config]``: the parameters of each configuration (the same count for both)."""
-_LETTER = {"reached": "r", "collision": "c", "stall": "s", "timeout": "t"}
+_LETTER = {"reached": "r", "collision": "c", "stall": "s", "cap": "t"}
 
 
 def tuning_worlds(seeds=TUNING_SEEDS) -> list[tuple[str, rnql_envs.World]]:
@@ -63,19 +63,14 @@ def tuning_worlds(seeds=TUNING_SEEDS) -> list[tuple[str, rnql_envs.World]]:
 
 
 def run_controller(name: str, params: dict, world, start: str, goal: str, *, max_steps: int = MAX_STEPS) -> dict:
-    """One greedy run of a controller: ``{"outcome", "steps"}``, the outcome one of reached, collision,
-    stall (the :class:`StallDetector` fired) and timeout."""
+    """One greedy run of a controller: ``{"outcome", "steps"}``, the outcome that of
+    :attr:`~torchrl_rnql.evaluation.Rollout.outcome`: reached, collision, stall (the :class:`StallDetector`
+    fired) or cap."""
     env = gym.make("RNQL/Navigation-v0", world=world, start=start, goal=goal).unwrapped
     policy = make_controller(name, env, **params)
     policy.reset()
     rollout = greedy_rollout(env, policy, max_steps=max_steps, until=StallDetector())
-    if rollout.info["collision"]:
-        outcome = "collision"
-    elif rollout.stopped:
-        outcome = "stall"
-    else:
-        outcome = "reached" if rollout.terminated else "timeout"
-    return {"outcome": outcome, "steps": rollout.steps}
+    return {"outcome": rollout.outcome, "steps": rollout.steps}
 
 
 def score(name: str, params: dict, cases, *, max_steps: int = MAX_STEPS) -> dict:
