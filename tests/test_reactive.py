@@ -44,7 +44,9 @@ def test_goes_around_a_wall_straight_ahead(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_policies_are_deterministic_and_reset_clears_the_memory(name):
-    world = reactive_tuning.FAMILIES["maze"](3)
+    from torchrl_rnql.bench.worlds import generate
+
+    world = generate("maze", 3).world  # a tuning world
 
     def actions(policy):
         env = _env(world, "start_1", "goal")
@@ -114,7 +116,7 @@ def test_the_potential_field_pushes_away_from_a_near_reading():
 
 
 def test_tune_reactive_scores_every_configuration_and_refuses_unequal_budgets():
-    worlds = reactive_tuning.tuning_worlds(seeds=(0,))[:1]
+    worlds = reactive_tuning.tuning_worlds(limit=1)[:1]
     grid = {"potential_field": {"a": {"repulsion": 0.01, "influence": 15.0}}, "bug": {"b": dict(DEFAULTS["bug"])}}
     records = reactive_tuning.tune_reactive(worlds, grid, max_steps=500)
     assert [(r["controller"], r["config"], r["runs"], len(r["outcomes"])) for r in records] == [
@@ -127,8 +129,7 @@ def test_the_defaults_are_the_choice_of_the_committed_tuning_records():
     grid = reactive_tuning.GRIDS
     assert len(grid["potential_field"]) == len(grid["bug"]) <= 12
     header, records = reactive_tuning.read_tuning(ROOT / reactive_tuning.RECORDS)
-    assert header["worlds"] == [label for family in reactive_tuning.FAMILIES for label in
-                                (f"{family}/{s}" for s in reactive_tuning.TUNING_SEEDS)]
+    assert header["worlds"] == [w[0] for w in reactive_tuning.tuning_worlds()]
     assert [(r["controller"], r["config"], r["params"]) for r in records] == [
         (name, config, params) for name, configs in grid.items() for config, params in configs.items()]
     assert {name: r["params"] for name, r in reactive_tuning.choose(records).items()} == DEFAULTS

@@ -106,6 +106,27 @@ def test_alone_runs_each_seed_as_its_own_batch_and_a_v1_record_does_not_hide_a_v
     assert _v2(path, "--alone") == 0 and len(calls) == 3  # all done
 
 
+def test_robot_tasks_alone_train_each_seed_by_itself_as_runs_of_their_own(tmp_path, monkeypatch):
+    from torchrl_rnql.bench import robot_runs
+
+    calls = []
+
+    def fake_robot(task, algo, seeds, budget, success_steps, modules, robust=None):
+        calls.append(list(seeds))
+        return [records.record(task, algo, s, solved=True, frames_to_solve=10, final=1.0, threshold=1.0, wall_s=1.0,
+                       curve=[(10, 1.0)], budget=budget) for s in seeds]
+
+    monkeypatch.setattr(robot_runs, "run_robot", fake_robot)
+    path = tmp_path / "robot.jsonl"
+    o = dict(tasks=["RNQL/GoalSeeking-v0"], algos=["rnql"], seeds=[2000, 2001], records=str(path), progress=False)
+    suite.run_suite(suite.SuiteOptions(**o, alone=True))
+    assert calls == [[2000], [2001]] and all(r["alone"] for r in _lines(path))
+    suite.run_suite(suite.SuiteOptions(**o))  # the batched runs of the same seeds are other runs
+    assert calls[2:] == [[2000, 2001]] and len(_lines(path)) == 4
+    suite.run_suite(suite.SuiteOptions(**o, alone=True))
+    assert len(calls) == 3  # all done
+
+
 @pytest.mark.parametrize("extra, match", [
     (["--protocol", "v3"], "--protocol: expected one of"),
     (["--alone"], "--alone: a v2 option"),

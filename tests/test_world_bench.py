@@ -88,8 +88,8 @@ def test_the_sets_are_disjoint_and_the_manifest_lists_300_reported_worlds():
 
 
 def test_a_regenerated_set_matches_the_manifest_and_a_changed_manifest_is_named(tmp_path):
-    digest = W.check_set("reported", limit=2)
-    assert len(digest) == 64
+    digest, worlds = W.check_set("reported", limit=2)
+    assert len(digest) == 64 and [bw.name for bw in worlds][:2] == ["sparse-1000", "sparse-1001"]
     lines = open(W.MANIFEST, encoding="utf-8").read().splitlines()
     first = json.loads(lines[0])
     first["pairs"][0]["shortest"] += 1.0

@@ -63,7 +63,8 @@ def _run_parser() -> ArgumentParser:
                         "score, with the learning-curve metrics in its record")
     p.add_argument("--alone", action="store_true",
                    help="with --protocol v2: rnql/rnql-robust/bpql/dqn run each seed as its own batch of one (the "
-                        "wall time alone; without it the seeds share one batch)")
+                        "wall time alone; without it the seeds share one batch); on the robot tasks (v1) each seed "
+                        "trains by itself, its record marked alone")
     p.add_argument("--page", type=Optional[str], default=None,
                    help="then write the page of every record in --records (as rnql-bench report)")
     p.add_argument("--progress", type=bool, default=True, help="show progress bars")
@@ -151,7 +152,7 @@ def _worlds_parser() -> ArgumentParser:
     p.add_argument("--levels", nargs="+", type=str, default=["sparse", "dense", "maze"], help="difficulty levels")
     p.add_argument("--limit", type=Optional[int], default=None, help="the first worlds of each level only (a smoke run)")
     p.add_argument("--controllers", nargs="*", type=str, default=[],
-                   help="reactive controllers (apf, bug) and the shipped modules (rnql-shipped, bpql-shipped)")
+                   help="reactive controllers (potential_field, bug) and the shipped modules (rnql-shipped, bpql-shipped)")
     p.add_argument("--suite_records", type=Optional[str], default=None,
                    help="the records of rnql-bench run on RNQL/Avoidance-v0 and RNQL/GoalSeeking-v0 whose modules "
                         "to drive (with --algos and --seeds)")
@@ -258,7 +259,7 @@ def _worlds(ns, argv) -> None:
     if ns.set not in worlds.SETS:
         raise UsageError(f"--set: expected one of {list(worlds.SETS)}, got {ns.set!r}")
     if ns.check:
-        print(f"set {ns.set!r}: matches the manifest, hash {worlds.check_set(ns.set, ns.levels, ns.limit)}")
+        print(f"set {ns.set!r}: matches the manifest, hash {worlds.check_set(ns.set, ns.levels, ns.limit)[0]}")
         return
     if ns.write_worlds:
         paths = worlds.save_worlds(worlds.world_set(ns.set, ns.levels, ns.limit), ns.write_worlds)

@@ -30,7 +30,7 @@ import numpy as np
 __all__ = ["DEFAULTS", "BugFollower", "PotentialField", "ReactiveError", "make_controller"]
 
 DEFAULTS = {
-    "potential_field": {"repulsion": 0.01, "influence": 15.0},
+    "potential_field": {"repulsion": 0.01, "influence": 25.0},
     "bug": {"follow_distance": 10.0, "block_distance": 18.0, "leave_margin": 5.0, "side": "near"},
 }
 """The one table of the controllers' defaults: the configuration :func:`~torchrl_rnql.bench.reactive_tuning.tune_reactive`

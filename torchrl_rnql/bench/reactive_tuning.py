@@ -1,11 +1,11 @@
 """Tuning the reactive navigators (:mod:`torchrl_rnql.bench.reactive`) with one fixed budget for both.
 
 Each controller gets the configurations of :data:`GRIDS` (12 each), scored by the success rate on the
-tuning worlds only (:func:`tuning_worlds`: 10 seeds each of a sparse and a dense obstacle field and a
-random maze, from ``start_1`` to ``goal``). A success is the goal reached without a collision within
+tuning worlds only (:func:`tuning_worlds`: the first :data:`TUNING_PER_LEVEL` worlds of each level of
+the benchmark's ``tuning`` set, :mod:`torchrl_rnql.bench.worlds`, from each of their planner-proven
+pairs; the reported worlds are never run here). A success is the goal reached without a collision within
 :data:`MAX_STEPS` steps; a stall (:class:`~torchrl_rnql.experiments.behaviours.StallDetector`: under 20
-units of net motion in 100 steps) ends the run as a failure. Whether each goal is reachable is not
-checked here: every configuration runs the same worlds, so an unreachable one costs them all alike.
+units of net motion in 100 steps) ends the run as a failure.
 :func:`choose` takes the most successes, then the fewer mean steps over the successes, then the earlier
 grid point; :data:`~torchrl_rnql.bench.reactive.DEFAULTS` holds its choice.
 
@@ -13,7 +13,7 @@ grid point; :data:`~torchrl_rnql.bench.reactive.DEFAULTS` holds its choice.
     python -m torchrl_rnql.bench.reactive_tuning --hand_built    # the defaults on the four shipped worlds
 
 The records (``benchmarks/results/reactive_tuning.jsonl``): a header line (worlds, caps, the commit),
-then one line per configuration with its outcome on each world, in the header's order, as one letter:
+then one line per configuration with its outcome on each pair, in the header's order, as one letter:
 ``r`` reached, ``c`` collision, ``s`` stall, ``t`` the step cap.
 """
 from __future__ import annotations
@@ -27,23 +27,17 @@ import time
 import gymnasium as gym
 
 import rnql_envs  # registers the RNQL/* ids
-from rnql_envs.generators import random_maze, random_obstacles
 from torchrl_rnql.bench.reactive import DEFAULTS, ReactiveError, make_controller
 from torchrl_rnql.evaluation import greedy_rollout
 from torchrl_rnql.experiments.behaviours import StallDetector
 
-__all__ = ["FAMILIES", "GRIDS", "HAND_BUILT", "MAX_STEPS", "choose", "run_controller", "score", "tune_reactive",
+__all__ = ["GRIDS", "HAND_BUILT", "MAX_STEPS", "choose", "run_controller", "score", "tune_reactive",
            "tuning_worlds"]
 
 MAX_STEPS = 2000
 RECORDS = pathlib.Path("benchmarks", "results", "reactive_tuning.jsonl")
-FAMILIES = {
-    "sparse": lambda seed: random_obstacles(seed, num_obstacles=6, min_gap=40.0),
-    "dense": lambda seed: random_obstacles(seed, num_obstacles=16, min_gap=20.0, size_range=(15.0, 40.0)),
-    "maze": lambda seed: random_maze(seed),
-}
-"""The tuning world families, by seed (held-out worlds take other seeds)."""
-TUNING_SEEDS = tuple(range(10))
+TUNING_PER_LEVEL = 10
+"""tuning worlds per level (the first of the benchmark's ``tuning`` set)"""
 HAND_BUILT = tuple((world, goal, f"nav_{i}") for world, goal in
                    (("simple", "goal"), ("complex", "goal"), ("maze", "near"), ("maze", "far")) for i in range(1, 5))
 """The shipped worlds' navigation runs: ``(world, goal, start)``."""
@@ -57,9 +51,13 @@ GRIDS = {
 _LETTER = {"reached": "r", "collision": "c", "stall": "s", "cap": "t"}
 
 
-def tuning_worlds(seeds=TUNING_SEEDS) -> list[tuple[str, rnql_envs.World]]:
-    """``(label, world)`` for each family and seed, labels ``"<family>/<seed>"``."""
-    return [(f"{family}/{seed}", make(seed)) for family, make in FAMILIES.items() for seed in seeds]
+def tuning_worlds(limit: int = TUNING_PER_LEVEL) -> list[tuple[str, rnql_envs.World, str, str]]:
+    """``(label, world, start, goal)`` for each pair of the first ``limit`` tuning worlds of each level,
+    labels ``"<world name>/<start>"`` (``"dense-3/start_1"``)."""
+    from torchrl_rnql.bench.worlds import world_set
+
+    return [(f"{bw.name}/{p.start}", bw.world, p.start, p.goal) for bw in world_set("tuning", limit=limit)
+            for p in bw.pairs]
 
 
 def run_controller(name: str, params: dict, world, start: str, goal: str, *, max_steps: int = MAX_STEPS) -> dict:
@@ -84,11 +82,11 @@ def score(name: str, params: dict, cases, *, max_steps: int = MAX_STEPS) -> dict
 
 def tune_reactive(worlds, grid=GRIDS, *, max_steps: int = MAX_STEPS) -> list[dict]:
     """Score every configuration of ``grid`` (``{controller: {config: params}}``) on ``worlds``
-    (``(label, World)``, from ``start_1`` to ``goal``): one record per configuration, in grid order."""
+    (``(label, World, start, goal)``, :func:`tuning_worlds`): one record per configuration, in grid order."""
     counts = {name: len(configs) for name, configs in grid.items()}
     if len(set(counts.values())) > 1:
         raise ReactiveError(f"every controller must get the same number of configurations, got {counts}")
-    cases = [(world, "start_1", "goal") for _, world in worlds]
+    cases = [(world, start, goal) for _, world, start, goal in worlds]
     records = []
     for name, configs in grid.items():
         for config, params in configs.items():
@@ -121,10 +119,10 @@ def read_tuning(path=RECORDS) -> tuple[dict, list[dict]]:
 
 
 def _table(records, labels) -> str:
-    families = list(dict.fromkeys(label.split("/")[0] for label in labels))
+    families = list(dict.fromkeys(label.split("-")[0] for label in labels))
     rows = [f"| controller | config | success | {' | '.join(families)} | mean steps |", "|---" * (4 + len(families)) + "|"]
     for r in records:
-        per = [sum(o == "r" for o, lab in zip(r["outcomes"], labels) if lab.startswith(fam + "/")) for fam in families]
+        per = [sum(o == "r" for o, lab in zip(r["outcomes"], labels) if lab.startswith(fam + "-")) for fam in families]
         steps = "-" if r["mean_steps"] is None else f"{r['mean_steps']:.0f}"
         rows.append(f"| {r['controller']} | {r['config']} | {r['success']}/{r['runs']} | {' | '.join(map(str, per))} | {steps} |")
     return "\n".join(rows)
@@ -147,7 +145,7 @@ def main(argv=None) -> int:
     worlds = tuning_worlds()
     started = time.perf_counter()
     records = tune_reactive(worlds)
-    header = {"kind": "header", "worlds": [label for label, _ in worlds], "start": "start_1", "goal": "goal",
+    header = {"kind": "header", "worlds": [w[0] for w in worlds], "set": "tuning", "per_level": TUNING_PER_LEVEL,
               "max_steps": MAX_STEPS, "stall": {"window": 100, "min_displacement": 20.0},
               "wall_s": round(time.perf_counter() - started, 1),
               **meta(argv), "command": " ".join(["python -m torchrl_rnql.bench.reactive_tuning", *(sys.argv[1:] if argv is None else argv)])}

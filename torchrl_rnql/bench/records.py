@@ -22,7 +22,8 @@ class BenchError(ValueError):
 
 def key(record: dict) -> tuple:
     """``(task, algo, seed)`` of a v1 record; a v2 record (``protocol == "v2"``) adds ``"v2"`` or
-    ``"v2-alone"`` (its ``alone``), so a seed's v1, v2 batched and v2 alone runs are three runs."""
+    ``"v2-alone"`` (its ``alone``), so a seed's v1, v2 batched and v2 alone runs are three runs; a v1
+    robot run trained alone (``alone``) adds ``"alone"``."""
     return run_key(record["task"], record["algo"], record["seed"], record.get("protocol", "v1"),
                    bool(record.get("alone")))
 
@@ -30,7 +31,9 @@ def key(record: dict) -> tuple:
 def run_key(task, algo, seed, protocol: str = "v1", alone: bool = False) -> tuple:
     """The :func:`key` of the record a run of ``(task, algo, seed)`` under ``protocol`` will write."""
     base = task, algo, int(seed)
-    return base if protocol != "v2" else base + ("v2-alone" if alone else "v2",)
+    if protocol != "v2":
+        return base + ("alone",) if alone else base
+    return base + ("v2-alone" if alone else "v2",)
 
 
 def record(task, algo, seed, *, solved, frames_to_solve, final, threshold, wall_s, curve, budget, **extra) -> dict:

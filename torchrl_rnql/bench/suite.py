@@ -72,8 +72,9 @@ def check(o: SuiteOptions) -> None:
     if o.protocol == "v2" and any(t not in GYM_TASKS for t in o.tasks):
         raise BenchError(f"--protocol v2 applies to the gym tasks {list(GYM_TASKS)} (the robot tasks keep their "
                          "stop rule)")
-    if o.alone and o.protocol != "v2":
-        raise BenchError("--alone: a v2 option (the v2 records' wall time alone); add --protocol v2")
+    if o.alone and o.protocol != "v2" and any(t not in ROBOT_KINDS for t in o.tasks):
+        raise BenchError("--alone: a v2 option on the gym tasks (add --protocol v2), or the robot tasks "
+                         f"{list(ROBOT_KINDS)} alone (each seed trained by itself: the training wall time alone)")
     if o.overrides and any(t not in GYM_TASKS for t in o.tasks):
         raise BenchError("--set applies to the gym tasks (the robot tasks run the protocol's tuned options)")
     if o.tuned and o.overrides:
@@ -184,6 +185,7 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
 
     def done(task, algo, seed):  # v2: a batched algorithm's record is "alone" with --alone; the others' always
         alone = o.protocol == "v2" and (o.alone or algo not in BATCHED_GYM and (algo != "rnql-robust" or o.per_seed))
+        alone = alone or (o.alone and task in ROBOT_KINDS)
         return any(key(r) == run_key(task, algo, seed, o.protocol, alone) for r in records)
 
     def keep(new):
@@ -197,9 +199,9 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
         from torchrl_rnql.bench.robot_runs import run_robot
 
         todo = [s for s in seeds if not done(task, algo, s)]
-        if todo:
-            keep(run_robot(task, algo, todo, o.frames or default_frames(task, algo), o.success_steps, modules,
-                           o.robust))
+        for batch in ([[s] for s in todo] if o.alone else [todo] if todo else []):  # --alone: one seed at a time
+            new = run_robot(task, algo, batch, o.frames or default_frames(task, algo), o.success_steps, modules, o.robust)
+            keep([dict(r, alone=True) for r in new] if o.alone else new)
 
     for task in o.tasks:
         for algo in o.algos:

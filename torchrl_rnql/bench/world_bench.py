@@ -43,7 +43,7 @@ class WorldBenchOptions:
 def controller_names() -> list:
     from torchrl_rnql.bench import reactive
 
-    return sorted(reactive.CONTROLLERS) + sorted(SHIPPED)
+    return sorted(reactive.DEFAULTS) + sorted(SHIPPED)
 
 
 def trajectories_path(records) -> pathlib.Path:
@@ -65,8 +65,8 @@ def _shipped_unit(name: str):
 def _reactive_unit(name: str):
     from torchrl_rnql.bench import reactive
 
-    cls = reactive.CONTROLLERS[name]
-    return dict(algo=name, seed=None, config=dict(reactive.DEFAULTS[name]), make=lambda: cls.for_env)
+    return dict(algo=name, seed=None, config=dict(reactive.DEFAULTS[name]),
+                make=lambda: (lambda env: reactive.make_controller(name, env)))
 
 
 def _suite_units(o: WorldBenchOptions) -> list:
@@ -123,7 +123,7 @@ def controller_units(o: WorldBenchOptions) -> list:
 def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
     """Run every missing unit of ``o`` on its world set; all the run records of ``o.records``."""
     from torchrl_rnql.bench.world_runs import no_module_record, run_worlds
-    from torchrl_rnql.bench.worlds import LEVELS, SETS, check_set, world_set
+    from torchrl_rnql.bench.worlds import LEVELS, SETS, check_set
 
     if o.set not in SETS:
         raise BenchError(f"--set: expected one of {list(SETS)}, got {o.set!r}")
@@ -135,8 +135,7 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
     if o.max_steps < 1:
         raise BenchError(f"--max_steps: expected >= 1, got {o.max_steps}")
     units = controller_units(o)
-    set_hash = check_set(o.set, o.levels, o.limit)  # the regenerated worlds are those of the manifest
-    worlds = list(world_set(o.set, o.levels, o.limit))
+    set_hash, worlds = check_set(o.set, o.levels, o.limit)  # the regenerated worlds are those of the manifest
     pairs = [(bw.name, p.start) for bw in worlds for p in bw.pairs]
     done = {}
     for r in read_records(o.records):

@@ -167,16 +167,16 @@ def read_manifest(path=MANIFEST) -> dict:
     return out
 
 
-def check_set(split: str, levels=LEVELS, limit: int | None = None, manifest=MANIFEST) -> str:
+def check_set(split: str, levels=LEVELS, limit: int | None = None, manifest=MANIFEST) -> tuple[str, list]:
     """Regenerate set ``split`` (its first ``limit`` worlds per level) and compare it with the manifest;
-    ValueError naming the first world that differs. Returns the hash of what was checked."""
+    ValueError naming the first world that differs. Returns the hash of what was checked and the worlds."""
     committed = read_manifest(manifest).get(split)
     if committed is None:
         raise ValueError(f"{manifest}: no set {split!r}")
     by_level: dict = {}
     for line in committed:
         by_level.setdefault(line["level"], []).append(line)
-    checked = []
+    checked, worlds = [], []
     for bw in world_set(split, levels, limit):
         line = json.loads(json.dumps(bw.manifest_line()))
         pos = sum(1 for c in checked if c["level"] == bw.level)
@@ -184,7 +184,8 @@ def check_set(split: str, levels=LEVELS, limit: int | None = None, manifest=MANI
         if line != want:
             raise ValueError(f"set {split!r}: world {bw.name} regenerates as {line} but the manifest has {want}")
         checked.append(line)
-    return set_hash(checked)
+        worlds.append(bw)
+    return set_hash(checked), worlds
 
 
 def write_manifest(path=MANIFEST, splits=tuple(SETS)) -> dict:
