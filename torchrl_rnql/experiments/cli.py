@@ -204,10 +204,14 @@ class NavigateOptions:
     """d_s of eq. 9 (map units, finite and > 0): below it the avoidance module acts"""
     max_steps: int = 2000
     """step cap of each run, >= 1"""
+    video: str = ""
+    """also write an animation of the runs to this .gif ('' = none; docs/experiments.md, "Animations")"""
+    video_frames: int = 80
+    """frames of the --video animation, >= 2: the steps are subsampled evenly to fit (the size stays put)"""
 
 
-_NAVIGATE_DOMAINS = {"max_steps": Domain(1), "safe_distance": Domain(0, low_open=True)}
-"""The numeric options of ``rnql-navigate``: ``max_steps`` >= 1, ``safe_distance`` finite and > 0."""
+_NAVIGATE_DOMAINS = {"max_steps": Domain(1), "safe_distance": Domain(0, low_open=True), "video_frames": Domain(2)}
+"""The numeric options of ``rnql-navigate``: ``max_steps`` >= 1, ``safe_distance`` finite and > 0, ``video_frames`` >= 2."""
 
 
 def _check_world(name: str):
@@ -246,22 +250,22 @@ def _navigate(ns) -> None:
         if path and not os.path.isfile(path):
             raise UsageError(f"{flag}: no checkpoint at {path}")
     _set_threads()
-    import pathlib
-
+    from torchrl_rnql.experiments.animation import check_video_path, write_animation
     from torchrl_rnql.experiments.checkpoints import check_writable
     from torchrl_rnql.experiments.navigation import navigate, plot_results, results_table
 
     check_writable(ns.out)  # before the runs, not after them
+    video = opts.video and check_video_path(opts.video)  # a .gif whose folder takes files
     results = navigate(opts.world, opts.goal or None, starts, avoidance=opts.avoidance or None,
                        goal_seeking=opts.goal_seeking or None, safe_distance=opts.safe_distance,
                        max_steps=opts.max_steps)
     print(results_table(results))
     tag = re.sub(r"[^\w.-]", "_", world.name + (f"_{opts.goal}" if opts.goal else "")).lstrip(".")  # inside --out
-    figure = plot_results(results, pathlib.Path(ns.out) / f"navigate_{tag}.png",
-                          title=f"Combined navigation in {world.name} (switching function, eq. 9)")
-    reached = sum(r.success for r in results)
-    print(f"\nreached the goal from {reached}/{len(results)} starts")
-    print(f"wrote {figure}")
+    title = f"Combined navigation in {world.name} (switching function, eq. 9)"
+    figure = plot_results(results, os.path.join(ns.out, f"navigate_{tag}.png"), title=title)
+    print(f"\nreached the goal from {sum(r.success for r in results)}/{len(results)} starts\nwrote {figure}")
+    if video:
+        print(f"wrote {write_animation(results, video, frames=opts.video_frames, title=title)}")
 
 
 def navigate_main(argv=None) -> int:

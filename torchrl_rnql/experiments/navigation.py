@@ -22,7 +22,8 @@ from torchrl_rnql.evaluation import greedy_rollout
 from torchrl_rnql.experiments.checkpoints import atomic_write_bytes, load_module, shipped_checkpoint
 from torchrl_rnql.switch import BehaviourSwitch
 
-__all__ = ["NavigationResult", "load_behaviours", "navigate", "navigate_lean", "plot_results", "results_table"]
+__all__ = ["NavigationResult", "draw_panels", "load_behaviours", "navigate", "navigate_lean", "plot_results",
+           "results_table", "verdict"]
 
 
 @dataclasses.dataclass
@@ -90,8 +91,16 @@ def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, 
     return rollout, bool(rollout.terminated and not rollout.info["collision"])
 
 
-def plot_results(results: list[NavigationResult], path, *, title: str = "") -> pathlib.Path:
-    """One panel per start, in the style of the paper's Figs. 13-17."""
+def verdict(result: NavigationResult) -> str:
+    """How a run ended, as the figures' titles say it: reached, collision or not reached."""
+    return "reached" if result.success else ("collision" if result.collision else "not reached")
+
+
+def draw_panels(results: list[NavigationResult], *, panel: tuple[float, float] = (3.2, 4.0), trajectories: bool = True):
+    """A figure of one panel per start (at most 4 a row; ``panel`` inches each), in the style of the
+    paper's Figs. 13-17: the world, the start, the goal and (with ``trajectories``) the path.
+    Returns ``(figure, axes)``, one Axes per result; :func:`plot_results` and
+    :mod:`torchrl_rnql.experiments.animation` draw on it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,15 +109,22 @@ def plot_results(results: list[NavigationResult], path, *, title: str = "") -> p
     n = len(results)
     cols = min(n, 4)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 4.0 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(panel[0] * cols, panel[1] * rows), squeeze=False)
     for ax, res in zip(axes.flat, results):
         world = rnql_envs.World.load(res.world)
         goal_xy = world.goal(None if res.goal == "default" else res.goal)
-        verdict = "reached" if res.success else ("collision" if res.collision else "not reached")
-        rnql_envs.plot_trajectory(world, res.trajectory, start=res.trajectory[0], goal=goal_xy, ax=ax,
-                                  title=f"{res.start}: {verdict}, {res.steps} steps")
+        rnql_envs.plot_trajectory(world, res.trajectory if trajectories else None, start=res.trajectory[0],
+                                  goal=goal_xy, ax=ax, title=f"{res.start}: {verdict(res)}, {res.steps} steps")
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
+    return fig, list(axes.flat)[:n]
+
+
+def plot_results(results: list[NavigationResult], path, *, title: str = "") -> pathlib.Path:
+    """One panel per start, in the style of the paper's Figs. 13-17."""
+    import matplotlib.pyplot as plt
+
+    fig, _ = draw_panels(results)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
