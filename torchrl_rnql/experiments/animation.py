@@ -90,7 +90,6 @@ def write_animation(results: list[NavigationResult], path, *, frames: int = 80, 
     fig, axes = draw_panels(results, panel=panel, trajectories=False)
     if title:
         fig.suptitle(title, fontsize="medium")
-    fig.tight_layout()
     panels = []
     for ax, res in zip(axes, results):
         ax.set_axis_off()  # the world's border is drawn; ticks would cost most of each frame's drawing
@@ -99,6 +98,7 @@ def write_animation(results: list[NavigationResult], path, *, frames: int = 80, 
         body = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, facecolor="tab:blue", edgecolor="black", lw=0.5))
         rays = ax.add_collection(LineCollection([], colors="tab:orange", linewidths=0.8)) if beams else None
         panels.append((ax, res, env, trail, body, rays))
+    fig.tight_layout(pad=0.4, rect=(0, 0, 1, 0.93 if title else 1))  # after the axes went off: no tick labels
 
     def draw(fh) -> None:
         writer = _GifWriter(fh, fps=fps, colors=colors, hold_ms=1500)

@@ -207,11 +207,11 @@ class NavigateOptions:
     video: str = ""
     """also write an animation of the runs to this .gif ('' = none; docs/experiments.md, "Animations")"""
     video_frames: int = 80
-    """frames of the --video animation, >= 2: the steps are subsampled evenly to fit (the size stays put)"""
+    """frames of the --video animation, >= 2 (steps subsampled evenly: a longer run gives no bigger file)"""
 
 
 _NAVIGATE_DOMAINS = {"max_steps": Domain(1), "safe_distance": Domain(0, low_open=True), "video_frames": Domain(2)}
-"""The numeric options of ``rnql-navigate``: ``max_steps`` >= 1, ``safe_distance`` finite and > 0, ``video_frames`` >= 2."""
+"""The numeric options of ``rnql-navigate``: max_steps >= 1, safe_distance finite and > 0, video_frames >= 2."""
 
 
 def _check_world(name: str):
@@ -254,8 +254,8 @@ def _navigate(ns) -> None:
     from torchrl_rnql.experiments.checkpoints import check_writable
     from torchrl_rnql.experiments.navigation import navigate, plot_results, results_table
 
-    check_writable(ns.out)  # before the runs, not after them
     video = opts.video and check_video_path(opts.video)  # a .gif whose folder takes files
+    check_writable(ns.out)  # before the runs, not after them
     results = navigate(opts.world, opts.goal or None, starts, avoidance=opts.avoidance or None,
                        goal_seeking=opts.goal_seeking or None, safe_distance=opts.safe_distance,
                        max_steps=opts.max_steps)
