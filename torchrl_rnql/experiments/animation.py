@@ -85,6 +85,8 @@ def write_animation(results: list[NavigationResult], path, *, frames: int = 80, 
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Polygon
 
+    if not results:
+        raise ValueError("write_animation needs at least one navigation result")
     path = check_video_path(path)
     steps = frame_steps([len(r.trajectory) for r in results], frames)
     fig, axes = draw_panels(results, panel=panel, trajectories=False)
