@@ -142,3 +142,19 @@ def test_the_world_benchmark_smoke_run_resumes_and_writes_its_page(tmp_path):
     assert "| rnql-shipped | all |" in text and (tmp_path / "figures" / "unknown_worlds" / "gallery_maze.png").is_file()
     bad = _bench("worlds", "--records", str(records), "--set", "secret", cwd=tmp_path)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--set" in bad.stderr
+
+
+def test_trajectory_members_append_and_a_torn_last_member_is_skipped_with_a_warning(tmp_path):
+    from torchrl_rnql.bench.world_bench import append_trajectories, read_trajectories
+
+    path = tmp_path / "t.jsonl.gz"
+    first = [dict(world="a", xy=[[1.0, 2.0]]), dict(world="a", xy=[])]
+    append_trajectories(path, first)
+    size = path.stat().st_size
+    append_trajectories(path, [dict(world="b", xy=[[3.0, 4.0]] * 50)])
+    assert read_trajectories(path) == first + [dict(world="b", xy=[[3.0, 4.0]] * 50)]
+    with open(path, "r+b") as fh:  # a writer killed in the middle of its member
+        fh.truncate(size + 10)
+    with pytest.warns(RuntimeWarning, match="torn or corrupt"):
+        assert read_trajectories(path) == first
+    assert read_trajectories(tmp_path / "none.gz") == []

@@ -4,7 +4,9 @@ A *unit* is one controller with one training seed (reactive controllers and the 
 no seed). Its runs are appended to ``--records`` as they end (JSON Lines, one atomic line each), after
 one ``unit`` line holding the command, the commit, the machine and the controller's configuration; a
 unit whose runs are all in the file is not run again, so the command resumes. The compact
-trajectories go to ``<records stem>_trajectories.jsonl`` beside it. The set is regenerated from its
+trajectories go to ``<records stem>_trajectories.jsonl.gz`` beside it, one gzip member (JSON Lines)
+appended per world once its runs are recorded (a killed run loses at most one world's trajectories;
+:func:`read_trajectories` reads the members whole and warns at a torn last one). The set is regenerated from its
 seeds and checked against the committed manifest before anything runs (docs/benchmarks.md,
 "Unknown worlds").
 """
@@ -17,7 +19,8 @@ from typing import Optional
 from torchrl_rnql.bench.records import BenchError, meta
 from torchrl_rnql.experiments.jsonlines import append_record, read_records
 
-__all__ = ["SHIPPED", "WorldBenchOptions", "controller_units", "run_world_bench", "trajectories_path"]
+__all__ = ["SHIPPED", "WorldBenchOptions", "append_trajectories", "controller_units", "read_trajectories",
+           "run_world_bench", "trajectories_path"]
 
 SHIPPED = {"rnql-shipped": "rnql", "bpql-shipped": "bpql"}
 """The paper's modules shipped with the package (``rnql-navigate``'s defaults), by controller name."""
@@ -48,7 +51,46 @@ def controller_names() -> list:
 
 def trajectories_path(records) -> pathlib.Path:
     path = pathlib.Path(records)
-    return path.with_name(path.stem + "_trajectories.jsonl")
+    return path.with_name(path.stem + "_trajectories.jsonl.gz")
+
+
+def append_trajectories(path, lines) -> None:
+    """Append ``lines`` (JSON-able dicts) to the gzip file ``path`` as one member, in one write, then fsync."""
+    import gzip
+    import json
+    import os
+
+    if not lines:
+        return
+    data = gzip.compress("".join(json.dumps(x) + "\n" for x in lines).encode(), mtime=0)
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        if os.write(fd, data) != len(data):
+            raise OSError(f"{path}: a short write of a trajectory member")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def read_trajectories(path) -> list:
+    """The trajectory lines of ``path`` ([] if there is none); a torn last member is skipped with a warning."""
+    import gzip
+    import json
+    import warnings
+    import zlib
+
+    path = pathlib.Path(path)
+    out: list = []
+    if not path.exists():
+        return out
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as fh:
+            for line in fh:
+                out.append(json.loads(line))
+    except (EOFError, OSError, zlib.error, ValueError) as err:
+        warnings.warn(f"{path}: a torn or corrupt trajectory member after {len(out)} lines ({err}); the rest skipped",
+                      RuntimeWarning, stacklevel=2)
+    return out
 
 
 def _shipped_unit(name: str):
@@ -157,12 +199,19 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
         head = dict(kind="unit", algo=unit["algo"], seed=unit["seed"], set=o.set, set_hash=set_hash,
                     levels=list(o.levels), limit=o.limit, max_steps=o.max_steps, config=unit["config"], meta=m)
         append_record(o.records, head)
-        base = dict(kind="run", algo=unit["algo"], seed=unit["seed"], set=o.set)
+        base = dict(kind="run", algo=unit["algo"], seed=unit["seed"])
+        pending: list = []  # the trajectories of the world being run
+
+        def flush():
+            append_trajectories(trajectories_path(o.records), pending)
+            pending.clear()
 
         def keep(rec, traj, base=base):
+            if pending and pending[-1]["world"] != rec["world"]:
+                flush()
             append_record(o.records, dict(base, **rec))
-            append_record(trajectories_path(o.records), dict(algo=base["algo"], seed=base["seed"], world=rec["world"],
-                                                             start=rec["start"], ending=rec["ending"], xy=traj))
+            pending.append(dict(algo=base["algo"], seed=base["seed"], world=rec["world"], start=rec["start"],
+                                ending=rec["ending"], xy=traj))
             if bar is not None:
                 bar.update(1)
 
@@ -171,8 +220,10 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
                 for p in bw.pairs:
                     if (bw.name, p.start) not in have:
                         keep(no_module_record(bw, p), [])
+            flush()
             continue
         run_worlds(todo, unit["make"](), max_steps=o.max_steps, on_run=keep, skip=have)
+        flush()
     if bar is not None:
         bar.close()
     return [r for r in read_records(o.records) if r.get("kind") == "run"]

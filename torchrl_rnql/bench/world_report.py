@@ -114,14 +114,14 @@ def _gallery(records, folder: pathlib.Path, per_level: int = 4) -> list:
 def write_page(records_path, page) -> pathlib.Path:
     """The page ``page`` (and its figures in ``<page folder>/figures/unknown_worlds/``) from the records."""
     from rnql_envs import atomic_write
-    from torchrl_rnql.bench.world_bench import trajectories_path
+    from torchrl_rnql.bench.world_bench import read_trajectories, trajectories_path
     from torchrl_rnql.experiments.jsonlines import read_records
 
     records = read_records(records_path)
     runs = _runs(records)
     if not runs:
         raise ValueError(f"{records_path}: no runs")
-    trajs = {(t["algo"], t["seed"], t["world"], t["start"]): t for t in read_records(trajectories_path(records_path))}
+    trajs = {(t["algo"], t["seed"], t["world"], t["start"]): t for t in read_trajectories(trajectories_path(records_path))}
     page = pathlib.Path(page)
     folder = page.parent / "figures" / "unknown_worlds"
     folder.mkdir(parents=True, exist_ok=True)

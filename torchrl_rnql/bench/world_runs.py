@@ -88,10 +88,10 @@ def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_st
     shortest = max(pair.shortest - env.goal_radius, 0.0)
     reached = ending == "reached"
     spl = (shortest / max(path, shortest) if max(path, shortest) > 0 else 1.0) if reached else 0.0
-    rec = dict(world=bench_world.name, level=bench_world.level, start=pair.start, goal=pair.goal, ending=ending,
-               steps=r.steps, path_length=round(path, 3), shortest=round(pair.shortest, 3), spl=round(spl, 4),
-               min_clearance=round(clear, 3), avoidance_share=round(avoided[0] / max(r.steps, 1), 4),
-               eval_wall_s=round(wall, 4))
+    rec = dict(world=bench_world.name, level=bench_world.level, start=pair.start, ending=ending, steps=r.steps,
+               path_length=round(path, 2), shortest=round(pair.shortest, 2), spl=round(spl, 4),
+               min_clearance=round(clear, 2), avoidance_share=round(avoided[0] / max(r.steps, 1), 3),
+               eval_wall_s=round(wall, 3))
     return rec, _compact(poses)
 
 
@@ -118,7 +118,7 @@ def run_worlds(worlds, make_policy: Callable, *, max_steps: int = NAV_MAX_STEPS,
 
 def no_module_record(bench_world, pair) -> dict:
     """The record of a run that could not happen: its controller's training left no module (a failure)."""
-    return dict(world=bench_world.name, level=bench_world.level, start=pair.start, goal=pair.goal, ending="no_module",
+    return dict(world=bench_world.name, level=bench_world.level, start=pair.start, ending="no_module",
                 steps=0, path_length=0.0, shortest=round(pair.shortest, 3), spl=0.0, min_clearance=None,
                 avoidance_share=0.0, eval_wall_s=0.0)
 
