@@ -201,6 +201,23 @@ class RobotVectorEnv(VectorEnv):
         collided = self._flags[index] & _fast._core.TERMINATED if self._cores is not None else self._collided[index]
         return self._envs[index]._info(bool(collided))
 
+    def position(self, index: int) -> tuple[float, float]:
+        """Copy ``index``'s ``(x, y)`` now (its C core's, else its env's pose): the values its
+        ``info["pose"]`` would give, without building the info."""
+        if self._cores is not None and self._stale[index]:
+            x, y = self._cores[index].state()[:2]
+            return x, y
+        pose = self._envs[index].pose
+        return float(pose[0]), float(pose[1])
+
+    def end(self, index: int) -> None:
+        """Truncate copy ``index``'s episode now, for a stop rule applied outside the env (the
+        orbit test of lockstep runs): it no longer steps (DISABLED autoreset) until a reset, and
+        its env keeps the state of its last step."""
+        if self._ended[index]:
+            raise RuntimeError(f"RobotVectorEnv.end: copy {index} has no running episode")
+        self._truncated[index] = self._ended[index] = True
+
     # ------------------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: Mapping | None = None):
         """Reset every copy, or those of ``options["reset_mask"]`` (a bool array of shape ``(N,)``).

@@ -113,6 +113,10 @@ class Rollout:
         trajectory: the recorded ``info[record]`` values, one row per state (start included), or None.
         stopped: the ``until`` condition of :func:`greedy_rollout` ended it (the experiments' stall
             rule), not the environment (``terminated`` is then True as well).
+        ending: which test of ``until`` ended it, where ``until`` says (its ``ending``:
+            :class:`~torchrl_rnql.experiments.behaviours.StallDetector`'s ``"stall"`` or ``"orbit"``).
+        track: the compact trajectory ``until`` kept (its ``track``: ``[x, y]`` every
+            ``sample_every`` steps), or None.
     """
 
     steps: int
@@ -122,10 +126,12 @@ class Rollout:
     info: dict
     trajectory: Optional[np.ndarray] = None
     stopped: bool = False
+    ending: Optional[str] = None
+    track: Optional[list] = None
 
     @property
     def outcome(self) -> str:
-        """How the run ended: ``"stall"`` (``until`` stopped it), ``"collision"`` (a terminal state
+        """How the run ended: ``"stall"`` (``until`` stopped it: a stall or an orbit, see ``ending``), ``"collision"`` (a terminal state
         whose ``info["collision"]`` is true), ``"reached"`` (any other terminal state: the goal) or
         ``"cap"`` (``max_steps`` or the environment's own time limit)."""
         if self.stopped:
@@ -185,7 +191,15 @@ def greedy_rollout(
         info=info,
         trajectory=np.stack(trajectory) if trajectory is not None else None,
         stopped=stopped,
+        **_until_fields(until, stopped),
     )
+
+
+def _until_fields(until, stopped: bool) -> dict:
+    """A run's ``ending`` and ``track`` from its ``until`` (where it keeps them)."""
+    track = getattr(until, "track", None)
+    return dict(ending=getattr(until, "ending", None) if stopped else None,
+                track=list(track) if track is not None else None)
 
 
 def lockstep_rollouts(
@@ -237,7 +251,7 @@ def lockstep_rollouts(
         rules = [getattr(until, "stall_rule", lambda: None)() if until is not None else (0, 0.0) for until in untils]
         vec = _robot_vector_env(envs, rules) if all(r is not None for r in rules) else None
         if vec is not None:
-            return _lockstep_vector(vec, batch, max_steps, options, failed)
+            return _lockstep_vector(vec, batch, max_steps, options, failed, untils)
     obs, infos, totals = [None] * n, [None] * n, [0.0] * n
     for k, env in enumerate(envs):
         obs[k], infos[k] = env.reset(options=options[k])
@@ -260,14 +274,15 @@ def lockstep_rollouts(
                 terminated = stopped = True
             if terminated or truncated:
                 out[k] = Rollout(steps=steps, terminated=bool(terminated), truncated=bool(truncated and not terminated),
-                                 total_reward=totals[k], info=info, stopped=stopped)
+                                 total_reward=totals[k], info=info, stopped=stopped, **_until_fields(until, stopped))
                 stop = stop or (failed is not None and failed(out[k]))
             else:
                 still.append(k)
         running = still
     if not stop:
         for k in running:  # the cap, as greedy_rollout ends a run that reaches max_steps
-            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=totals[k], info=infos[k])
+            out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=totals[k], info=infos[k],
+                             **_until_fields(untils[k], False))
     return out
 
 
@@ -287,9 +302,11 @@ def _robot_vector_env(envs, rules) -> Optional[Any]:
                           stall_rule=(window, min_displacement) if window else None)
 
 
-def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Rollout]]:
+def _lockstep_vector(vec, batch, max_steps, options, failed, untils) -> list[Optional[Rollout]]:
     """:func:`lockstep_rollouts` on one robot vector env: the same runs, step for step and bit for
-    bit (``tests/test_fast_core.py``); a stall (its ``stall_rule``) is the ``until`` that fired."""
+    bit (``tests/test_fast_core.py``); a stall (its ``stall_rule``) is the ``until`` that fired, and
+    every ``sample_every`` steps each running copy's position goes to its ``until.sample`` (the
+    orbit test of :class:`~torchrl_rnql.experiments.behaviours.StallDetector`), which may end it."""
     n = vec.num_envs
     obs = np.empty((n, *vec.single_observation_space.shape), dtype=vec.single_observation_space.dtype)
     for k, option in enumerate(options):  # each run's own options: one masked reset per run
@@ -301,6 +318,9 @@ def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Ro
     running, steps, stop = np.arange(n), 0, False
     actions = np.zeros(n, dtype=np.int64)
     done = 0  # runs ended so far
+    every = {getattr(u, "sample_every", None) for u in untils if u is not None}
+    every = every.pop() if len(every) == 1 and None not in every else None  # one stride, else none
+    orbit = np.zeros(n, dtype=bool)
     while running.size and not stop and steps < max_steps:
         steps += 1
         if running.size == n:
@@ -309,6 +329,11 @@ def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Ro
             actions[running] = batch(obs[running])
         obs, rewards, terminated, truncated, infos = vec.step(actions)
         totals += rewards  # an ended run's reward is 0 (DISABLED autoreset) and its total already taken
+        if every and steps % every == 0:  # as StallDetector.__call__: on steps the run did not end
+            for k in running[~(terminated | truncated)[running]].tolist():
+                if untils[k].sample(*vec.position(k)):
+                    vec.end(k)
+                    orbit[k] = True
         ends = terminated | truncated
         if np.count_nonzero(ends) == done:
             continue
@@ -316,16 +341,19 @@ def _lockstep_vector(vec, batch, max_steps, options, failed) -> list[Optional[Ro
         done += int(np.count_nonzero(ended))
         stalled = infos.get("stalled")
         for k in running[ended].tolist():
-            stopped = stalled is not None and bool(stalled[k]) and not terminated[k]
+            stopped = (stalled is not None and bool(stalled[k]) and not terminated[k]) or bool(orbit[k])
             end = bool(terminated[k]) or stopped
+            if stopped and untils[k] is not None and getattr(untils[k], "ending", "") is None:
+                untils[k].ending = "stall"  # the C step's stall test fired
             out[k] = Rollout(steps=steps, terminated=end, truncated=bool(truncated[k]) and not end,
-                             total_reward=float(totals[k]), info=vec.copy_info(k), stopped=stopped)
+                             total_reward=float(totals[k]), info=vec.copy_info(k), stopped=stopped,
+                             **_until_fields(untils[k], stopped))
             stop = stop or (failed is not None and failed(out[k]))
         running = running[~ended]
     if not stop:
         for k in running.tolist():  # the cap, as greedy_rollout ends a run that reaches max_steps
             out[k] = Rollout(steps=steps, terminated=False, truncated=True, total_reward=float(totals[k]),
-                             info=vec.copy_info(k))
+                             info=vec.copy_info(k), **_until_fields(untils[k], False))
     vec.envs  # hands every env its state back  # noqa: B018
     return out
 

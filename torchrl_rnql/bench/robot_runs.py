@@ -21,7 +21,9 @@ def robot_protocol(budget: int, success_steps: int):
 
 def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) -> list[dict]:
     """The seeds of ``(task, algo)`` as one batch of learners (the protocol's train_batch units and
-    configuration, stop rule check_starts="all"); goal seeking then tests the train and test starts."""
+    configuration, stop rule check_starts="all"); goal seeking then tests the train and test starts.
+    An avoidance record keeps its last check's compact trajectories, ``tracks`` (``{start: [[x, y],
+    ...]}``, one point every ``greedy_tests.TRACK_EVERY`` steps)."""
     from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
 
     kind, proto = ROBOT_KINDS[task], robot_protocol(budget, success_steps)
@@ -47,7 +49,8 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
         if kind == "avoidance":
             out.append(record(task, algo, trial["seed"], solved=trial["converged"],
                               frames_to_solve=trial["train_steps"] if trial["converged"] else None,
-                              final=curve[-1][1] if curve else 0, threshold=success_steps, **common))
+                              final=curve[-1][1] if curve else 0, threshold=success_steps,
+                              tracks=trial.get("check_tracks") or {}, **common))
             continue
         tests = evaluate_trial(trial, proto, str(modules))["tests"] if trial["checkpoint"] else {}
         reached = {s: bool(tests.get(s, {}).get("reached", False)) for s in ["train", *GOAL_TEST_STARTS]}

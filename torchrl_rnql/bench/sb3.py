@@ -188,7 +188,7 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
     check_env = task.check_env(world, cfg, env_kwargs)
     env = gym.make(task.env_id, max_episode_steps=cfg.max_episode_steps, world=world, start=task.train_start,
                    **env_kwargs)
-    state = dict(converged=False, curve=[], check_time=0.0, checks=0, collisions=0, episodes=0)
+    state = dict(converged=False, curve=[], check_time=0.0, checks=0, collisions=0, episodes=0, tracks={})
     bar = tqdm.tqdm(total=cfg.max_train_steps, desc=f"{kind} sb3-dqn seed {seed}", disable=not progress,
                     mininterval=1.0, leave=False)
 
@@ -207,6 +207,7 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
             state["check_time"] += time.perf_counter() - t
             state["checks"] += 1
             state["curve"].append([n, int(check.curve_steps)])
+            state["tracks"] = {s: r.track for s, r in check.rollouts.items() if r.track is not None}
             if check.passed:
                 state["converged"] = True
                 return False
@@ -226,5 +227,5 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
     return dict(kind=kind, algo="dqn", seed=seed, init_failed=False, failure="", converged=state["converged"],
                 train_steps=int(model.num_timesteps), train_time_s=wall, check_time_s=state["check_time"],
                 collisions=state["collisions"], lsqi_lambda=float("nan"), checkpoint=str(rel),
-                learning_curve=state["curve"], tests={}, sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
+                learning_curve=state["curve"], check_tracks=state["tracks"], tests={}, sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
                 net_arch=[int(cfg.dqn_cells)] * 2)

@@ -159,6 +159,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
     converged = [False] * n
     checks = [0] * n
     curves: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+    tracks: list[dict] = [{} for _ in range(n)]  # the last check's compact trajectories, by start
     train_time = [0.0] * n
     check_time = 0.0
     td = env.reset()
@@ -270,6 +271,7 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
                     check = task.check(check_env, GreedyQPolicy(learner.net.learner(i)), cfg)
                     checks[i] += 1
                     curves[i].append((int(steps[i]), check.curve_steps))
+                    tracks[i] = {s: r.track for s, r in check.rollouts.items() if r.track is not None}
                     if writers:
                         writers[i].add_scalar("charts/greedy_check_steps", check.curve_steps, int(steps[i]))
                     if check.passed:
@@ -317,6 +319,6 @@ def train_batch(cfgs: Sequence[TrainConfig], out="outputs/train", *, task: Optio
             converged=converged[i], train_steps=int(steps[i]), train_time_s=train_time[i] if converged[i] else elapsed,
             check_time_s=check_time, checks=checks[i], collisions=int(collisions[i]), episodes=int(episodes[i]),
             lsqi_lambda=lam, checkpoint=str(path), tensorboard=str(out / "tensorboard") if writers else "",
-            net=net, config=c, learning_curve=curves[i]))
+            net=net, config=c, learning_curve=curves[i], check_tracks=tracks[i]))
     state_path.unlink(missing_ok=True)  # the batch is over: its modules are the result
     return results

@@ -19,42 +19,99 @@ from torchrl_rnql.evaluation import Rollout, greedy_rollout, lockstep_rollouts
 from torchrl_rnql.experiments.config import ConfigError
 
 __all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "CheckResult", "StallDetector", "make_check_env",
-           "moved_steps", "reached_goal", "steps_to_goal", "survived"]
+           "moved_steps", "orbit_spread", "reached_goal", "steps_to_goal", "survived"]
 
 
 class StallDetector:
-    """True once the robot's net displacement over the last ``window`` steps is under
-    ``min_displacement`` map units: it is spinning or circling on the spot, not moving.
+    """The avoidance run's stop rule besides a collision: True once the robot stalls or orbits.
 
-    See docs/experiments.md ("The stop rules").
+    - **Stall**: its net displacement over the last ``window`` steps is under ``min_displacement``
+      map units (it spins or circles on the spot). Asked every step; the C avoidance step applies
+      the same test (:meth:`stall_rule`).
+    - **Orbit**: every ``sample_every`` steps its position, rounded to whole map units, is a sample
+      (:attr:`track`, the run's compact trajectory); once the samples span ``orbit_window`` steps,
+      the radius of gyration of the last ``orbit_window / sample_every + 1`` of them under
+      ``min_spread`` map units is an orbit: the robot keeps to a small loop however far it moves
+      (the open-loop turns -15, -15, 0, -15, 0 drive a loop of radius 13 that the stall test
+      passes). ``orbit_window=0``: no orbit test (the samples are still kept).
+
+    :attr:`ending` names the test that fired (``"stall"`` or ``"orbit"``). The thresholds were chosen
+    on recorded runs (docs/experiments.md, "The stop rules"; ``scripts/orbit_rule_table.py``).
     """
 
-    def __init__(self, window: int = 100, min_displacement: float = 20.0) -> None:
+    def __init__(self, window: int = 100, min_displacement: float = 20.0, *, orbit_window: int = 1000,
+                 min_spread: float = 50.0, sample_every: int = 50) -> None:
+        for name, value in (("window", window), ("sample_every", sample_every)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"StallDetector: {name} must be an int >= 1, got {value!r}")
+        if isinstance(orbit_window, bool) or not isinstance(orbit_window, int) or orbit_window < 0 or (
+                orbit_window and (orbit_window % sample_every or orbit_window < 2 * sample_every)):
+            raise ValueError(f"StallDetector: orbit_window must be 0 or a multiple >= 2 of sample_every="
+                             f"{sample_every}, got {orbit_window!r}")
+        for name, value in (("min_displacement", min_displacement), ("min_spread", min_spread)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+                raise ValueError(f"StallDetector: {name} must be a finite number >= 0, got {value!r}")
         self.window = window
         self.min_displacement = min_displacement
+        self.orbit_window = orbit_window
+        self.min_spread = min_spread
+        self.sample_every = sample_every
+        self.track: list = []
+        """``[x, y]`` (whole map units) every ``sample_every`` steps"""
+        self.ending: Optional[str] = None
         self._xy = collections.deque(maxlen=window + 1)
+        self._steps = 0
 
     def __call__(self, info: dict) -> bool:
         pose = info["pose"]
-        self._xy.append((float(pose[0]), float(pose[1])))
-        if len(self._xy) <= self.window:
+        x, y = float(pose[0]), float(pose[1])
+        self._xy.append((x, y))
+        self._steps += 1
+        if len(self._xy) > self.window:
+            (x0, y0), (x1, y1) = self._xy[0], self._xy[-1]
+            if math.hypot(x1 - x0, y1 - y0) < self.min_displacement:
+                self.ending = "stall"
+                return True
+        return self._steps % self.sample_every == 0 and self.sample(x, y)
+
+    def sample(self, x: float, y: float) -> bool:
+        """Add the position of a step that is a multiple of ``sample_every`` (the run did not end
+        there) to :attr:`track`; True (and :attr:`ending` ``"orbit"``) once the orbit test holds.
+        The stall test is :meth:`__call__`'s (or the C step's, see :meth:`stall_rule`)."""
+        self.track.append([round(x), round(y)])
+        n = self.orbit_window // self.sample_every + 1
+        if not self.orbit_window or len(self.track) < n:
             return False
-        (x0, y0), (x1, y1) = self._xy[0], self._xy[-1]
-        return math.hypot(x1 - x0, y1 - y0) < self.min_displacement
+        if orbit_spread(self.track[-n:]) < self.min_spread:
+            self.ending = "orbit"
+            return True
+        return False
 
     def stall_rule(self) -> Optional[tuple[int, float]]:
-        """``(window, min_displacement)`` for a runner that applies this rule itself (the C
-        avoidance step of :func:`~torchrl_rnql.evaluation.lockstep_rollouts`); None once this
-        detector has seen a pose, for a window it cannot take, or for a subclass with its own rule."""
-        if type(self).__call__ is not StallDetector.__call__ or self._xy or not (
-                isinstance(self.window, int) and self.window >= 1):
+        """``(window, min_displacement)`` for a runner that applies the stall test itself (the C
+        avoidance step of :func:`~torchrl_rnql.evaluation.lockstep_rollouts`, which then calls
+        :meth:`sample` every ``sample_every`` steps); None once this detector has seen a pose, or
+        for a subclass with its own rule."""
+        if type(self).__call__ is not StallDetector.__call__ or type(self).sample is not StallDetector.sample or (
+                self._xy or self.track):
             return None
         return self.window, float(self.min_displacement)
 
 
+def orbit_spread(points: Sequence) -> float:
+    """The radius of gyration of ``points`` (``[[x, y], ...]``): the root mean square distance from
+    their centroid, the orbit test's spread (:class:`StallDetector`)."""
+    n = len(points)
+    if n == 0:
+        raise ValueError("orbit_spread: no points")
+    mx = sum(p[0] for p in points) / n
+    my = sum(p[1] for p in points) / n
+    return math.sqrt(sum((p[0] - mx) ** 2 + (p[1] - my) ** 2 for p in points) / n)
+
+
 def survived(rollout: Rollout, cfg) -> bool:
     """Avoidance stop rule: the greedy policy moved ``cfg.success_steps`` steps without a collision
-    and without stalling (:class:`StallDetector`)."""
+    and without stalling or orbiting (:class:`StallDetector`)."""
     return rollout.steps >= cfg.success_steps and not rollout.terminated
 
 

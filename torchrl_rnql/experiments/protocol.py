@@ -34,6 +34,8 @@ import pathlib
 import re
 from typing import IO, Callable, Optional
 
+from torchrl_rnql.experiments.greedy_tests import TRACK_EVERY, compact_tracks, greedy_tests
+
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
            "navigate_trial", "run_all_trials", "run_protocol", "run_trial", "run_trial_batch",
@@ -142,55 +144,8 @@ def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
                 train_steps=result.train_steps, train_time_s=result.train_time_s, check_time_s=result.check_time_s,
                 collisions=result.collisions, lsqi_lambda=result.lsqi_lambda,
                 checkpoint=str(_rel_dir(algo) / f"{result.config.run_name}.pt"),
-                learning_curve=[[int(step), int(value)] for step, value in result.learning_curve], tests={})
-
-
-def _greedy_tests(kind: str, net, cfg, proto: Protocol, *, passed_check: bool = False) -> dict:
-    """The frozen greedy policy of ``net`` from every test start (the lean numpy path).
-
-    Each record has ``steps``, ``collision`` and ``stalled`` (the run ended by the stall rule;
-    only for a task with one: avoidance), goal seeking's also ``reached``.
-
-    ``passed_check``: the module's last stop-rule check passed (a converged avoidance trial). That
-    check's runs were the tests "<world>/<start>" of the training world for each of its starts
-    (``cfg.check_starts``: all four, or nav_1): the same deterministic runs (a named start, no
-    noise) of the same frozen policy, with the same cap and stall rule, so they are not run again;
-    their records are what the check saw, ``success_steps`` steps without a collision or a stall.
-    """
-    from torchrl_rnql.evaluation import GreedyQPolicy
-    from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
-
-    task = TASKS[kind]
-    policy = GreedyQPolicy(net)
-    env_kwargs = task.env_options(cfg)
-    stall_rule = task.make_until is not None
-
-    def record(r) -> dict:
-        out = dict(steps=r.steps, collision=r.outcome == "collision")
-        return dict(out, stalled=r.outcome == "stall") if stall_rule else out
-
-    tests = {}
-    if kind == "avoidance":
-        same_cap = cfg.success_steps == proto.success_steps
-        world0 = cfg.world or task.default_world
-        checked = {(world0, s) for s in task.check_starts(cfg.check_starts)} if passed_check and same_cap else set()
-        runs = [(world, start) for world in AVOIDANCE_TEST_WORLDS for start in NAV_STARTS if (world, start) not in checked]
-        ended = task.greedy_runs([make_check_env(task, w, start=s, **env_kwargs) for w, s in runs], policy,
-                                 proto.success_steps)
-        done = dict(zip(runs, ended))
-        for world in AVOIDANCE_TEST_WORLDS:
-            for start in NAV_STARTS:
-                if (world, start) in checked:
-                    tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False, stalled=False)
-                else:
-                    tests[f"{world}/{start}"] = record(done[(world, start)])
-    else:
-        starts = ["train", *GOAL_TEST_STARTS]
-        ended = task.greedy_runs([make_check_env(task, "open", start=s, **env_kwargs) for s in starts], policy,
-                                 proto.goal_check_steps)
-        for start, r in zip(starts, ended):
-            tests[start] = dict(record(r), reached=task.succeeded(r, cfg))
-    return tests
+                learning_curve=[[int(step), int(value)] for step, value in result.learning_curve], tests={},
+                check_tracks=compact_tracks(result.check_tracks))
 
 
 def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> dict:
@@ -215,8 +170,9 @@ def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> di
             raise
         return _failed_record(kind, algo, seed, failure, str(err))
     record = _trained_record(kind, algo, seed, result)
-    record["tests"] = _greedy_tests(kind, result.net, cfg, proto)  # every test run, the check's too
-    return record
+    record["tests"] = greedy_tests(kind, result.net, cfg, proto)  # every test run, the check's too
+    del record["check_tracks"]
+    return dict(record, track_every=TRACK_EVERY) if kind == "avoidance" else record
 
 
 def _with(cfg, overrides: Optional[dict]):
@@ -315,7 +271,9 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
     cfg = dataclasses.replace(_train_config(kind, record["algo"], record["seed"], proto),
                               **{"check_starts": "first", **used})
     passed = record["converged"] and not rerun_check
-    return dict(record, tests=_greedy_tests(kind, net, cfg, proto, passed_check=passed))
+    tests = greedy_tests(kind, net, cfg, proto, passed_check=passed, check_tracks=record.get("check_tracks"))
+    out = {k: v for k, v in record.items() if k != "check_tracks"}
+    return dict(out, tests=tests, track_every=TRACK_EVERY) if kind == "avoidance" else dict(out, tests=tests)
 
 
 def evaluate_trials(records: list[dict], proto: Protocol, root: str) -> list[dict]:

@@ -39,6 +39,9 @@ class TrainResult:
     """``(learning step, value)`` at each check: the steps the greedy run from the first check start
     moved before a collision, a stall or the cap (avoidance), or its steps to the goal, else the cap
     (goal seeking); ``BehaviourTask.curve``"""
+    check_tracks: dict = dataclasses.field(default_factory=dict)
+    """the compact trajectories (``Rollout.track``) of the last check's runs, by start (avoidance;
+    empty where the task keeps none or no check ran since the run started or resumed)"""
 
 
 class TrainingInterrupted(Interrupted):

@@ -1,0 +1,90 @@
+"""The greedy tests of a trained trial (:mod:`~torchrl_rnql.experiments.protocol`) and their compact trajectories.
+
+Every avoidance test record keeps the run's compact trajectory, ``track``: the positions that the
+stop rule's :class:`~torchrl_rnql.experiments.behaviours.StallDetector` sampled (whole map units),
+thinned to one every :data:`TRACK_EVERY` steps, so that a "converged" module can be looked at
+afterwards (docs/experiments.md, "The stop rules").
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+__all__ = ["TRACK_EVERY", "compact_track", "compact_tracks", "greedy_tests"]
+
+TRACK_EVERY = 500
+"""steps between two points of a record's ``track`` (about 200 characters per 10,000 steps)"""
+
+
+def compact_track(track: Optional[list], sample_every: Optional[int] = None) -> list:
+    """``track`` (a :class:`StallDetector`'s samples, one every ``sample_every`` steps: by default
+    the rule's) thinned to the points at multiples of :data:`TRACK_EVERY` steps; [] for None."""
+    from torchrl_rnql.experiments.behaviours import StallDetector
+
+    every = StallDetector().sample_every if sample_every is None else sample_every
+    if TRACK_EVERY % every:
+        raise ValueError(f"compact_track: TRACK_EVERY={TRACK_EVERY} is not a multiple of sample_every={every}")
+    k = TRACK_EVERY // every
+    return [list(p) for p in (track or [])[k - 1::k]]
+
+
+def compact_tracks(tracks: Optional[dict]) -> dict:
+    """:func:`compact_track` of each run of a check (``{start: track}``)."""
+    return {start: compact_track(track) for start, track in (tracks or {}).items()}
+
+
+def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
+                 check_tracks: Optional[dict] = None) -> dict:
+    """The frozen greedy policy of ``net`` from every test start (the lean numpy path), for the
+    protocol ``proto``.
+
+    Each record has ``steps``, ``collision`` and ``stalled`` (the run ended by the stall rule, a
+    stall or an orbit; only for a task with one: avoidance), avoidance's also ``track``
+    (:func:`compact_track`) and, where the orbit test ended it, ``orbit``; goal seeking's ``reached``.
+
+    ``passed_check``: the module's last stop-rule check passed (a converged avoidance trial). That
+    check's runs were the tests "<world>/<start>" of the training world for each of its starts
+    (``cfg.check_starts``: all four, or nav_1): the same deterministic runs (a named start, no
+    noise) of the same frozen policy, with the same cap and stall rule, so they are not run again;
+    their records are what the check saw, ``success_steps`` steps without a collision or a stall,
+    with the check's tracks ``check_tracks`` (``{start: compact track}``, the trial record's).
+    """
+    from torchrl_rnql.evaluation import GreedyQPolicy
+    from torchrl_rnql.experiments.behaviours import TASKS, make_check_env
+    from torchrl_rnql.experiments.protocol import AVOIDANCE_TEST_WORLDS, GOAL_TEST_STARTS, NAV_STARTS
+
+    task = TASKS[kind]
+    policy = GreedyQPolicy(net)
+    env_kwargs = task.env_options(cfg)
+    stall_rule = task.make_until is not None
+
+    def record(r) -> dict:
+        out = dict(steps=r.steps, collision=r.outcome == "collision")
+        if not stall_rule:
+            return out
+        orbit = {"orbit": True} if r.ending == "orbit" else {}
+        return dict(out, stalled=r.outcome == "stall", **orbit, track=compact_track(r.track))
+
+    tests = {}
+    if kind == "avoidance":
+        same_cap = cfg.success_steps == proto.success_steps
+        world0 = cfg.world or task.default_world
+        checked = {(world0, s) for s in task.check_starts(cfg.check_starts)} if passed_check and same_cap else set()
+        runs = [(world, start) for world in AVOIDANCE_TEST_WORLDS for start in NAV_STARTS if (world, start) not in checked]
+        ended = task.greedy_runs([make_check_env(task, w, start=s, **env_kwargs) for w, s in runs], policy,
+                                 proto.success_steps)
+        done = dict(zip(runs, ended))
+        for world in AVOIDANCE_TEST_WORLDS:
+            for start in NAV_STARTS:
+                if (world, start) in checked:
+                    tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False, stalled=False,
+                                                     track=(check_tracks or {}).get(start, []))
+                else:
+                    tests[f"{world}/{start}"] = record(done[(world, start)])
+    else:
+        starts = ["train", *GOAL_TEST_STARTS]
+        ended = task.greedy_runs([make_check_env(task, "open", start=s, **env_kwargs) for s in starts], policy,
+                                 proto.goal_check_steps)
+        for start, r in zip(starts, ended):
+            tests[start] = dict(record(r), reached=task.succeeded(r, cfg))
+    return tests
+
