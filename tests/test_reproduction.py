@@ -7,6 +7,7 @@ import pytest
 
 from torchrl_rnql.experiments import protocol as P
 from torchrl_rnql.experiments.checkpoints import load_module
+from torchrl_rnql.experiments.greedy_tests import TRACK_EVERY
 from torchrl_rnql.experiments.report import tables
 from torchrl_rnql.experiments.reproduction import reproduce
 
@@ -98,8 +99,11 @@ def test_a_converged_trials_last_check_stands_for_its_test_from_the_check_start(
         assert tested == P.evaluate_trial(r, TINY, str(tmp_path), rerun_check=True)
         if r["converged"]:
             for start in P.NAV_STARTS:
-                assert tested["tests"][f"simple/{start}"] == dict(steps=TINY.success_steps, collision=False,
-                                                                  stalled=False)
+                test = tested["tests"][f"simple/{start}"]
+                track = test.pop("track")  # the check's compact trajectory: a point every TRACK_EVERY steps
+                assert test == dict(steps=TINY.success_steps, collision=False, stalled=False)
+                assert len(track) == TINY.success_steps // TRACK_EVERY and all(
+                    len(p) == 2 and all(isinstance(v, int) for v in p) for p in track)
 
 
 @pytest.mark.parametrize("message, failure", [

@@ -139,7 +139,7 @@ def _failed_record(kind: str, algo: str, seed: int, failure: str, message: str) 
 
 
 def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
-    """A trained trial's record, its ``tests`` still empty (:func:`_greedy_tests` fills them)."""
+    """A trained trial's record, its ``tests`` still empty (:func:`~torchrl_rnql.experiments.greedy_tests.greedy_tests` fills them)."""
     return dict(kind=kind, algo=algo, seed=seed, init_failed=False, failure="", converged=result.converged,
                 train_steps=result.train_steps, train_time_s=result.train_time_s, check_time_s=result.check_time_s,
                 collisions=result.collisions, lsqi_lambda=result.lsqi_lambda,
@@ -254,7 +254,8 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
 
     A converged avoidance trial's tests from the check's starts (``simple/nav_1`` to ``nav_4``, or
     ``nav_1`` alone with ``check_starts="first"``) are its last stop-rule check, which passed; they
-    are not run again unless ``rerun_check`` (see :func:`_greedy_tests`).
+    are not run again unless ``rerun_check`` or the record lacks their tracks, ``check_tracks`` (a
+    record already tested; see :func:`~torchrl_rnql.experiments.greedy_tests.greedy_tests`).
     """
     import torch
 
@@ -270,7 +271,8 @@ def evaluate_trial(record: dict, proto: Protocol, root: str, *, rerun_check: boo
     used = {k: trained[k] for k in ("world", "success_steps", "forward_reward", "check_starts") if k in trained}
     cfg = dataclasses.replace(_train_config(kind, record["algo"], record["seed"], proto),
                               **{"check_starts": "first", **used})
-    passed = record["converged"] and not rerun_check
+    # a record without its check's tracks (one tested before) runs the check's starts again
+    passed = record["converged"] and not rerun_check and "check_tracks" in record
     tests = greedy_tests(kind, net, cfg, proto, passed_check=passed, check_tracks=record.get("check_tracks"))
     out = {k: v for k, v in record.items() if k != "check_tracks"}
     return dict(out, tests=tests, track_every=TRACK_EVERY) if kind == "avoidance" else dict(out, tests=tests)

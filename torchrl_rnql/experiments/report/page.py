@@ -94,6 +94,10 @@ def _protocol(run: dict) -> str:
         lines += ["", "A greedy run with the stall rule (`StallDetector`) also ends, as a stall, when the robot's "
                   "net displacement over the last " + f"{stall.get('window')} steps is under "
                   f"{stall.get('min_displacement')} map units (it spins on the spot)."]
+        if stall.get("orbit_window"):
+            lines[-1] += (f" It also ends, as a stall named `orbit` in the records, when the positions sampled every "
+                          f"{stall.get('sample_every')} steps over the last {stall.get('orbit_window')} steps have a "
+                          f"radius of gyration under {stall.get('min_spread')} map units (it keeps to a small loop).")
     env = rules.get("environment_defaults")
     if env:
         lines += ["", "Environment options (`RobotEnv`'s defaults, which a task's options override; "
