@@ -248,12 +248,14 @@ def test_trial_records_carry_the_curve_and_outcomes_and_reuse_exactly_the_checks
         assert r["learning_curve"] and all(isinstance(p, list) and len(p) == 2 for p in r["learning_curve"])
         tested = P.evaluate_trial(r, TINY_PROTO, str(tmp_path))
         assert tested == P.evaluate_trial(r, TINY_PROTO, str(tmp_path), rerun_check=True)  # reuse is exact
-        assert all(set(t) == {"steps", "collision", "stalled"} for t in tested["tests"].values())
+        assert all(set(t) - {"orbit"} == {"steps", "collision", "stalled", "track"} for t in tested["tests"].values())
+        assert all(t.get("orbit", True) and t["stalled"] for t in tested["tests"].values() if "orbit" in t)
         assert not any(t["collision"] and t["stalled"] for t in tested["tests"].values())
         if r["converged"]:
             starts = AVOIDANCE.check_starts(mode)
             for s in starts:
-                assert tested["tests"][f"simple/{s}"] == dict(steps=200, collision=False, stalled=False)
+                test = dict(tested["tests"][f"simple/{s}"])
+                assert test.pop("track") == [] and test == dict(steps=200, collision=False, stalled=False)
             runs = _count_runs(monkeypatch)
             P.evaluate_trial(r, TINY_PROTO, str(tmp_path))
             assert len(runs) == 12 - len(starts)  # the check's runs are not run again
