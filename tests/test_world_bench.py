@@ -158,3 +158,21 @@ def test_trajectory_members_append_and_a_torn_last_member_is_skipped_with_a_warn
     with pytest.warns(RuntimeWarning, match="torn or corrupt"):
         assert read_trajectories(path) == first
     assert read_trajectories(tmp_path / "none.gz") == []
+
+
+def test_the_committed_results_page_shows_the_table_of_the_committed_records():
+    import pathlib
+
+    from torchrl_rnql.bench.world_report import table
+    from torchrl_rnql.experiments.jsonlines import read_records
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    records = read_records(root / "benchmarks" / "results" / "worlds" / "reported.jsonl")
+    page = (root / "docs" / "unknown_worlds_results.md").read_text()
+    assert table(records) in page, ("docs/unknown_worlds_results.md is stale: rnql-bench worlds --records "
+                                    "benchmarks/results/worlds/reported.jsonl --page docs/unknown_worlds_results.md")
+    runs = [r for r in records if r["kind"] == "run"]
+    # every unit ran every pair of the reported set once
+    pairs = sum(len(line["pairs"]) for line in W.read_manifest()["reported"])
+    units = {(r["algo"], r["seed"]) for r in runs}
+    assert len(runs) == pairs * len(units) and len({(r["algo"], r["seed"], r["world"], r["start"]) for r in runs}) == len(runs)

@@ -4,9 +4,9 @@ One run is one controller from one planner-proven ``start -> goal`` pair of one 
 ``RNQL/Navigation-v0`` with the task's default sensors and actions. Its record (docs/benchmarks.md,
 "Unknown worlds") holds:
 
-* ``ending``: ``reached``, ``collision``, ``stall`` (the stall rule of the avoidance checks,
-  :class:`~torchrl_rnql.experiments.behaviours.StallDetector`, applies to navigation too) or
-  ``timeout`` (``max_steps``);
+* ``ending``: ``reached``, ``collision``, ``stall`` (the stop rule of the avoidance checks,
+  :class:`~torchrl_rnql.experiments.behaviours.StallDetector`, applies to navigation too: a stall on
+  the spot, or an orbit in a small loop, which the record's ``orbit`` marks) or ``timeout`` (``max_steps``);
 * ``spl``: success weighted by path length (Anderson et al. 2018), ``S l / max(p, l)`` with ``p`` the
   robot's path length and ``l`` the planner's shortest path less the goal radius (the run ends on
   entering the goal's disc);
@@ -77,9 +77,10 @@ def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_st
         avoided[0] += bool(use_avoidance(float(np.min(obs[:n])) * d_max, d_s))
         return policy(obs)
 
+    detector = StallDetector()
     t0 = time.perf_counter()
     r = greedy_rollout(env, counted, max_steps=max_steps, options={"start": pair.start}, record="pose",
-                       until=StallDetector())
+                       until=detector)
     wall = time.perf_counter() - t0
     poses = r.trajectory
     path = float(np.hypot(*np.diff(poses[:, :2], axis=0).T).sum())
@@ -92,6 +93,8 @@ def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_st
                path_length=round(path, 2), shortest=round(pair.shortest, 2), spl=round(spl, 4),
                min_clearance=round(clear, 2), avoidance_share=round(avoided[0] / max(r.steps, 1), 3),
                eval_wall_s=round(wall, 3))
+    if ending == "stall":
+        rec["orbit"] = detector.ending == "orbit"
     return rec, _compact(poses)
 
 
