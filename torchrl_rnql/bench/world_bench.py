@@ -119,7 +119,11 @@ def _suite_units(o: WorldBenchOptions) -> list:
     if not path.is_file():
         raise BenchError(f"--suite_records: no record file {path}")
     modules = path.with_name(path.stem + "_modules")
-    by = {(r["task"], r["algo"], r["seed"]): r for r in read_records(path) if r.get("protocol", "v1") == "v1"}
+    by: dict = {}
+    for r in read_records(path):  # a run trained alone (--alone) is preferred to a batched one of the same seed
+        k = (r["task"], r["algo"], r["seed"])
+        if r.get("protocol", "v1") == "v1" and (k not in by or r.get("alone")):
+            by[k] = r
     units = []
     for algo in o.algos:
         for seed in o.seeds:
@@ -131,7 +135,7 @@ def _suite_units(o: WorldBenchOptions) -> list:
             paths = [modules / r["module"] if r.get("module") else None for r in recs]
             config = dict(modules=[str(p.relative_to(modules)) if p else None for p in paths],
                           solved=[bool(r["solved"]) for r in recs],
-                          train_wall_s=round(sum(r["wall_s"] for r in recs), 3),
+                          train_wall_s=round(sum(r["wall_s"] for r in recs), 3), alone=all(r.get("alone") for r in recs),
                           train_frames=sum(int(r.get("frames", 0)) for r in recs),
                           batch_wall_s=[(r.get("batch") or {}).get("wall_s") for r in recs])
             if None in paths:

@@ -35,11 +35,12 @@ def table(records) -> str:
     rows = summarise(runs)
     every = summarise([dict(r, level="all") for r in runs])
     lines = ["| controller | level | seeds | runs | reached % | SPL | collision % | stall % | timeout % | "
-             "median min clearance | median steps | avoidance steps % | training wall per seed, s |",
+             "median min clearance | median steps | avoidance steps % | training wall alone per seed, s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     algos = sorted({a for a, _ in rows}, key=str)
     for algo in algos:
-        walls = [u["config"].get("train_wall_s") for (a, _), u in units.items() if a == algo]
+        walls = [u["config"].get("train_wall_s") for (a, _), u in units.items()
+                 if a == algo and u["config"].get("alone")]
         walls = [w for w in walls if w is not None]
         wall = _fmt(float(np.median(walls)), ".1f") if walls else "-"
         for level in ("sparse", "dense", "maze", "all"):
@@ -53,6 +54,58 @@ def table(records) -> str:
     missing = sum(r["ending"] == "no_module" for r in runs)
     if missing:
         lines.append(f"\n{missing} runs had no module to drive (their training failed) and count as failures.")
+    return "\n".join(lines)
+
+
+TARGETS = dict(algo="rnql-robust", reached=97.0, spl=0.8, collision=1.0, wall_ratio=1 / 3)
+"""docs/unknown_worlds.md's targets for the preset on the reported worlds (all levels together)."""
+REACTIVE = ("potential_field", "bug")
+SHIPPED = ("rnql-shipped", "bpql-shipped")
+
+
+def _alone_walls(records) -> dict:
+    """``{algo: median training wall per seed}`` of the units whose modules were trained alone (``--alone``)."""
+    units = [u for u in records if u.get("kind") == "unit" and u["config"].get("train_wall_s") is not None
+             and u["config"].get("alone")]
+    out = {}
+    for algo in {u["algo"] for u in units}:
+        walls = [u["config"]["train_wall_s"] for u in units if u["algo"] == algo]
+        out[algo] = float(np.median(walls))
+    return out
+
+
+def targets(records) -> str:
+    """The targets' verdicts, each with the measured value and the gap (from the records only)."""
+    runs = _runs(records)
+    every = summarise([dict(r, level="all") for r in runs])
+    algo = TARGETS["algo"]
+    ours = every.get((algo, "all"))
+    if ours is None:
+        return f"No runs of {algo}: no verdict on the targets."
+    learned = [a for (a, _) in every if a != algo and a not in REACTIVE]
+    peers = [a for a in learned + list(REACTIVE) if (a, "all") in every]
+    lines = []
+
+    def verdict(ok, text):
+        lines.append(f"- {'met' if ok else '**missed**'}: {text}")
+
+    verdict(ours["reached"] >= TARGETS["reached"], f"reached {ours['reached']:.1f}% of goals (target >= "
+            f"{TARGETS['reached']:g}%; gap {max(TARGETS['reached'] - ours['reached'], 0):.1f} points)")
+    verdict(ours["spl"] >= TARGETS["spl"], f"SPL {ours['spl']:.3f} (target >= {TARGETS['spl']:g})")
+    verdict(ours["collision"] <= TARGETS["collision"], f"collisions {ours['collision']:.1f}% (target <= "
+            f"{TARGETS['collision']:g}%)")
+    for peer in peers:
+        row = every[(peer, "all")]
+        verdict(ours["reached"] > row["reached"] or (ours["reached"] == row["reached"] and ours["spl"] >= row["spl"]),
+                f"ahead of {peer}: reached {ours['reached']:.1f}% against {row['reached']:.1f}%, SPL "
+                f"{ours['spl']:.3f} against {row['spl']:.3f}")
+    walls = _alone_walls(records)
+    rivals = {a: w for a, w in walls.items() if a != algo and a not in SHIPPED}
+    if algo in walls and rivals:
+        best = min(rivals, key=lambda a: (-every[(a, "all")]["reached"], rivals[a]))
+        ratio = walls[algo] / rivals[best] if rivals[best] > 0 else float("inf")
+        verdict(ratio <= TARGETS["wall_ratio"], f"training wall {walls[algo]:.1f} s per seed against the best learned "
+                f"peer's ({best}) {rivals[best]:.1f} s: {ratio:.2f}x (target <= {TARGETS['wall_ratio']:.2f}x)")
     return "\n".join(lines)
 
 
@@ -137,7 +190,9 @@ def write_page(records_path, page) -> pathlib.Path:
             + ", ".join(f"`{c}`" for c in commits) + ".", "",
             "Endings: " + ", ".join(ENDINGS) + ". SPL: success weighted by the planner's shortest path "
             "(Anderson et al. 2018). The planner knows the map: its SPL is 1 and its success 100% by construction.", "",
-            table(records), "", "## Gallery", "",
+            table(records), "", "## Targets", "",
+            "The preset's targets on the reported worlds (all levels), docs/unknown_worlds.md, \"Targets\":", "",
+            targets(records), "", "## Gallery", "",
             "Per level, the pairs that most controllers failed (the first training seed of each); dashed: the "
             "planner's path; marks at a trajectory's end: * reached, x collision, o stall, square timeout.", ""]
     text += [f"![{p.stem}](figures/unknown_worlds/{p.name})" for p in figs]
