@@ -44,6 +44,7 @@ def test_the_wheel_holds_the_shipped_modules_worlds_and_entry_points(wheel_env):
         for algo in ("rnql", "bpql"):
             assert f"torchrl_rnql/experiments/shipped/{task}_{algo}.pt" in names
     assert {f"rnql_envs/worlds/{w}.yaml" for w in ("simple", "complex", "maze", "open")} <= set(names)
+    assert "torchrl_rnql/bench/world_sets.jsonl" in names  # rnql-bench worlds checks its sets against it
     # every module of the checkout is in the wheel (the package list in pyproject.toml is explicit)
     sources = {str(p.relative_to(REPO)) for p in (REPO / "torchrl_rnql").rglob("*.py")}
     sources |= {"rnql_envs/" + str(p.relative_to(REPO / "envs")) for p in (REPO / "envs").rglob("*.py")}
