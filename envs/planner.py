@@ -1,6 +1,6 @@
 """A map-aware grid planner: exact clearance on a grid, the inflated free space, shortest paths.
 
-The benchmark of generated worlds (docs/benchmarks.md, "Unknown worlds") uses it twice: to prove each
+The benchmark of generated worlds (docs/unknown_worlds.md) uses it twice: to prove each
 start/goal pair reachable for the robot's body, and as the shortest path length of SPL (success
 weighted by path length, Anderson et al. 2018). It knows the whole map, which the robot does not: it
 is the upper bound on path length, not a controller.

@@ -146,7 +146,7 @@ def _robust_remedies_parser() -> ArgumentParser:
 
 def _worlds_parser() -> ArgumentParser:
     p = _parser(f"{PROG} worlds", "Navigation on generated unknown worlds: every controller from every planner-proven "
-                                  "pair of a world set, one record per run (docs/benchmarks.md, \"Unknown worlds\").")
+                                  "pair of a world set, one record per run (docs/unknown_worlds.md).")
     _records(p, "the run records (JSON Lines): read, and each new run appended (trajectories beside it)")
     p.add_argument("--set", type=str, default="reported", help="tuning or reported")
     p.add_argument("--levels", nargs="+", type=str, default=["sparse", "dense", "maze"], help="difficulty levels")

@@ -7,8 +7,7 @@ unit whose runs are all in the file is not run again, so the command resumes. Th
 trajectories go to ``<records stem>_trajectories.jsonl.gz`` beside it, one gzip member (JSON Lines)
 appended per world once its runs are recorded (a killed run loses at most one world's trajectories;
 :func:`read_trajectories` reads the members whole and warns at a torn last one). The set is regenerated from its
-seeds and checked against the committed manifest before anything runs (docs/benchmarks.md,
-"Unknown worlds").
+seeds and checked against the committed manifest before anything runs (docs/unknown_worlds.md).
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """Navigation runs on the generated worlds (:mod:`torchrl_rnql.bench.worlds`) and their metrics.
 
 One run is one controller from one planner-proven ``start -> goal`` pair of one world, on
-``RNQL/Navigation-v0`` with the task's default sensors and actions. Its record (docs/benchmarks.md,
-"Unknown worlds") holds:
+``RNQL/Navigation-v0`` with the task's default sensors and actions. Its record (docs/unknown_worlds.md)
+holds:
 
 * ``ending``: ``reached``, ``collision``, ``stall`` (the stop rule of the avoidance checks,
   :class:`~torchrl_rnql.experiments.behaviours.StallDetector`, applies to navigation too: a stall on

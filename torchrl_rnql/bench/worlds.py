@@ -1,6 +1,6 @@
 """The generated benchmark of unknown worlds: three difficulty levels, tuning and reported sets, a manifest.
 
-docs/benchmarks.md, "Unknown worlds", states the design. In short:
+docs/unknown_worlds.md states the design. In short:
 
 * **Levels.** ``sparse``: 4-8 convex obstacles at least 35-50 units apart; ``dense``: 14-20 obstacles
   with gaps of 14-24 units (the robot is 8 x 6, its circumradius 5: a 14-unit gap leaves it 2 units a
