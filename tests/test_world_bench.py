@@ -176,3 +176,30 @@ def test_the_committed_results_page_shows_the_table_of_the_committed_records():
     pairs = sum(len(line["pairs"]) for line in W.read_manifest()["reported"])
     units = {(r["algo"], r["seed"]) for r in runs}
     assert len(runs) == pairs * len(units) and len({(r["algo"], r["seed"], r["world"], r["start"]) for r in runs}) == len(runs)
+
+
+def test_the_switch_tuning_scores_every_safe_distance_on_the_tuning_pairs_and_its_choice_is_the_records(tmp_path):
+    from torchrl_rnql.bench import switch_tuning as st
+    from torchrl_rnql.experiments.checkpoints import shipped_checkpoint
+
+    paths = [shipped_checkpoint("avoidance"), shipped_checkpoint("goal_seeking")]
+    units = lambda algo, seeds: [dict(seed=s, paths=paths if s == 1000 else None) for s in seeds]  # noqa: E731
+    records = st.tune_switch(units, ["rnql"], seeds=(1000, 1001), grid=(10.0, 15.0), limit=1)
+    assert [(r["controller"], r["params"]["safe_distance"]) for r in records] == [("rnql", 10.0), ("rnql", 15.0)]
+    pairs = sum(len(bw.pairs) for bw in W.world_set("tuning", limit=1))
+    for r in records:
+        assert r["runs"] == 2 * pairs and [p["seed"] for p in r["seeds"]] == [1000, 1001]
+        assert r["seeds"][1]["outcomes"] == "n" * pairs and r["seeds"][1]["success"] == 0  # no module: all fail
+        assert r["success"] == r["seeds"][0]["success"] == r["seeds"][0]["outcomes"].count("r")
+    path = tmp_path / "switch.jsonl"
+    st.write(path, records, dict(seeds=[1000, 1001]))
+    best = max(records, key=lambda r: (r["success"], -(r["mean_steps"] or 1e9), -r["params"]["safe_distance"]))
+    assert st.chosen(path) == {"rnql": best["params"]["safe_distance"]}
+
+
+def test_tune_switch_refuses_reported_seeds():
+    from torchrl_rnql.bench.records import BenchError
+    from torchrl_rnql.bench.world_bench import WorldBenchOptions, tune_switch
+
+    with pytest.raises(BenchError, match="reported seeds"):
+        tune_switch(WorldBenchOptions(records="x.jsonl", suite_records="s.jsonl", algos=("rnql",), seeds=(1000, 2003)))

@@ -159,6 +159,13 @@ def _worlds_parser() -> ArgumentParser:
     p.add_argument("--algos", nargs="*", type=str, default=[], help="the suite algorithms whose modules to drive")
     p.add_argument("--seeds", nargs="*", type=int, default=[], help="their training seeds")
     p.add_argument("--max_steps", type=int, default=2000, help="the step cap of a run (its ending: timeout)")
+    p.add_argument("--switch_tuning", type=Optional[str], default=None,
+                   help="the switch's tuning records: drive each learned algorithm at its tuned safe distance "
+                        "(runs labelled <algo>:tuned)")
+    p.add_argument("--tune_switch", action="store_true",
+                   help="tune the switch's safe distance of --algos (modules of --suite_records, --seeds: tuning "
+                        "seeds) on the tuning worlds, the reactive controllers' budget; --records gets the tuning "
+                        "records (rewritten whole)")
     p.add_argument("--check", action="store_true", help="run nothing: regenerate the set, compare it with the "
                                                        "committed manifest and print its hash")
     p.add_argument("--write_worlds", type=Optional[str], default=None,
@@ -267,7 +274,11 @@ def _worlds(ns, argv) -> None:
     o = world_bench.WorldBenchOptions(records=ns.records, set=ns.set, levels=tuple(ns.levels), limit=ns.limit,
                                       controllers=tuple(ns.controllers), suite_records=ns.suite_records,
                                       algos=tuple(ns.algos), seeds=tuple(ns.seeds), max_steps=ns.max_steps,
-                                      progress=ns.progress)
+                                      progress=ns.progress, switch_tuning=ns.switch_tuning)
+    if ns.tune_switch:
+        _set_threads()
+        print(world_bench.tune_switch(o, argv))
+        return
     if o.controllers or o.algos or o.seeds or o.suite_records:
         _set_threads()
         world_bench.run_world_bench(o, argv=argv)

@@ -31,7 +31,7 @@ from torchrl_rnql.bench.reactive import DEFAULTS, ReactiveError, make_controller
 from torchrl_rnql.evaluation import greedy_rollout
 from torchrl_rnql.experiments.behaviours import StallDetector
 
-__all__ = ["GRIDS", "HAND_BUILT", "MAX_STEPS", "choose", "run_controller", "score", "tune_reactive",
+__all__ = ["GRIDS", "HAND_BUILT", "MAX_STEPS", "choose", "run_controller", "run_policy", "score", "tune_reactive",
            "tuning_worlds"]
 
 MAX_STEPS = 2000
@@ -60,21 +60,31 @@ def tuning_worlds(limit: int = TUNING_PER_LEVEL) -> list[tuple[str, rnql_envs.Wo
             for p in bw.pairs]
 
 
-def run_controller(name: str, params: dict, world, start: str, goal: str, *, max_steps: int = MAX_STEPS) -> dict:
-    """One greedy run of a controller: ``{"outcome", "steps"}``, the outcome that of
+def run_policy(make_policy, world, start: str, goal: str, *, max_steps: int = MAX_STEPS) -> dict:
+    """One greedy run of ``make_policy(env)``: ``{"outcome", "steps"}``, the outcome that of
     :attr:`~torchrl_rnql.evaluation.Rollout.outcome`: reached, collision, stall (the :class:`StallDetector`
     fired) or cap."""
     env = gym.make("RNQL/Navigation-v0", world=world, start=start, goal=goal).unwrapped
-    policy = make_controller(name, env, **params)
-    policy.reset()
+    policy = make_policy(env)
+    if hasattr(policy, "reset"):
+        policy.reset()
     rollout = greedy_rollout(env, policy, max_steps=max_steps, until=StallDetector())
     return {"outcome": rollout.outcome, "steps": rollout.steps}
 
 
-def score(name: str, params: dict, cases, *, max_steps: int = MAX_STEPS) -> dict:
+def run_controller(name: str, params: dict, world, start: str, goal: str, *, max_steps: int = MAX_STEPS) -> dict:
+    """:func:`run_policy` of the reactive controller ``name`` with ``params``."""
+    return run_policy(lambda env: make_controller(name, env, **params), world, start, goal, max_steps=max_steps)
+
+
+def score(name: str, params: dict, cases, *, max_steps: int = MAX_STEPS, make_policy=None) -> dict:
     """The runs of one configuration over ``cases`` (``(world, start, goal)``): ``{"success", "runs",
-    "outcomes", "mean_steps"}``, ``mean_steps`` over the successes (None without one)."""
-    runs = [run_controller(name, params, world, start, goal, max_steps=max_steps) for world, start, goal in cases]
+    "outcomes", "mean_steps"}``, ``mean_steps`` over the successes (None without one). ``make_policy``
+    (``env -> policy``) replaces the reactive controller ``name`` (the switch's tuning)."""
+    if make_policy is None:
+        runs = [run_controller(name, params, world, start, goal, max_steps=max_steps) for world, start, goal in cases]
+    else:
+        runs = [run_policy(make_policy, world, start, goal, max_steps=max_steps) for world, start, goal in cases]
     reached = [r["steps"] for r in runs if r["outcome"] == "reached"]
     return {"success": len(reached), "runs": len(runs), "outcomes": "".join(_LETTER[r["outcome"]] for r in runs),
             "mean_steps": sum(reached) / len(reached) if reached else None}

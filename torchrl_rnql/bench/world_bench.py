@@ -40,6 +40,9 @@ class WorldBenchOptions:
     seeds: tuple = ()
     max_steps: int = 2000
     progress: bool = True
+    switch_tuning: Optional[str] = None
+    """the switch's tuning records (:mod:`~torchrl_rnql.bench.switch_tuning`): each learned algorithm at its
+    chosen safe distance, its runs labelled ``<algo>:tuned``"""
 
 
 def controller_names() -> list:
@@ -110,7 +113,7 @@ def _reactive_unit(name: str):
                 make=lambda: (lambda env: reactive.make_controller(name, env)))
 
 
-def _suite_units(o: WorldBenchOptions) -> list:
+def _suite_units(o: WorldBenchOptions, safe_distance: Optional[dict] = None) -> list:
     from torchrl_rnql.bench.world_runs import learned_controller
     from torchrl_rnql.experiments.navigation import load_behaviours
 
@@ -140,8 +143,16 @@ def _suite_units(o: WorldBenchOptions) -> list:
             if None in paths:
                 config["error"] = "a module is missing: its training failed (" + "; ".join(
                     str(r.get("error")) for r in recs if not r.get("module")) + ")"
-            units.append(dict(algo=algo, seed=int(seed), config=config,
-                              make=(lambda p=paths: learned_controller(*load_behaviours(*p))) if None not in paths else None))
+            d_s = None if safe_distance is None else safe_distance.get(algo)
+            if safe_distance is not None and d_s is None:
+                raise BenchError(f"--switch_tuning: no tuned safe distance for {algo}")
+            if d_s is not None:
+                config["safe_distance"] = d_s
+            ok = None not in paths
+            units.append(dict(algo=algo if d_s is None else f"{algo}:tuned", seed=int(seed), config=config,
+                              paths=paths if ok else None,
+                              make=(lambda p=paths, d=d_s: learned_controller(*load_behaviours(*p), safe_distance=d))
+                              if ok else None))
     return units
 
 
@@ -159,10 +170,50 @@ def controller_units(o: WorldBenchOptions) -> list:
     if o.algos or o.seeds or o.suite_records:
         if not (o.algos and o.seeds and o.suite_records):
             raise BenchError("--suite_records, --algos and --seeds go together (the learned modules to drive)")
-        units += _suite_units(o)
+        tuned = None
+        if o.switch_tuning:
+            from torchrl_rnql.bench.switch_tuning import chosen
+
+            if not pathlib.Path(o.switch_tuning).is_file():
+                raise BenchError(f"--switch_tuning: no tuning records {o.switch_tuning}")
+            tuned = chosen(o.switch_tuning)
+        units += _suite_units(o, tuned)
     if not units:
         raise BenchError("nothing to run: give --controllers, or --suite_records with --algos and --seeds")
     return units
+
+
+def tune_switch(o: WorldBenchOptions, argv=None) -> str:
+    """Tune the safe distance of ``o.algos`` on the tuning worlds (:mod:`~torchrl_rnql.bench.switch_tuning`),
+    write the records to ``o.records``; the table and the choices."""
+    import sys
+    import time
+
+    from torchrl_rnql.bench import reactive_tuning as rt
+    from torchrl_rnql.bench import switch_tuning as st
+
+    if not (o.algos and o.seeds and o.suite_records) or o.controllers:
+        raise BenchError("--tune_switch: give --suite_records, --algos and --seeds (the tuning seeds), no --controllers")
+    if set(o.seeds) & {2000 + i for i in range(20)}:
+        raise BenchError(f"--tune_switch: seeds {sorted(o.seeds)} include reported seeds (2000-2019)")
+
+    def units_of(algo, seeds):
+        return _suite_units(WorldBenchOptions(records=o.records, suite_records=o.suite_records, algos=(algo,),
+                                              seeds=tuple(seeds)))
+
+    started = time.perf_counter()
+    records = st.tune_switch(units_of, o.algos, o.seeds)
+    labels = [w[0] for w in rt.tuning_worlds()]
+    header = {"worlds": labels, "set": "tuning", "per_level": rt.TUNING_PER_LEVEL, "seeds": list(o.seeds),
+              "suite_records": str(o.suite_records), "max_steps": rt.MAX_STEPS,
+              "wall_s": round(time.perf_counter() - started, 1), **meta(argv),
+              "command": " ".join(["rnql-bench", *(sys.argv[1:] if argv is None else argv)])}
+    st.write(o.records, records, header)
+    lines = ["| algorithm | safe distance | success | mean steps |", "|---|---|---|---|"]
+    lines += [f"| {r['controller']} | {r['params']['safe_distance']:g} | {r['success']}/{r['runs']} | "
+              f"{'-' if r['mean_steps'] is None else format(r['mean_steps'], '.0f')} |" for r in records]
+    lines += [f"chosen {a}: d_s = {d:g}" for a, d in st.chosen(o.records).items()]
+    return "\n".join(lines)
 
 
 def run_world_bench(o: WorldBenchOptions, argv=None) -> list:

@@ -75,15 +75,20 @@ def _alone_walls(records) -> dict:
 
 
 def targets(records) -> str:
-    """The targets' verdicts, each with the measured value and the gap (from the records only)."""
+    """The targets' verdicts, each with the measured value and the gap (from the records only). Where the
+    learned navigators ran at their tuned safe distances (``<algo>:tuned``), those rows are compared: every
+    controller then had the same tuning budget."""
     runs = _runs(records)
     every = summarise([dict(r, level="all") for r in runs])
-    algo = TARGETS["algo"]
+    tuned = any(str(a).endswith(":tuned") for a, _ in every)
+    algo = TARGETS["algo"] + (":tuned" if tuned else "")
     ours = every.get((algo, "all"))
     if ours is None:
         return f"No runs of {algo}: no verdict on the targets."
-    learned = [a for (a, _) in every if a != algo and a not in REACTIVE]
-    peers = [a for a in learned + list(REACTIVE) if (a, "all") in every]
+    learned = [a for (a, _) in every if a != algo and a not in REACTIVE and a not in SHIPPED
+               and str(a).endswith(":tuned") == tuned]
+    peers = [a for a in learned + list(SHIPPED) + list(REACTIVE) if (a, "all") in every]
+    walls = {a: w for a, w in _alone_walls(records).items() if a == algo or a in learned}
     lines = []
 
     def verdict(ok, text):
@@ -99,8 +104,7 @@ def targets(records) -> str:
         ahead = (ours["reached"], ours["spl"]) > (row["reached"], row["spl"])  # a tie is not ahead
         verdict(ahead, f"ahead of {peer}: reached {ours['reached']:.2f}% against {row['reached']:.2f}%, SPL "
                 f"{ours['spl']:.4f} against {row['spl']:.4f}")
-    walls = _alone_walls(records)
-    rivals = {a: w for a, w in walls.items() if a != algo and a not in SHIPPED}
+    rivals = {a: w for a, w in walls.items() if a != algo}
     if algo in walls and rivals:
         best = min(rivals, key=lambda a: (-every[(a, "all")]["reached"], rivals[a]))
         ratio = walls[algo] / rivals[best] if rivals[best] > 0 else float("inf")
@@ -191,7 +195,8 @@ def write_page(records_path, page) -> pathlib.Path:
             "Endings: " + ", ".join(ENDINGS) + ". SPL: success weighted by the planner's shortest path "
             "(Anderson et al. 2018). The planner knows the map: its SPL is 1 and its success 100% by construction.", "",
             table(records), "", "## Targets", "",
-            "The preset's targets on the reported worlds (all levels), docs/unknown_worlds.md, \"Targets\":", "",
+            "The preset's targets on the reported worlds (all levels), [unknown_worlds.md](unknown_worlds.md), "
+            "\"Targets\" (with the learned navigators at their tuned safe distances where they ran so):", "",
             targets(records), "", "## Gallery", "",
             "Per level, the pairs that most controllers failed (the first training seed of each); dashed: the "
             "planner's path; marks at a trajectory's end: * reached, x collision, o stall, square timeout.", ""]

@@ -39,16 +39,21 @@ TRAJECTORY_STRIDE = 5
 NAV_MAX_STEPS = 2000
 
 
-def learned_controller(avoidance, goal_seeking) -> Callable:
-    """``env -> policy``: the two modules switched by eq. 9 on ``env``'s sensors (the greedy numpy path)."""
+def learned_controller(avoidance, goal_seeking, safe_distance: float | None = None) -> Callable:
+    """``env -> policy``: the two modules switched by eq. 9 on ``env``'s sensors (the greedy numpy path), at
+    the safe distance ``safe_distance`` (None: the env's, the paper's 15); the policy's ``safe_distance``
+    attribute says which."""
     from torchrl.data import Categorical
 
     from torchrl_rnql.switch import BehaviourSwitch
 
     def make(env):
+        d_s = env.safe_distance if safe_distance is None else safe_distance
         switch = BehaviourSwitch(avoidance, goal_seeking, Categorical(env.action_space.n), num_ranges=len(env.sensor),
-                                 sensor_range=env.sensor_range, safe_distance=env.safe_distance)
-        return switch.numpy_policy()
+                                 sensor_range=env.sensor_range, safe_distance=d_s)
+        policy = switch.numpy_policy()
+        policy.safe_distance = d_s
+        return policy
 
     return make
 
@@ -70,7 +75,7 @@ def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_st
     policy = make_policy(env)
     if hasattr(policy, "reset"):
         policy.reset()
-    n, d_max, d_s = len(env.sensor), env.sensor_range, env.safe_distance
+    n, d_max, d_s = len(env.sensor), env.sensor_range, getattr(policy, "safe_distance", env.safe_distance)
     avoided = [0]
 
     def counted(obs):
