@@ -130,10 +130,12 @@ def _gallery(records, folder: pathlib.Path, per_level: int = 4) -> list:
     for r in runs:
         first_seed.setdefault(r["algo"], r["seed"])
     algos = sorted(first_seed, key=str)
+    if any(str(a).endswith(":tuned") for a in algos):  # the compared set: the tuned learned rows, shipped, reactive
+        algos = [a for a in algos if str(a).endswith(":tuned") or a in SHIPPED or a in REACTIVE]
     colour = {a: _COLOURS[i % len(_COLOURS)] for i, a in enumerate(algos)}
     paths = []
     for level in ("sparse", "dense", "maze"):
-        mine = [r for r in runs if r["level"] == level and r["seed"] == first_seed[r["algo"]]]
+        mine = [r for r in runs if r["level"] == level and r["algo"] in algos and r["seed"] == first_seed[r["algo"]]]
         if not mine:
             continue
         fails: dict = {}
@@ -198,7 +200,8 @@ def write_page(records_path, page) -> pathlib.Path:
             "The preset's targets on the reported worlds (all levels), [unknown_worlds.md](unknown_worlds.md), "
             "\"Targets\" (with the learned navigators at their tuned safe distances where they ran so):", "",
             targets(records), "", "## Gallery", "",
-            "Per level, the pairs that most controllers failed (the first training seed of each); dashed: the "
+            "Per level, the pairs that most controllers failed (the compared controllers, the first training seed of "
+            "each); dashed: the "
             "planner's path; marks at a trajectory's end: * reached, x collision, o stall, square timeout.", ""]
     text += [f"![{p.stem}](figures/unknown_worlds/{p.name})" for p in figs]
     atomic_write(page, ("\n".join(text) + "\n").encode())
