@@ -23,7 +23,7 @@ import pathlib
 
 import numpy as np
 
-from torchrl_rnql.experiments.behaviours import AVOIDANCE, StallDetector, orbit_spread
+from torchrl_rnql.experiments.behaviours import AVOIDANCE, OpenLoop, StallDetector, orbit_spread
 from torchrl_rnql.experiments.jsonlines import read_records
 
 OPEN_LOOP = {  # turn sequences (action indices: 0..4 = -30, -15, 0, 15, 30 degrees)
@@ -33,16 +33,6 @@ OPEN_LOOP = {  # turn sequences (action indices: 0..4 = -30, -15, 0, 15, 30 degr
     "-30,-15,0": [0, 1, 2], "-15,-15,0": [1, 1, 2], "-30,0": [0, 2], "-15,0,0,0": [1, 2, 2, 2],
 }
 WORLDS = ("simple", "complex")
-
-
-class OpenLoop:
-    def __init__(self, turns):
-        self.turns, self.t = turns, 0
-
-    def actions(self, observations):
-        action = self.turns[self.t % len(self.turns)]
-        self.t += 1
-        return np.full(len(observations), action, dtype=np.int64)
 
 
 def _runs(policy, world, steps):

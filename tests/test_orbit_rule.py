@@ -5,27 +5,12 @@ import numpy as np
 import pytest
 
 from torchrl_rnql.evaluation import GreedyQPolicy, greedy_rollout, lockstep_rollouts
-from torchrl_rnql.experiments.behaviours import AVOIDANCE, StallDetector, orbit_spread
+from torchrl_rnql.experiments.behaviours import AVOIDANCE, OpenLoop, StallDetector, orbit_spread
 from torchrl_rnql.experiments.checkpoints import load_module, shipped_checkpoint
 from torchrl_rnql.experiments.config import make_config
 from torchrl_rnql.experiments.greedy_tests import TRACK_EVERY, compact_track
 
 ORBIT = (1, 1, 2, 1, 2)  # turns -15, -15, 0, -15, 0 degrees: a loop about 25 x 25 units (issue 23)
-
-
-class OpenLoop:
-    """The same turn sequence whatever the robot senses (every run of a lockstep check at once)."""
-
-    def __init__(self, turns):
-        self.turns, self.t = turns, 0
-
-    def actions(self, observations):
-        action = self.turns[self.t % len(self.turns)]
-        self.t += 1
-        return np.full(len(observations), action, dtype=np.int64)
-
-    def __call__(self, observation):
-        return int(self.actions(observation[None])[0])
 
 
 def _check(policy, check_starts="all", success_steps=50_000):

@@ -149,7 +149,9 @@ def _worlds_parser() -> ArgumentParser:
                                   "pair of a world set, one record per run (docs/unknown_worlds.md).")
     _records(p, "the run records (JSON Lines): read, and each new run appended (trajectories beside it)")
     p.add_argument("--set", type=str, default="reported", help="tuning or reported")
-    p.add_argument("--levels", nargs="+", type=str, default=["sparse", "dense", "maze"], help="difficulty levels")
+    from torchrl_rnql.bench.worlds import LEVELS
+
+    p.add_argument("--levels", nargs="+", type=str, default=list(LEVELS), help="difficulty levels")
     p.add_argument("--limit", type=Optional[int], default=None, help="the first worlds of each level only (a smoke run)")
     p.add_argument("--controllers", nargs="*", type=str, default=[],
                    help="reactive controllers (potential_field, bug) and the shipped modules (rnql-shipped, bpql-shipped)")

@@ -15,11 +15,14 @@ from __future__ import annotations
 import json
 import time
 
+from torchrl_rnql.bench.protocol_v2 import TUNING_SEEDS as PROTOCOL_TUNING_SEEDS
+
 __all__ = ["SAFE_DISTANCES", "TUNING_SEEDS", "chosen", "tune_switch"]
 
 SAFE_DISTANCES = (6.0, 8.0, 10.0, 12.0, 14.0, 15.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0)
 """The grid: 12 values around the paper's 15 map units (the sensor range is 40)."""
-TUNING_SEEDS = (1000, 1001, 1002)
+TUNING_SEEDS = PROTOCOL_TUNING_SEEDS[:3]
+"""the first three of suite v2's tuning seeds (1000-1002)"""
 
 
 def tune_switch(units_of, algos, seeds=TUNING_SEEDS, grid=SAFE_DISTANCES, *, limit=None) -> list[dict]:

@@ -16,6 +16,7 @@ import pathlib
 from typing import Optional
 
 from torchrl_rnql.bench.records import BenchError, meta
+from torchrl_rnql.bench.worlds import LEVELS
 from torchrl_rnql.experiments.jsonlines import append_record, read_records
 
 __all__ = ["SHIPPED", "WorldBenchOptions", "append_trajectories", "controller_units", "read_trajectories",
@@ -30,7 +31,7 @@ LEARNED_TASKS = ("RNQL/Avoidance-v0", "RNQL/GoalSeeking-v0")
 class WorldBenchOptions:
     records: str
     set: str = "reported"
-    levels: tuple = ("sparse", "dense", "maze")
+    levels: tuple = LEVELS
     limit: Optional[int] = None
     controllers: tuple = ()
     """reactive controllers and shipped modules (:func:`controller_names`)"""
@@ -194,8 +195,11 @@ def tune_switch(o: WorldBenchOptions, argv=None) -> str:
 
     if not (o.algos and o.seeds and o.suite_records) or o.controllers:
         raise BenchError("--tune_switch: give --suite_records, --algos and --seeds (the tuning seeds), no --controllers")
-    if set(o.seeds) & {2000 + i for i in range(20)}:
-        raise BenchError(f"--tune_switch: seeds {sorted(o.seeds)} include reported seeds (2000-2019)")
+    from torchrl_rnql.bench.protocol_v2 import REPORTED_SEEDS
+
+    if set(o.seeds) & set(REPORTED_SEEDS):
+        raise BenchError(f"--tune_switch: seeds {sorted(o.seeds)} include reported seeds "
+                         f"({REPORTED_SEEDS[0]}-{REPORTED_SEEDS[-1]})")
 
     def units_of(algo, seeds):
         return _suite_units(WorldBenchOptions(records=o.records, suite_records=o.suite_records, algos=(algo,),
@@ -219,7 +223,7 @@ def tune_switch(o: WorldBenchOptions, argv=None) -> str:
 def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
     """Run every missing unit of ``o`` on its world set; all the run records of ``o.records``."""
     from torchrl_rnql.bench.world_runs import no_module_record, run_worlds
-    from torchrl_rnql.bench.worlds import LEVELS, SETS, check_set
+    from torchrl_rnql.bench.worlds import SETS, check_set
 
     if o.set not in SETS:
         raise BenchError(f"--set: expected one of {list(SETS)}, got {o.set!r}")

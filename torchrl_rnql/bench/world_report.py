@@ -8,6 +8,8 @@ import pathlib
 
 import numpy as np
 
+from torchrl_rnql.bench.reactive import DEFAULTS
+from torchrl_rnql.bench.world_bench import SHIPPED as SHIPPED_MODULES
 from torchrl_rnql.bench.world_runs import ENDINGS, summarise
 
 __all__ = ["table", "write_page"]
@@ -31,7 +33,7 @@ def _fmt(x, spec=".1f", none="-"):
 
 def table(records) -> str:
     """Markdown: one row per (controller, level) and per controller over all levels."""
-    runs, units = _runs(records), _units(records)
+    runs, walls = _runs(records), _alone_walls(records)
     rows = summarise(runs)
     every = summarise([dict(r, level="all") for r in runs])
     lines = ["| controller | level | seeds | runs | reached % | SPL | collision % | stall % | timeout % | "
@@ -39,10 +41,7 @@ def table(records) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     algos = sorted({a for a, _ in rows}, key=str)
     for algo in algos:
-        walls = [u["config"].get("train_wall_s") for (a, _), u in units.items()
-                 if a == algo and u["config"].get("alone")]
-        walls = [w for w in walls if w is not None]
-        wall = _fmt(float(np.median(walls)), ".1f") if walls else "-"
+        wall = _fmt(walls.get(algo), ".1f")
         for level in ("sparse", "dense", "maze", "all"):
             row = (every if level == "all" else rows).get((algo, level))
             if row is None:
@@ -59,13 +58,13 @@ def table(records) -> str:
 
 TARGETS = dict(algo="rnql-robust", reached=97.0, spl=0.8, collision=1.0, wall_ratio=1 / 3)
 """docs/unknown_worlds.md's targets for the preset on the reported worlds (all levels together)."""
-REACTIVE = ("potential_field", "bug")
-SHIPPED = ("rnql-shipped", "bpql-shipped")
+REACTIVE = tuple(DEFAULTS)
+SHIPPED = tuple(SHIPPED_MODULES)
 
 
 def _alone_walls(records) -> dict:
     """``{algo: median training wall per seed}`` of the units whose modules were trained alone (``--alone``)."""
-    units = [u for u in records if u.get("kind") == "unit" and u["config"].get("train_wall_s") is not None
+    units = [u for u in _units(records).values() if u["config"].get("train_wall_s") is not None
              and u["config"].get("alone")]
     out = {}
     for algo in {u["algo"] for u in units}:

@@ -13,13 +13,14 @@ import math
 from typing import Any, Callable, Optional, Sequence
 
 import gymnasium as gym
+import numpy as np
 
 import rnql_envs  # registers the RNQL/* ids
 from torchrl_rnql.evaluation import Rollout, greedy_rollout, lockstep_rollouts
 from torchrl_rnql.experiments.config import ConfigError
 
 __all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "CheckResult", "StallDetector", "make_check_env",
-           "moved_steps", "orbit_spread", "reached_goal", "steps_to_goal", "survived"]
+           "OpenLoop", "moved_steps", "orbit_spread", "reached_goal", "steps_to_goal", "survived"]
 
 
 class StallDetector:
@@ -96,6 +97,23 @@ class StallDetector:
                 self._xy or self.track):
             return None
         return self.window, float(self.min_displacement)
+
+
+class OpenLoop:
+    """A policy that repeats a sequence of action indices whatever the robot senses: the degenerate
+    policies (spins, circles, orbits) the avoidance stop rule must fail (``tests/test_orbit_rule.py``,
+    ``scripts/orbit_rule_table.py``). ``actions`` answers every run of a lockstep check at once."""
+
+    def __init__(self, turns):
+        self.turns, self.t = turns, 0
+
+    def actions(self, observations):
+        action = self.turns[self.t % len(self.turns)]
+        self.t += 1
+        return np.full(len(observations), action, dtype=np.int64)
+
+    def __call__(self, observation):
+        return int(self.actions(observation[None])[0])
 
 
 def orbit_spread(points: Sequence) -> float:
