@@ -33,11 +33,12 @@ def pair(seeds, **opts):
     return batched, singles
 
 
-def test_batched_equals_single_bit_for_bit_when_the_single_takes_the_same_chunks():
+@pytest.mark.parametrize("remedies", [{}, dict(polyak=0.5, ridge_per_row=0.01)])
+def test_batched_equals_single_bit_for_bit_when_the_single_takes_the_same_chunks(remedies):
     """2,000 transitions per learner, a refit every 50: the single FittedQUpdater fed the same 50-row
-    chunks computes the same Gram matrices and beta, bit for bit."""
+    chunks computes the same Gram matrices and beta, bit for bit (with the stays-solved remedies too)."""
     seeds, K = [0, 5, 9], 50
-    batched, singles = pair(seeds, refit_every=K, refit_fraction=0.0, capacity=5000, sweeps=2)
+    batched, singles = pair(seeds, refit_every=K, refit_fraction=0.0, capacity=5000, sweeps=2, **remedies)
     for i, s in enumerate(singles):
         assert torch.equal(s.net.hidden.weight, batched.net.hidden.weight[i])
     chunk = []
@@ -134,6 +135,10 @@ def test_invalid_options_raise():
         make_batched_robust_learner(D, A, [0], refit_every=200, capacity=100)
     with pytest.raises(ValueError, match="refit_fraction"):
         make_batched_robust_learner(D, A, [0], refit_fraction=1.5)
+    with pytest.raises(ValueError, match="polyak"):
+        make_batched_robust_learner(D, A, [0], polyak=0.0)
+    with pytest.raises(ValueError, match="ridge_per_row"):
+        make_batched_robust_learner(D, A, [0], ridge_per_row=-0.1)
     batched, _ = make_batched_robust_learner(D, A, [0])
     with pytest.raises(ValueError, match="trainable_hidden"):
         from torchrl_rnql.batched import BatchedOSELMQNet

@@ -63,6 +63,39 @@ def test_refit_equals_batch_least_squares_with_frozen_targets(sweeps):
     assert up.num_refits == 1 and up.initialized
 
 
+def test_a_ridge_that_grows_with_the_replay_and_polyak_averaging():
+    """ridge_per_row r: the refit of ridge + r n over n rows; polyak t: t beta_refit + (1 - t) beta_before."""
+    data = batch(80)
+    plain, grown = learner(ridge=0.5 + 0.01 * 80), learner(ridge=0.5, ridge_per_row=0.01)
+    for lr in (plain, grown):
+        lr.updater.step(data)
+        lr.updater.refit()
+    H = features(plain.updater, data["observation"])
+    k = max(cond(H.T @ H + 1.3 * torch.eye(16, dtype=torch.float64)), 1.0)
+    assert_rel_close(grown.net.beta, plain.net.beta, k, 16 * 3, what="beta, ridge 0.5 + 0.01 n")
+    avg = learner(polyak=0.25)
+    avg.updater.step(data)
+    avg.updater.refit()
+    first = avg.net.beta.detach().clone().double()
+    ref = learner()
+    ref.updater.step(data)
+    ref.updater.refit()
+    assert torch.equal(first, 0.25 * ref.net.beta.detach().double())  # from beta = 0
+    ref.updater.refit()
+    avg.updater.refit()  # the next refit starts from the averaged beta, so compare with its own sweeps
+    from torchrl_rnql.robust import fitted_q_sweeps
+    up = avg.updater
+    Hn = features(up, data["next", "observation"])
+    cont = float(torch.tensor(0.99)) * (~data["next", "terminated"].squeeze(-1)).double()
+    new, _ = fitted_q_sweeps(H, Hn, data["action"], data["next", "reward"].squeeze(-1).double(), cont, up.gram, 1.0,
+                             first, 3)
+    assert torch.allclose(avg.net.beta.double(), 0.25 * new + 0.75 * first, rtol=0, atol=1e-12)
+    for bad, match in ((dict(polyak=0.0), "polyak"), (dict(polyak=1.5), "polyak"),
+                       (dict(ridge_per_row=-1.0), "ridge_per_row"), (dict(ridge_per_row=float("inf")), "ridge_per_row")):
+        with pytest.raises(ValueError, match=match):
+            learner(**bad)
+
+
 def test_incremental_gram_equals_recomputed_including_a_wrapped_ring():
     up = learner(capacity=50).updater
     for i in range(7):  # 7 x 13 = 91 rows through a ring of 50

@@ -121,6 +121,8 @@ def test_concurrent_writers_append_whole_lines(tmp_path):
      "--robust: expected"),
     (["run", "--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "sweeps=three"],
      "--robust sweeps: 'three' is not"),
+    (["run", "--tasks", "CartPole-v1", "--algos", "rnql-robust", "--seeds", "0", "--robust", "polyak=0"],
+     "--robust: polyak must be in"),
     (["drop", "ppo"], "--algos: unknown ['ppo']"),
     (["run", "--tasks", "CartPole-v1", "--algos", "dqn", "--seeds", "0", "--set", "covariance=shared"], "--set: expected"),
     (["run", "--tasks", "CartPole-v1", "--algos", "rnql", "dqn", "--seeds", "0", "--set", "lr=0.1"],
@@ -270,7 +272,8 @@ def test_tuning_refuses_incomplete_or_mislabelled_cells(tmp_path):
 
 
 @pytest.mark.integration
-def test_sb3_on_the_robot_tasks_saves_a_module_that_acts_as_sb3(tmp_path):
+@pytest.mark.parametrize("algo", ["sb3-dqn", "sb3-ppo"])
+def test_sb3_on_the_robot_tasks_saves_a_module_that_acts_as_sb3(tmp_path, algo):
     pytest.importorskip("stable_baselines3")
     import torch
 
@@ -280,24 +283,33 @@ def test_sb3_on_the_robot_tasks_saves_a_module_that_acts_as_sb3(tmp_path):
     from torchrl_rnql.experiments.protocol import _train_config
 
     proto = robot_runs.robot_protocol(300, 200)
-    trial = sb3.train_sb3("avoidance", 0, proto, tmp_path)
-    # one stop-rule check, at step 250 (every check_every = 250 steps; 300 steps in all)
-    assert trial["train_steps"] <= 300 and [s for s, _ in trial["learning_curve"]] == [250]
+    trial = sb3.train_sb3("avoidance", 0, proto, tmp_path, algo=algo)
+    # a stop-rule check at the first step count >= each multiple of check_every = 250 (300 steps in all;
+    # sb3-ppo steps its 8 environments together and trains whole rollouts of 256 steps: 256, 504 of 512)
+    assert [s for s, _ in trial["learning_curve"]] == ([250] if algo == "sb3-dqn" else [256, 504])
+    assert trial["train_steps"] <= 300 if algo == "sb3-dqn" else trial["train_steps"] == 512  # whole rollouts
     net, ckpt = load_module(tmp_path / trial["checkpoint"], task="avoidance")
-    assert ckpt["source"] == "stable-baselines3" and ckpt["algo"] == "dqn"
+    assert ckpt["source"] == "stable-baselines3" and ckpt["algo"] == "dqn" and trial["checkpoint"].startswith(algo)
     obs = torch.rand(64, net.in_features) * 100
     policy = GreedyQPolicy(net)
     assert (policy.actions(obs.numpy()) == net(obs).argmax(-1).numpy()).mean() > 0.95
-    from stable_baselines3 import DQN
+    from stable_baselines3 import DQN, PPO
 
     import rnql_envs  # noqa: F401  (registers the tasks)
     import gymnasium as gym
 
-    model = DQN("MlpPolicy", gym.make("RNQL/Avoidance-v0"), seed=1, device="cpu",
-                **sb3.sb3_options(_train_config("avoidance", "dqn", 0, proto)))
+    env = gym.make("RNQL/Avoidance-v0")
     with torch.no_grad():
-        assert torch.equal(sb3.to_mlp(model)(obs), model.q_net(obs))  # SB3's Q-values, exactly
-    again = sb3.train_sb3("avoidance", 0, proto, tmp_path / "again")
+        if algo == "sb3-dqn":
+            model = DQN("MlpPolicy", env, seed=1, device="cpu",
+                        **sb3.sb3_options(_train_config("avoidance", "dqn", 0, proto)))
+            assert torch.equal(sb3.to_mlp(model)(obs), model.q_net(obs))  # SB3's Q-values, exactly
+        else:
+            model = PPO("MlpPolicy", env, seed=1, device="cpu")
+            logits = model.policy.action_net(model.policy.mlp_extractor.forward_actor(obs))
+            assert torch.equal(sb3.to_mlp(model)(obs), logits)  # SB3's action logits, exactly
+            assert torch.equal(logits.argmax(-1), model.policy.get_distribution(obs).distribution.probs.argmax(-1))
+    again = sb3.train_sb3("avoidance", 0, proto, tmp_path / "again", algo=algo)
     assert again["learning_curve"] == trial["learning_curve"]  # the same seed, the same run
 
 

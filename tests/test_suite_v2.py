@@ -176,16 +176,26 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
     cols = [c.strip() for c in robust.strip("|").split("|")]
     # N (each seed once: the batched record), solved/N by the final score, median [IQR] of the final scores
     assert cols[2:5] == ["4 (smoke)", "2/4", "340.0 [175.0, 485.0]"]
-    assert cols[5] == "1,000 (3/4 hit)"  # first hits at 1000, 1000, 2000; seed 3 never
+    assert cols[5] == "1,000 [1,000, 1,500] (3/4 hit)"  # first hits at 1000, 1000, 2000; seed 3 never
     assert cols[6] == "391.7"  # median AUC of 490, 490, 293.3, 9
     assert cols[7] == "1.00"  # stays solved: 1, 1, 0 (seed 3 never hit: no value)
-    assert cols[8] == "5.0 (N=1)" and cols[9] == "2.0 (batch of 4)"  # alone measured; batched: 8 s / 4
+    assert cols[8] == "5.0 [5.0, 5.0] (N=1)" and cols[9] == "2.0 (batch of 4)"  # alone measured; batched: 8 s / 4
     sb3_row = next(ln for ln in lines if ln.startswith("| CartPole-v1 | sb3-dqn |"))
-    assert "| 1/1 |" in sb3_row and "| 60.0 (N=1) | - |" in sb3_row
+    assert "| 1/1 |" in sb3_row and "| 60.0 [60.0, 60.0] (N=1) | - |" in sb3_row
     assert not any("| rnql |" in ln for ln in lines)  # the v1 record is not in the v2 table
+    # the targets: rnql-robust's solved count (open below 20 seeds), then against each peer on the task
+    assert "- CartPole-v1: rnql-robust 2/4 solved within 25,000 frames (target 19/20): open (smoke)" in lines
+    versus = next(ln for ln in lines if "against sb3-dqn" in ln)
+    assert "success **missed** (50% against 100%)" in versus and "frames met (median 1,000 against 2,000)" in versus
+    assert "wall alone met (median 5.0 s against 60.0 s (0.08x))" in versus
     assert "No v2 record yet" in "\n".join(report_v2.section([v1]))
     assert not any(ln.startswith("| task |") for ln in report_v2.section([v1]))
+    # the learning-curve quartiles: at each frame at least half the seeds evaluated at, over those seeds
+    frames, q1, med, q3 = report_v2.curve_quartiles(report_v2.per_seed(runs[:4]))
+    assert frames == [1000, 2000, 3000] and med == [290.0, 490.0, 500.0] and q1[0] == 77.25 and q3[2] == 500.0
     page = report.render(runs + [v1], tmp_path / "figures", tmp_path, "x.jsonl", tuning_dir=tmp_path / "none")
+    assert "![CartPole-v1, suite v2](figures/v2_CartPole-v1.png)" in page
+    assert (tmp_path / "figures" / "v2_CartPole-v1.png").read_bytes()[:4] == b"\x89PNG"
     assert "from the 7 run records" in page and "The 6 v2 records are in" in page
     history = page[page.index("## CartPole-v1"):]
     assert "| rnql | 1 (smoke) |" in history and "| rnql-robust | 0 | not run |" in history  # v1 tables: v1 only
@@ -205,3 +215,18 @@ def test_the_robust_preset_solves_cartpole_under_the_final_criterion(tmp_path):
     for r in recs:  # in-training evaluations every 5k frames only (they are not the score): the test's time
         assert r["frames"] == r["budget"] == 25_000 and r["threshold"] == 475.0 and len(r["curve"]) == 5
         assert r["final_score"] >= 475.0 and r["solved"], r
+
+
+def test_a_batch_cut_short_by_a_divergence_counts_its_seeds_runs_alone():
+    """A batch stops when one learner diverges, so its other learners did not train their budget: each seed's
+    run alone (the whole budget) counts instead, and the cut batch gives no batched wall."""
+    held = [(1000, 480.0), (2000, 490.0)]
+    cut = [dict(_hand("CartPole-v1", "bpql", s, 9.0, held[:1], False, n=2, wall=4.0), frames=1000,
+                error="the Q-values of learners [1] became NaN or inf") for s in (0, 1)]
+    alone = [_hand("CartPole-v1", "bpql", 0, 500.0, held, True, n=1, wall=3.0),
+             dict(_hand("CartPole-v1", "bpql", 1, 9.0, held[:1], True, n=1, wall=1.0), frames=1000, error="diverged")]
+    seeds = report_v2.per_seed(cut + alone)
+    assert [(r["seed"], r["alone"], r["final_score"]) for r in seeds] == [(0, True, 500.0), (1, False, 9.0)]
+    row = report_v2.cell_row("CartPole-v1", "bpql", cut + alone, 20)
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[3] == "1/2" and cols[9] == "-" and cols[-1] == "1"  # no full batch; seed 1's error counted once

@@ -167,16 +167,18 @@ class BatchedFittedQUpdater(_BatchedUpdater):
     def __init__(self, net: BatchedOSELMQNet, *, gamma: float = ROBUST.gamma, ridge: float = ROBUST.ridge,
                  refit_every: int = ROBUST.refit_every, refit_fraction: float = ROBUST.refit_fraction,
                  sweeps: int = ROBUST.sweeps, capacity: int = ROBUST.capacity,
+                 ridge_per_row: float = ROBUST.ridge_per_row, polyak: float = ROBUST.polyak,
                  observation_key: NestedKey = "observation") -> None:
         super().__init__(net, gamma, observation_key)
         if net.trainable_hidden:
             raise ValueError("robust RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
         check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
-                            capacity=capacity, deferred_gram=True)
+                            capacity=capacity, deferred_gram=True, ridge_per_row=ridge_per_row, polyak=polyak)
         # gamma as FittedQUpdater reads it from TorchRL's TD(0) estimator, which holds it in float32
         self.gamma = float(torch.tensor(self.gamma, dtype=torch.float32))
         self.ridge, self.refit_every, self.refit_fraction = float(ridge), int(refit_every), float(refit_fraction)
         self.sweeps, self.capacity = int(sweeps), int(capacity)
+        self.ridge_per_row, self.polyak = float(ridge_per_row), float(polyak)
         N, L, A, d, dev = net.num_learners, net.num_hidden, net.num_actions, net.in_features, net.beta.device
         f64 = dict(dtype=torch.float64, device=dev)
         self.register_buffer("obs", torch.zeros(N, self.capacity, d, **f64))
@@ -296,7 +298,8 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         Hn = next_features(H, obs, nxt, lambda x: self._features(i, x))
         cont = self.gamma * (~self.terminated[i, :size]).to(torch.float64)
         beta, _ = fitted_q_sweeps(H, Hn, self.action[i, :size], self.reward[i, :size], cont, self.gram[i],
-                                  self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps)
+                                  self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps,
+                                  ridge_per_row=self.ridge_per_row, polyak=self.polyak)
         if not bool(torch.isfinite(beta).all()):
             raise ValueError(f"BatchedFittedQUpdater: learner {i}'s refit produced a non-finite beta; "
                              "its beta was left as it was.")
@@ -312,8 +315,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
                     self._refit(int(i))
 
     def extra_repr(self) -> str:
-        return (f"ridge={self.ridge}, refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, "
-                f"sweeps={self.sweeps}, capacity={self.capacity}")
+        return (f"ridge={self.ridge}, ridge_per_row={self.ridge_per_row}, polyak={self.polyak}, "
+                f"refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, sweeps={self.sweeps}, "
+                f"capacity={self.capacity}")
 
 
 def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: Sequence[int], *,
@@ -354,7 +358,7 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
             net.hidden.weight.div_(torch.nan_to_num(scale, nan=1.0).to(net.hidden.weight))
     updater = BatchedFittedQUpdater(net, gamma=p.gamma, ridge=p.ridge, refit_every=p.refit_every,
                                     refit_fraction=p.refit_fraction, sweeps=p.sweeps, capacity=p.capacity,
-                                    observation_key=in_key)
+                                    ridge_per_row=p.ridge_per_row, polyak=p.polyak, observation_key=in_key)
     updater.input_scale.copy_(scale.to(updater.input_scale).expand_as(updater.input_scale))
     explore = BatchedEGreedy(seeds, eps_init=p.eps_init, eps_end=p.eps_end, eps_frames=p.eps_frames, device=device)
     actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])

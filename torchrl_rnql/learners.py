@@ -167,6 +167,7 @@ def _robust_learner(observation_size: int, action_spec: TensorSpec, options: dic
     actor = QValueActor(net, spec=action_spec, in_keys=[in_key])
     loss = RNQLLoss(actor, delay_value=delay_value, action_space=action_spec)
     updater = FittedQUpdater(loss, ridge=p.ridge, refit_every=p.refit_every, sweeps=p.sweeps, capacity=p.capacity,
-                             rls_between=p.rls_between, refit_fraction=p.refit_fraction)
+                             rls_between=p.rls_between, refit_fraction=p.refit_fraction,
+                             ridge_per_row=p.ridge_per_row, polyak=p.polyak)
     loss.make_value_estimator(gamma=p.gamma)
     return Learner(algo="rnql", net=net, actor=actor, loss=loss, updater=updater)

@@ -64,6 +64,8 @@ class RobustPreset:
     input_scale: tuple[float, ...] | str | None = None
     gamma: float = 0.99
     ridge: float = 1.0
+    ridge_per_row: float = 0.0
+    polyak: float = 1.0
     refit_every: int = 100
     refit_fraction: float = 0.05
     sweeps: int = 3
@@ -104,16 +106,19 @@ def input_scale_tensor(input_scale, in_features: int, activation: str) -> torch.
     return scale
 
 
-def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False) -> None:
+def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False,
+                        ridge_per_row=0.0, polyak=1.0) -> None:
     """Raise :class:`ValueError` naming the first invalid refit option (``deferred_gram``: the Gram
     matrices take a refit's new rows at the refit, so no more than a ring may wait)."""
-    if not (ridge > 0 and math.isfinite(ridge)):
-        raise ValueError(f"ridge must be a positive finite number, got {ridge!r}.")
+    for name, value, ok, what in (
+            ("ridge", ridge, ridge > 0 and math.isfinite(ridge), "a positive finite number"),
+            ("ridge_per_row", ridge_per_row, ridge_per_row >= 0 and math.isfinite(ridge_per_row), "a finite number >= 0"),
+            ("polyak", polyak, 0 < polyak <= 1, "in (0, 1]"), ("refit_fraction", refit_fraction, 0 <= refit_fraction <= 1, "in [0, 1]")):
+        if not ok:
+            raise ValueError(f"{name} must be {what}, got {value!r}.")
     for name, value in (("refit_every", refit_every), ("sweeps", sweeps), ("capacity", capacity)):
         if isinstance(value, bool) or int(value) != value or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    if not 0 <= refit_fraction <= 1:
-        raise ValueError(f"refit_fraction must be in [0, 1], got {refit_fraction!r}.")
     if deferred_gram and refit_every > capacity:
         raise ValueError(f"refit_every ({refit_every}) must not exceed capacity ({capacity}).")
 
@@ -145,22 +150,26 @@ def next_features(H, obs, next_obs, features):
     return Hn
 
 
-def fitted_q_sweeps(H, Hn, action, reward, cont, gram, ridge: float, beta, sweeps: int):
-    """``sweeps`` fitted-Q sweeps over a replay; returns the new beta ``(L, A)`` (float64).
+def fitted_q_sweeps(H, Hn, action, reward, cont, gram, ridge: float, beta, sweeps: int, *,
+                    ridge_per_row: float = 0.0, polyak: float = 1.0):
+    """``sweeps`` fitted-Q sweeps over a replay: the new beta ``(L, A)`` (float64), the factors of ``G_a + lambda I``.
 
-    ``H``, ``Hn``: the features of s and s' ``(n, L)``; ``cont``: ``gamma (1 - terminated)`` ``(n,)``;
-    ``gram``: the per-action ``H_a^T H_a`` ``(A, L, L)``; ``beta``: the previous beta. Each sweep
-    freezes the targets ``y = r + cont max_a' h(s') beta`` and solves ``beta_a = (G_a + ridge I)^-1
-    H_a^T y_a`` by Cholesky (Ernst et al. 2005).
-    """
+    ``H``, ``Hn``: features of s and s' ``(n, L)``; ``cont``: ``gamma (1 - terminated)``; ``gram``: the
+    per-action ``H_a^T H_a`` ``(A, L, L)``; ``beta``: the previous beta. Each sweep freezes ``y = r + cont
+    max_a' h(s') beta`` and solves ``beta_a = (G_a + lambda I)^-1 H_a^T y_a`` (Ernst et al. 2005), lambda =
+    ridge + ridge_per_row n; ``polyak < 1`` returns ``polyak beta_new + (1 - polyak) beta_prev``."""
     A, L = gram.shape[0], gram.shape[-1]
     eye = torch.eye(L, dtype=torch.float64, device=H.device)
-    chol = torch.linalg.cholesky(gram + ridge * eye)                 # A x L x L; SPD for ridge > 0
+    lam = ridge + ridge_per_row * H.shape[0] if ridge_per_row else ridge
+    chol = torch.linalg.cholesky(gram + lam * eye)                   # A x L x L; SPD for lambda > 0
     onehot = torch.nn.functional.one_hot(action, A).to(torch.float64)
+    prev = beta
     for _ in range(sweeps):
         y = reward + cont * (Hn @ beta).max(-1).values              # frozen: from the previous beta
         rhs = torch.einsum("nl,na->al", H, onehot * y.unsqueeze(-1)).unsqueeze(-1)  # H_a^T y_a
         beta = torch.cholesky_solve(rhs, chol).squeeze(-1).T        # L x A
+    if polyak != 1.0:
+        beta = polyak * beta + (1.0 - polyak) * prev
     return beta, chol
 
 
@@ -240,12 +249,14 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "P")
 
     def __init__(self, loss: RNQLLoss, *, ridge: float = 1.0, refit_every: int = 500, sweeps: int = 3,
-                 capacity: int = 100_000, rls_between: bool = False, refit_fraction: float = 0.0) -> None:
+                 capacity: int = 100_000, rls_between: bool = False, refit_fraction: float = 0.0,
+                 ridge_per_row: float = 0.0, polyak: float = 1.0) -> None:
         nn.Module.__init__(self)
         if not isinstance(loss, RNQLLoss):
             raise TypeError(f"FittedQUpdater needs an RNQLLoss, got {type(loss).__name__}.")
         check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
-                            capacity=capacity)
+                            capacity=capacity, ridge_per_row=ridge_per_row, polyak=polyak)
+        self.ridge_per_row, self.polyak = float(ridge_per_row), float(polyak)
         object.__setattr__(self, "loss", loss)
         self.net, self.observation_key = find_oselm_net(loss.value_network)
         self.ridge, self.refit_every, self.sweeps = float(ridge), int(refit_every), int(sweeps)
@@ -402,7 +413,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
         Hn = next_features(H, self.obs[:size], self.next_obs[:size], lambda x: self._features(x, weights))
         cont = gamma * (~self.terminated[:size]).to(torch.float64)
         beta, chol = fitted_q_sweeps(H, Hn, self.action[:size], self.reward[:size], cont, self.gram, self.ridge,
-                                     weights[0].detach().to(torch.float64), self.sweeps)
+                                     weights[0].detach().to(torch.float64), self.sweeps,
+                                     ridge_per_row=self.ridge_per_row, polyak=self.polyak)
         if not bool(torch.isfinite(beta).all()):
             raise ValueError("FittedQUpdater: the refit produced a non-finite beta; nothing was changed.")
         if self.rls_between:
@@ -425,8 +437,8 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
         super()._load_from_state_dict(state_dict, prefix, *args)
 
     def extra_repr(self) -> str:
-        return (f"ridge={self.ridge}, refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, "
-                f"sweeps={self.sweeps}, "
+        return (f"ridge={self.ridge}, ridge_per_row={self.ridge_per_row}, polyak={self.polyak}, "
+                f"refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, sweeps={self.sweeps}, "
                 f"capacity={self.capacity}, rls_between={self.rls_between}")
 
 

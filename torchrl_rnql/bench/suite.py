@@ -14,8 +14,9 @@ import os
 import pathlib
 from typing import Optional
 
+from torchrl_rnql.bench import protocol_v2
 from torchrl_rnql.bench.records import BenchError, append_records, key, load_records, meta, run_key
-from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS, NOT_APPLICABLE,
+from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS,
                                       ROBOT_KINDS, TASKS, THRESHOLDS, default_frames)
 
 PROTOCOLS = ("v1", "v2")
@@ -79,8 +80,9 @@ def check(o: SuiteOptions) -> None:
         raise BenchError("--set applies to the gym tasks (the robot tasks run the protocol's tuned options)")
     if o.tuned and o.overrides:
         raise BenchError("--tuned and --set: a tuning run (--set) starts from the untuned defaults")
-    if o.tuned and any(s >= 1000 for s in o.seeds):
-        raise BenchError("--tuned: seeds >= 1000 are the tuning seeds the choice was made on; report others")
+    if o.tuned and any(s in protocol_v2.TUNING_SEEDS for s in o.seeds):
+        raise BenchError(f"--tuned: seeds {protocol_v2.TUNING_SEEDS[0]}-{protocol_v2.TUNING_SEEDS[-1]} are the tuning "
+                         "seeds the choice was made on; report others")
     if o.tuned:  # the choice of every tuned cell, from its records: said now, not after other runs
         from torchrl_rnql.bench import tuning
 
@@ -127,7 +129,7 @@ def robust_fields(pairs) -> dict:
     p = dataclasses.replace(ROBUST, **out)
     try:
         check_refit_options(ridge=p.ridge, refit_every=p.refit_every, refit_fraction=p.refit_fraction, sweeps=p.sweeps,
-                            capacity=p.capacity, deferred_gram=True)
+                            capacity=p.capacity, deferred_gram=True, ridge_per_row=p.ridge_per_row, polyak=p.polyak)
     except (ValueError, TypeError) as err:
         raise BenchError(f"--robust: {err}") from None
     return out
@@ -205,9 +207,6 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
 
     for task in o.tasks:
         for algo in o.algos:
-            if (task, algo) in NOT_APPLICABLE:
-                print(f"{task} {algo}: not applicable ({NOT_APPLICABLE[(task, algo)]})")
-                continue
             skipped = [s for s in o.seeds if done(task, algo, s)]
             if skipped:
                 print(f"{task} {algo}: seeds {skipped} already in {path}, skipped")
