@@ -30,7 +30,6 @@ def test_the_zoo_tables_cover_every_gym_task_at_one_pinned_commit():
     for task in ("Acrobot-v1", "MountainCar-v0", "LunarLander-v3"):  # the zoo's 1e6, capped
         assert tasks.default_frames(task, "sb3-ppo") == tasks.PPO_FRAME_CAP == 200_000
         assert sb3_options(task)["budget_capped_from"] == tasks.ZOO_PPO[task]["n_timesteps"] > 200_000
-    assert {t for t, a in tasks.NOT_APPLICABLE if a == "sb3-ppo"} == set(tasks.TASKS) - set(tasks.GYM_TASKS)
 
 
 def sb3_options(task):
@@ -162,7 +161,7 @@ def test_the_report_labels_records_of_the_old_zoo_settings_as_history(tmp_path):
     assert "| sb3-ppo | 0 | not run |" in "\n".join(rows)
     robot = report.task_rows("RNQL/Avoidance-v0", report.by_cell(runs)["RNQL/Avoidance-v0"])
     assert any(r.startswith("| sb3-dqn | 1 (smoke)") for r in robot)
-    assert any(r.startswith("| sb3-ppo | 0 | not applicable |") for r in robot)
+    assert any(r.startswith("| sb3-ppo | 0 | not run |") for r in robot)
     versus = [t["algo"] for t in report.targets(runs) if "vs" in t["algo"]]
     assert versus == ["rnql-robust vs sb3-dqn", f"rnql-robust vs sb3-dqn ({report.HISTORY_ZOO})"]
     text = report.write_report(runs, tmp_path / "page.md", source="x.jsonl").read_text()
@@ -170,8 +169,11 @@ def test_the_report_labels_records_of_the_old_zoo_settings_as_history(tmp_path):
 
 
 def test_the_docs_page_states_the_v2_protocol_before_the_history():
+    from torchrl_rnql.bench.records import load_records
+
     page = (REPO / "docs" / "benchmarks.md").read_text()
-    section = "\n".join(protocol_v2.section())
+    records = load_records(REPO / "benchmarks" / "results" / "suite.jsonl")  # the page's records
+    section = "\n".join(protocol_v2.section(sum(r.get("protocol") == "v2" for r in records)))
     assert section in page, "docs/benchmarks.md is stale: rnql-bench report --records ... --page docs/benchmarks.md"
     assert page.index(section) < page.index("## How the runs were made") < page.index("## CartPole-v1")
     assert "2000-2019" in section and "1000-1009" in section and tasks.ZOO_COMMIT in section

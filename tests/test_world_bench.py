@@ -10,6 +10,8 @@ import sys
 import numpy as np
 import pytest
 
+from torchrl_rnql.bench.records import BenchError
+
 import rnql_envs
 from rnql_envs.obstacles import Circle, Segment
 from rnql_envs.planner import DEFAULT_INFLATION, clearance_grid, shortest_path
@@ -192,9 +194,17 @@ def test_the_switch_tuning_scores_every_safe_distance_on_the_tuning_pairs_and_it
         assert r["seeds"][1]["outcomes"] == "n" * pairs and r["seeds"][1]["success"] == 0  # no module: all fail
         assert r["success"] == r["seeds"][0]["success"] == r["seeds"][0]["outcomes"].count("r")
     path = tmp_path / "switch.jsonl"
-    st.write(path, records, dict(seeds=[1000, 1001]))
+    st.write(path, records, dict(worlds=["w"], seeds=[1000, 1001]))
     best = max(records, key=lambda r: (r["success"], -(r["mean_steps"] or 1e9), -r["params"]["safe_distance"]))
     assert st.chosen(path) == {"rnql": best["params"]["safe_distance"]}
+    # a later tuning run of another algorithm keeps this one's lines; one of the same algorithm replaces them
+    other = [dict(r, controller="bpql") for r in records]
+    st.write(path, other, dict(worlds=["w"], seeds=[1000, 1001]))
+    assert st.chosen(path) == {"rnql": best["params"]["safe_distance"], "bpql": best["params"]["safe_distance"]}
+    st.write(path, [dict(records[0], success=10**6)], dict(worlds=["w"], seeds=[1000, 1001]))
+    assert st.chosen(path) == {"rnql": 10.0, "bpql": best["params"]["safe_distance"]}
+    with pytest.raises(BenchError, match="other worlds"):
+        st.write(path, other, dict(worlds=["v"], seeds=[1000, 1001]))
 
 
 def test_tune_switch_refuses_reported_seeds():

@@ -37,7 +37,7 @@ def _run_parser() -> ArgumentParser:
     p.add_argument("--tasks", nargs="+", type=str, required=True, help=f"any of {', '.join(TASKS)}")
     p.add_argument("--algos", nargs="+", type=str, required=True,
                    help=f"any of {', '.join(ALGOS)} (sb3-dqn, sb3-ppo: Stable-Baselines3 with rl-baselines3-zoo's "
-                        "hyperparameters; sb3-ppo on the gym tasks only)")
+                        "hyperparameters)")
     p.add_argument("--seeds", nargs="+", type=int, required=True, help="distinct seeds >= 0")
     _records(p, "the run records (JSON Lines): read, and each new run appended")
     p.add_argument("--frames", type=Optional[int], default=None,

@@ -125,7 +125,7 @@ def read_tuning(path=RECORDS) -> tuple[dict, list[dict]]:
     lines = read_records(path)
     if not lines or lines[0].get("kind") != "header":
         raise ReactiveError(f"{path}: not a reactive tuning file (no header line)")
-    return lines[0], lines[1:]
+    return lines[0], [line for line in lines[1:] if line.get("kind") != "header"]  # later runs add their headers
 
 
 def _table(records, labels) -> str:

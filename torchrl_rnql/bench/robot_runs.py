@@ -1,7 +1,7 @@
 """The robot tasks: avoidance and goal seeking as the protocol's batches of learners, then navigation.
 
 The seeds of one algorithm train as one batch (``train_trial_batch``: the protocol's configuration,
-stop rule ``check_starts="all"``, a stall is a failure; sb3-dqn one seed at a time); goal seeking is
+stop rule ``check_starts="all"``, a stall is a failure; sb3-dqn and sb3-ppo one seed at a time); goal seeking is
 then tested from the training start and the four test starts. Navigation switches the avoidance and
 goal-seeking modules of one algorithm and seed by eq. 9 from every nav_* start of a world.
 """
@@ -11,6 +11,8 @@ import pathlib
 
 from torchrl_rnql.bench.records import record
 from torchrl_rnql.bench.tasks import NAV_WORLDS, ROBOT_KINDS
+
+SB3 = ("sb3-dqn", "sb3-ppo")
 
 
 def robot_protocol(budget: int, success_steps: int):
@@ -27,16 +29,16 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
     from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
 
     kind, proto = ROBOT_KINDS[task], robot_protocol(budget, success_steps)
-    if algo == "sb3-dqn":  # one seed at a time (bench.sb3), then tested as the others
+    if algo in SB3:  # one seed at a time (bench.sb3), then tested as the others
         from torchrl_rnql.bench.sb3 import train_sb3
 
-        trials = [train_sb3(kind, s, proto, str(modules)) for s in seeds]
+        trials = [train_sb3(kind, s, proto, str(modules), algo=algo) for s in seeds]
     else:
         trials = train_trial_batch(kind, algo, seeds, proto, str(modules),
                                    preset_options=(robust or None) if algo == "rnql-robust" else None)
     walls = [t["train_time_s"] if t["train_time_s"] == t["train_time_s"] else 0.0 for t in trials]
     # the batch's training wall time: its longest learner's (checks excluded, as in each learner's)
-    batch = None if algo == "sb3-dqn" else dict(seeds=[int(s) for s in seeds], wall_s=round(max(walls), 3))
+    batch = None if algo in SB3 else dict(seeds=[int(s) for s in seeds], wall_s=round(max(walls), 3))
     out = []
     for trial, wall in zip(trials, walls):
         curve = trial["learning_curve"]
@@ -44,7 +46,7 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
                       error=trial.get("error") or None, frames=trial["train_steps"], **({"batch": batch} if batch else {}))
         if algo == "rnql-robust" and robust:
             common["options"] = dict(changed=sorted(robust), **robust)
-        if algo == "sb3-dqn":
+        if algo in SB3:
             common["options"] = dict(trial["sb3_options"], net_arch=trial["net_arch"], activation="tanh")
         if kind == "avoidance":
             out.append(record(task, algo, trial["seed"], solved=trial["converged"],

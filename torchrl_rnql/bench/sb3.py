@@ -1,6 +1,6 @@
 """Stable-Baselines3 DQN and PPO, the suite's peers (``sb3-dqn``, ``sb3-ppo``): on the gym tasks with
-rl-baselines3-zoo's hyperparameters at ``tasks.ZOO_COMMIT`` (:func:`run_sb3`; sb3-ppo only there), and
-sb3-dqn on the robot tasks trained and judged as the suite's other algorithms there (:func:`train_sb3`).
+rl-baselines3-zoo's hyperparameters at ``tasks.ZOO_COMMIT`` (:func:`run_sb3`), and both on the robot
+tasks, trained and judged as the suite's other algorithms there (:func:`train_sb3`).
 Stable-Baselines3 comes with the ``bench`` extra: ``pip install 'torchrl-rnql[bench]'``; without it,
 :func:`require_sb3` says so in one line.
 
@@ -12,16 +12,21 @@ frames); the record's ``frames`` is what it trained. The greedy evaluations are 
 (deterministic actions; sb3-ppo with ``normalize``: observations normalized with the training
 statistics, which ``VecNormalize.normalize_obs`` reads without updating, and the environment's own reward).
 
-On the robot tasks rl-baselines3-zoo has no hyperparameters, so SB3 gets those of the protocol's
+On the robot tasks rl-baselines3-zoo has no hyperparameters. sb3-dqn gets those of the protocol's
 tuned TorchRL DQN (issue 11's 24-configuration tuning on seeds 1000-1004; ``protocol._train_config``):
 the network (two tanh layers of ``dqn_cells``), learning rate, discount, replay size, batch size,
-target update period and gradient clipping, one gradient step per environment step. The rest is
+target update period and gradient clipping, one gradient step per environment step; the rest is
 SB3's own: its epsilon-greedy schedule (1 -> 0.05 over the first 10% of the budget), the Huber loss,
-``learning_starts`` = the batch size. Training uses the protocol's environment (world, starts,
-episode cap, reward options); every ``check_every`` steps the frozen greedy Q-network runs the same
-stop-rule check as ``train_batch`` (``BehaviourTask.check``, all four starts, stall = failure), and a
-run stops at its first pass. The module is saved as a ``"dqn"`` checkpoint (a ``torchrl.modules.MLP``
-holding SB3's weights), so the goal-seeking tests and navigation treat it as any other module.
+``learning_starts`` = the batch size. sb3-ppo gets the zoo's entry for the nearest task it has,
+:data:`ROBOT_PPO_FROM` (discrete actions, a low-dimensional observation; untuned here, as sb3-dqn's
+borrowed settings), on that entry's ``n_envs`` copies of the training environment (each seeded
+``seed + i``), and SB3's default network (two tanh layers of 64 for the policy, two for the value).
+Training uses the protocol's environment (world, starts, episode cap, reward options) and budget;
+every ``check_every`` steps the frozen greedy network (sb3-dqn: the Q-network; sb3-ppo: the policy's
+logits, greedy = the most likely action) runs the same stop-rule check as ``train_batch``
+(``BehaviourTask.check``, all four starts, stall = failure), and a run stops at its first pass. The
+module is saved as a ``"dqn"`` checkpoint (a ``torchrl.modules.MLP`` holding SB3's weights), so the
+goal-seeking tests and navigation treat it as any other module.
 """
 from __future__ import annotations
 
@@ -31,7 +36,10 @@ import time
 
 from torchrl_rnql.bench.gym_runs import final_score, greedy_mean
 from torchrl_rnql.bench.records import BenchError, record, v2_record
-from torchrl_rnql.bench.tasks import THRESHOLDS, ZOO_ALGOS, ZOO_COMMIT
+from torchrl_rnql.bench.tasks import THRESHOLDS, ZOO_ALGOS, ZOO_COMMIT, ZOO_PPO
+
+ROBOT_PPO_FROM = "CartPole-v1"
+"""The zoo's PPO entry sb3-ppo takes on the robot tasks (the zoo has none for them)."""
 
 
 def require_sb3(algo: str = "sb3-dqn"):
@@ -153,21 +161,37 @@ def sb3_options(cfg) -> dict:
                 gradient_steps=1, max_grad_norm=10.0, policy_kwargs=dict(net_arch=cells, activation_fn=torch.nn.Tanh))
 
 
+def greedy_net(model):
+    """SB3's greedy network as an ``nn.Sequential``: DQN's online Q-network, PPO's policy logits."""
+    import torch
+
+    if hasattr(model, "q_net"):
+        return model.q_net.q_net
+    return torch.nn.Sequential(*model.policy.mlp_extractor.policy_net, model.policy.action_net)
+
+
 def to_mlp(model):
-    """SB3's online Q-network as a ``torchrl.modules.MLP`` (same layers, weights copied)."""
+    """SB3's greedy network (:func:`greedy_net`) as a ``torchrl.modules.MLP`` (same layers, weights copied)."""
     from torchrl.modules import MLP
 
-    seq = model.q_net.q_net
-    linears = [m for m in seq if hasattr(m, "weight")]
+    linears = [m for m in greedy_net(model) if hasattr(m, "weight")]
     mlp = MLP(in_features=linears[0].in_features, out_features=linears[-1].out_features,
               num_cells=[m.out_features for m in linears[:-1]])
-    mlp.load_state_dict(seq.state_dict())
+    for mine, theirs in zip((m for m in mlp if hasattr(m, "weight")), linears):
+        mine.load_state_dict(theirs.state_dict())
     return mlp
 
 
-def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict:
-    """One SB3 trial: a protocol-style trial record (``protocol._trained_record``'s fields); the module
-    goes to ``<root>/sb3-dqn/`` and the record's ``checkpoint`` is relative to ``root``."""
+def robot_ppo_options() -> dict:
+    """SB3 ``PPO`` keyword arguments on the robot tasks: the zoo's :data:`ROBOT_PPO_FROM` entry but its
+    budget and ``n_envs`` (``lin_X`` as written; :func:`schedule` turns it into SB3's)."""
+    return {k: v for k, v in ZOO_PPO[ROBOT_PPO_FROM].items() if k not in ("n_timesteps", "n_envs")}
+
+
+def train_sb3(kind: str, seed: int, proto, root, progress: bool = False, algo: str = "sb3-dqn") -> dict:
+    """One SB3 trial (``algo``: sb3-dqn or sb3-ppo): a protocol-style trial record
+    (``protocol._trained_record``'s fields); the module goes to ``<root>/<algo>/`` and the record's
+    ``checkpoint`` is relative to ``root``."""
     import gymnasium as gym
     import torch
     import tqdm
@@ -176,9 +200,10 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
     from torchrl_rnql.experiments.checkpoints import save_module
     from torchrl_rnql.experiments.protocol import _train_config
 
-    require_sb3()
-    from stable_baselines3 import DQN
+    require_sb3(algo)
+    from stable_baselines3 import DQN, PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
 
     torch.set_num_threads(1)
     cfg = _train_config(kind, "dqn", seed, proto)
@@ -186,24 +211,25 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
     world = cfg.world or task.default_world
     env_kwargs = task.env_options(cfg)
     check_env = task.check_env(world, cfg, env_kwargs)
-    env = gym.make(task.env_id, max_episode_steps=cfg.max_episode_steps, world=world, start=task.train_start,
-                   **env_kwargs)
-    state = dict(converged=False, curve=[], check_time=0.0, checks=0, collisions=0, episodes=0, tracks={})
-    bar = tqdm.tqdm(total=cfg.max_train_steps, desc=f"{kind} sb3-dqn seed {seed}", disable=not progress,
+    make = dict(max_episode_steps=cfg.max_episode_steps, world=world, start=task.train_start, **env_kwargs)
+    state = dict(converged=False, curve=[], check_time=0.0, checks=0, collisions=0, episodes=0, tracks={},
+                 next=cfg.check_every)
+    bar = tqdm.tqdm(total=cfg.max_train_steps, desc=f"{kind} {algo} seed {seed}", disable=not progress,
                     mininterval=1.0, leave=False)
 
     class Check(BaseCallback):
         def _on_step(self) -> bool:
-            bar.update(1)
             n = self.num_timesteps
+            bar.update(n - bar.n)
             for done, info in zip(self.locals["dones"], self.locals["infos"]):
                 if done:
                     state["episodes"] += 1
                     state["collisions"] += bool(info.get("collision")) and kind == "avoidance"
-            if n % cfg.check_every or n < self.model.learning_starts:
+            if n < state["next"] or n < getattr(self.model, "learning_starts", 0):
                 return True
+            state["next"] = (n // cfg.check_every + 1) * cfg.check_every
             t = time.perf_counter()
-            check = task.check(check_env, GreedyQPolicy(self.model.q_net.q_net), cfg)
+            check = task.check(check_env, GreedyQPolicy(greedy_net(self.model)), cfg)
             state["check_time"] += time.perf_counter() - t
             state["checks"] += 1
             state["curve"].append([n, int(check.curve_steps)])
@@ -214,18 +240,28 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False) -> dict
             return True
 
     torch.manual_seed(seed)
-    options = sb3_options(cfg)
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **options)
+    if algo == "sb3-dqn":
+        options = sb3_options(cfg)
+        env = gym.make(task.env_id, **make)
+        model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **options)
+    else:
+        options, n_envs = robot_ppo_options(), ZOO_PPO[ROBOT_PPO_FROM]["n_envs"]
+        env = make_vec_env(task.env_id, n_envs=n_envs, seed=seed, env_kwargs=make)
+        model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                    **{k: schedule(v) for k, v in options.items()})
+        options = dict(options, n_envs=n_envs, zoo_entry=ROBOT_PPO_FROM, zoo_commit=ZOO_COMMIT)
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.max_train_steps, callback=Check())
     wall = time.perf_counter() - t0 - state["check_time"]
     bar.close()
     env.close()
-    rel = pathlib.Path("sb3-dqn") / f"{cfg.run_name}.pt"
-    save_module(pathlib.Path(root) / rel, to_mlp(model), task=kind, algo="dqn", config=dataclasses.asdict(cfg),
-                       train_steps=int(model.num_timesteps), converged=state["converged"], source="stable-baselines3")
+    mlp = to_mlp(model)
+    rel = pathlib.Path(algo) / f"{cfg.run_name}.pt"
+    save_module(pathlib.Path(root) / rel, mlp, task=kind, algo="dqn", config=dataclasses.asdict(cfg),
+                train_steps=int(model.num_timesteps), converged=state["converged"], source="stable-baselines3")
     return dict(kind=kind, algo="dqn", seed=seed, init_failed=False, failure="", converged=state["converged"],
                 train_steps=int(model.num_timesteps), train_time_s=wall, check_time_s=state["check_time"],
                 collisions=state["collisions"], lsqi_lambda=float("nan"), checkpoint=str(rel),
-                learning_curve=state["curve"], check_tracks=state["tracks"], tests={}, sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
-                net_arch=[int(cfg.dqn_cells)] * 2)
+                learning_curve=state["curve"], check_tracks=state["tracks"], tests={},
+                sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
+                net_arch=[m.out_features for m in mlp if hasattr(m, "weight")][:-1])

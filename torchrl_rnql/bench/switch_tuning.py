@@ -7,12 +7,13 @@ each of the 12 safe distances of :data:`SAFE_DISTANCES` (the count of each react
 (:func:`~torchrl_rnql.bench.reactive_tuning.tuning_worlds`), scored the same way (the goal reached without a
 collision or a stall within 2000 steps) and chosen by the same rule
 (:func:`~torchrl_rnql.bench.reactive_tuning.choose`: the most successes over the seeds, then the fewer mean
-steps, then the earlier grid point). The records (``benchmarks/results/worlds/switch_tuning.jsonl``) hold a
-header, then one line per (algorithm, safe distance) with each seed's outcomes.
+steps, then the earlier grid point). The records (``benchmarks/results/worlds/switch_tuning.jsonl``) hold,
+for each tuning run, a header, then one line per (algorithm, safe distance) with each seed's outcomes.
 """
 from __future__ import annotations
 
 import json
+import pathlib
 import time
 
 from torchrl_rnql.bench.protocol_v2 import TUNING_SEEDS as PROTOCOL_TUNING_SEEDS
@@ -56,9 +57,21 @@ def tune_switch(units_of, algos, seeds=TUNING_SEEDS, grid=SAFE_DISTANCES, *, lim
 
 
 def write(path, records, header) -> None:
+    """Write ``records`` to the tuning file ``path`` atomically, after the lines of every algorithm this run
+    did not tune (a later tuning run adds its header and records; it never drops another algorithm's)."""
     from rnql_envs import atomic_write
+    from torchrl_rnql.bench.records import BenchError
+    from torchrl_rnql.experiments.jsonlines import read_records
 
-    atomic_write(path, "".join(json.dumps(line) + "\n" for line in [dict(kind="header", **header), *records]).encode())
+    kept = []
+    if pathlib.Path(path).is_file():
+        lines = read_records(path)
+        if lines and lines[0].get("worlds") != header["worlds"]:
+            raise BenchError(f"{path}: tuned on other worlds than this run's; write to another file")
+        tuned = {r["controller"] for r in records}
+        kept = [line for line in lines if line.get("kind") == "header" or line.get("controller") not in tuned]
+    lines = [*kept, dict(kind="header", **header), *records]
+    atomic_write(path, "".join(json.dumps(line) + "\n" for line in lines).encode())
 
 
 def chosen(path) -> dict:

@@ -10,7 +10,7 @@ switched by eq. 9, from every nav_* start of simple, complex or maze).
 Algorithms: rnql (the paper's), rnql-robust (the robust preset as a batch of learners:
 ``make_batched_robust_learner``; ``--per_seed``: ``make_learner(..., preset="robust")`` per seed), bpql, dqn
 (TorchRL), sb3-dqn and sb3-ppo (Stable-Baselines3 DQN and PPO with rl-baselines3-zoo's hyperparameters
-at :data:`ZOO_COMMIT`; sb3-ppo on the gym tasks only).
+at :data:`ZOO_COMMIT`).
 """
 from __future__ import annotations
 
@@ -22,10 +22,6 @@ TASKS = GYM_TASKS + tuple(ROBOT_KINDS) + NAV_TASKS
 ALGOS = ("rnql", "rnql-robust", "bpql", "dqn", "sb3-dqn", "sb3-ppo")
 THRESHOLDS = {"CartPole-v1": 475.0, "Acrobot-v1": -100.0, "MountainCar-v0": -110.0, "LunarLander-v3": 200.0}
 """gymnasium's ``reward_threshold`` of each task's registration (checked against the registry at run time)."""
-
-NOT_APPLICABLE: dict = {(task, "sb3-ppo"): "rl-baselines3-zoo has no PPO entry for the robot tasks: PPO is not "
-                         "tuned there" for task in TASKS if task not in GYM_TASKS}
-"""(task, algo) pairs the suite cannot run, with the reason."""
 
 ZOO_COMMIT = "22e3ff2450fd92033f7f032915e1f64894a09584"
 """The DLR-RM/rl-baselines3-zoo commit (2026-04-23) :data:`ZOO_DQN` and :data:`ZOO_PPO` are copied from

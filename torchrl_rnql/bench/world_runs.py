@@ -65,13 +65,12 @@ def _compact(poses: np.ndarray) -> list:
     return np.round(keep[:, :2], 1).tolist()
 
 
-def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_steps: int = NAV_MAX_STEPS) -> tuple:
+def run_pair(env, bench_world, pair, make_policy: Callable, *, max_steps: int = NAV_MAX_STEPS) -> tuple:
     """One run of ``make_policy(env)`` from ``pair`` of ``bench_world`` on ``env`` (a Navigation env of that
     world, unwrapped); ``(record, compact trajectory)``."""
-    from rnql_envs.planner import clearance_grid
     from torchrl_rnql.experiments.behaviours import StallDetector
 
-    grid = clearance_grid(bench_world.world) if grid is None else grid
+    grid = bench_world.clearance
     policy = make_policy(env)
     if hasattr(policy, "reset"):
         policy.reset()
@@ -106,17 +105,14 @@ def run_pair(env, bench_world, pair, make_policy: Callable, *, grid=None, max_st
 def run_worlds(worlds, make_policy: Callable, *, max_steps: int = NAV_MAX_STEPS, on_run=None, skip=()) -> list:
     """:func:`run_pair` for every pair of every world of ``worlds`` (BenchWorlds) but the ``(world name,
     start)`` in ``skip``; ``on_run(record, trajectory)`` sees each run as it ends. The records, in order."""
-    from rnql_envs.planner import clearance_grid
-
     out = []
     for bw in worlds:
         pairs = [p for p in bw.pairs if (bw.name, p.start) not in skip]
         if not pairs:
             continue
         env = gym.make("RNQL/Navigation-v0", world=bw.world, start=pairs[0].start, goal=pairs[0].goal).unwrapped
-        grid = clearance_grid(bw.world)
         for pair in pairs:
-            rec, traj = run_pair(env, bw, pair, make_policy, grid=grid, max_steps=max_steps)
+            rec, traj = run_pair(env, bw, pair, make_policy, max_steps=max_steps)
             out.append(rec)
             if on_run is not None:
                 on_run(rec, traj)

@@ -18,6 +18,7 @@ docs/unknown_worlds.md states the design. In short:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -59,6 +60,14 @@ class BenchWorld:
     @property
     def name(self) -> str:
         return world_name(self.level, self.seed)
+
+    @functools.cached_property
+    def clearance(self):
+        """The planner's clearance grid of the world (``rnql_envs.planner.clearance_grid``), computed once
+        (every controller's runs in this world read it)."""
+        from rnql_envs.planner import clearance_grid
+
+        return clearance_grid(self.world)
 
     def file_text(self) -> str:
         """The world file's text, byte for byte what :meth:`rnql_envs.World.save` writes to a ``.json``
@@ -121,7 +130,11 @@ def generate(level: str, seed: int) -> BenchWorld | None:
         path = shortest_path(world, xy, goal, grid=grid)
         if path is not None:
             pairs.append(Pair(start=start, goal=world.default_goal, shortest=path.length))
-    return BenchWorld(level, seed, world, tuple(pairs), params) if pairs else None
+    if not pairs:
+        return None
+    bw = BenchWorld(level, seed, world, tuple(pairs), params)
+    bw.__dict__["clearance"] = grid  # the grid its pairs were planned on: BenchWorld.clearance, computed once
+    return bw
 
 
 def world_set(split: str, levels=LEVELS, limit: int | None = None) -> Iterator[BenchWorld]:
