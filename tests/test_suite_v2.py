@@ -230,3 +230,54 @@ def test_a_batch_cut_short_by_a_divergence_counts_its_seeds_runs_alone():
     row = report_v2.cell_row("CartPole-v1", "bpql", cut + alone, 20)
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[3] == "1/2" and cols[9] == "-" and cols[-1] == "1"  # no full batch; seed 1's error counted once
+
+
+# ------------------------------------------------------------------ one learner's divergence in a batch
+def test_a_diverging_learner_stops_alone_and_the_others_run_as_without_it(monkeypatch):
+    """Learner 1's output weights overflow its Q-values at the first frame: it stops there with its
+    error; learners 0 and 2 train the whole budget, exactly as a batch of their seeds alone."""
+    import torch
+
+    from torchrl_rnql import batched
+
+    real = batched.make_batched_learner
+
+    def overflowing(algo, n_obs, n_act, seeds, **kw):
+        learner = real(algo, n_obs, n_act, seeds, **kw)
+        if 11 in seeds:
+            with torch.no_grad():
+                learner.net.beta.data[list(seeds).index(11)] = 3e38  # finite; its sums overflow
+        return learner
+
+    monkeypatch.setattr(batched, "make_batched_learner", overflowing)
+    kw = dict(budget=200, eval_every=100, progress=False, protocol="v2")
+    three = gym_runs.run_gym_batch("CartPole-v1", "bpql", [10, 11, 12], **kw)
+    two = gym_runs.run_gym_batch("CartPole-v1", "bpql", [10, 12], **kw)
+    assert three[1]["error"].startswith("frame 1: the Q-values of learners [1] became NaN or inf")
+    assert three[1]["curve"] == []
+    for a, b in zip([three[0], three[2]], two):
+        assert a["error"] is None and a["frames"] == 200 and a["curve"] == b["curve"] and len(a["curve"]) == 2
+        assert a["final_score"] == b["final_score"]
+
+
+def test_a_robust_learner_whose_refit_diverges_stops_and_the_step_is_taken_without_it(monkeypatch):
+    from torchrl_rnql import batched_robust
+    from torchrl_rnql.errors import DivergenceError
+
+    real = batched_robust.BatchedFittedQUpdater._refit
+    calls = []
+
+    def refit(self, i):
+        if self.net.num_learners == 3 and i == 1:  # as the real one when beta is not finite: nothing written
+            calls.append(i)
+            raise DivergenceError(f"learner {i}'s refit produced a non-finite beta", learners=[i])
+        return real(self, i)
+
+    monkeypatch.setattr(batched_robust.BatchedFittedQUpdater, "_refit", refit)
+    kw = dict(budget=300, eval_every=100, progress=False, protocol="v2")
+    three = gym_runs.run_gym_batch("CartPole-v1", "rnql-robust", [10, 11, 12], **kw)
+    two = gym_runs.run_gym_batch("CartPole-v1", "rnql-robust", [10, 12], **kw)
+    assert calls == [1] and three[1]["error"].startswith("frame ") and "learner 1's refit" in three[1]["error"]
+    for a, b in zip([three[0], three[2]], two):
+        assert a["error"] is None and a["frames"] == 300 and a["curve"] == b["curve"] and len(a["curve"]) == 3
+        assert a["final_score"] == b["final_score"]

@@ -92,7 +92,7 @@ def check_learners_finite(params: list[Tensor], step: int, lr: float) -> None:
     from torchrl_rnql.errors import DivergenceError, divergence_message
 
     bad = (~torch.isfinite(sums).all(1)).nonzero().flatten().tolist()
-    raise DivergenceError(divergence_message(f"the weights of learners {bad}", step, lr), step=step)
+    raise DivergenceError(divergence_message(f"the weights of learners {bad}", step, lr), step=step, learners=bad)
 
 
 def per_learner_values(value, n: int, name: str) -> Tensor:

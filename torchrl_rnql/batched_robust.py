@@ -148,7 +148,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
     (``active[i]`` False: frozen, converged) store nothing and do not refit: their state stays
     unchanged bit for bit. A batch is checked whole before anything is written (shapes, dtypes,
     devices, NaN/inf, actions out of range: :class:`ValueError` naming the learners), and a step
-    that refits is applied whole or not at all.
+    that refits is applied whole or not at all: a refit whose beta is not finite raises
+    :class:`~torchrl_rnql.errors.DivergenceError` (``learners`` names it) with every learner's state as
+    before the step, so a caller may stop that learner and take the step again without it.
 
     Args:
         net (BatchedOSELMQNet): the learners' network (fixed hidden layers, sigmoid or tanh nodes).
@@ -301,8 +303,10 @@ class BatchedFittedQUpdater(_BatchedUpdater):
                                   self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps,
                                   ridge_per_row=self.ridge_per_row, polyak=self.polyak)
         if not bool(torch.isfinite(beta).all()):
-            raise ValueError(f"BatchedFittedQUpdater: learner {i}'s refit produced a non-finite beta; "
-                             "its beta was left as it was.")
+            from torchrl_rnql.errors import DivergenceError
+
+            raise DivergenceError(f"BatchedFittedQUpdater: learner {i}'s refit produced a non-finite beta; "
+                                  "its beta was left as it was.", learners=[i])
         self.net.beta.data[i] = beta.to(self.net.beta.dtype)
         self.counters[i, 2] = 0
         self.counters[i, 3] += 1

@@ -20,10 +20,12 @@ class DivergenceError(ValueError):
     (``step`` None) when the Q-values they sample from are NaN or inf; the training loop then names the step.
     """
 
-    def __init__(self, message: str, *, step: int | None = None, what: str | None = None) -> None:
+    def __init__(self, message: str, *, step: int | None = None, what: str | None = None,
+                 learners: list[int] | None = None) -> None:
         super().__init__(message)
         self.step = step
         self.what = what  # what became non-finite ("the Q-values of learners [2]"), where the raiser says
+        self.learners = learners  # a batch's learners that diverged, where the raiser knows them
 
 
 def divergence_message(what: str, step: int, lr: float) -> str:

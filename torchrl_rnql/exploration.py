@@ -288,7 +288,7 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
 
             bad = (~torch.isfinite(cdf[..., -1]).reshape(self.num_learners, -1).all(1)).nonzero().flatten().tolist()
             what = f"the Q-values of learners {bad}"
-            raise DivergenceError(f"{what} became NaN or inf: the weights overflowed", what=what)
+            raise DivergenceError(f"{what} became NaN or inf: the weights overflowed", what=what, learners=bad)
         u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
         index = (cdf < (u * cdf[..., -1]).unsqueeze(-1)).sum(-1)
         return index.clamp_max(cdf.shape[-1] - 1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 
 from torchrl_rnql.bench.records import BenchError, record, v2_record
+from torchrl_rnql.errors import DivergenceError
 from torchrl_rnql.bench.tasks import BATCHED_GYM, BOLTZMANN, EVAL_EPISODES, FINAL_EPISODES, THRESHOLDS
 
 
@@ -189,6 +190,32 @@ def batched_options(task, algo, overrides=None, tuned=False, tuning_dir=None) ->
     return learner, boltzmann, options
 
 
+def _new_learners(err, stopped) -> bool:
+    """Whether the :class:`~torchrl_rnql.errors.DivergenceError` ``err`` names learners not yet ``stopped``."""
+    return bool(err.learners) and not bool(stopped[err.learners].all())
+
+
+def _act(actor, explore, td, stopped, stop):
+    """The batch's actions: ``actor`` then ``explore``. A learner whose Q-values overflow (exploration's
+    :class:`~torchrl_rnql.errors.DivergenceError`) is stopped by ``stop(err, learners)``, and a stopped
+    learner's Q-values are read as zeros, so the others go on; exploration draws nothing before it
+    checks, so the retry takes the draws the failed try would have."""
+    import torch
+
+    td = actor(td)
+    key = explore.action_value_key
+    while True:
+        if bool(stopped.any()):
+            q = td.get(key)
+            td.set(key, torch.where(stopped.view(-1, *[1] * (q.ndim - 1)), torch.zeros_like(q), q))
+        try:
+            return explore(td)
+        except DivergenceError as err:
+            if not _new_learners(err, stopped):
+                raise
+            stop(err, err.learners)
+
+
 def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=None, overrides=None,
                   tuned=False, tuning_dir=None, protocol="v1", alone=False) -> list[dict]:
     """The seeds of rnql/rnql-robust/bpql/dqn on a gym task as one batch of learners (``train_batch``'s pipeline).
@@ -198,11 +225,12 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
     replay, one minibatch step). Every ``eval_every`` frames each unsolved learner's frozen greedy
     policy plays :func:`greedy_mean`'s 10 episodes (not in the wall time); a learner that reaches the
     threshold is solved there and freezes. A learner's wall time is the batch's until it was solved
-    (the learners share the loop), as on the robot tasks.
+    (the learners share the loop), as on the robot tasks. A learner that diverges (its Q-values
+    overflow, or its robust refit is not finite) stops there, with its ``error``, and the others go
+    on; a diverged gradient step (bpql, dqn) still ends the batch's unsolved learners.
     """
     import torch
     import tqdm
-    from tensordict.nn import TensorDictSequential
 
     from torchrl_rnql.batched import BatchedBoltzmann, make_batched_learner
     from torchrl_rnql.evaluation import GreedyQPolicy
@@ -218,10 +246,15 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
         fields, boltzmann, options = batched_options(task, algo, overrides, tuned, tuning_dir)
         learner = make_batched_learner(algo, n_obs, n_act, seeds, **fields)
         explore = BatchedBoltzmann(seeds, **boltzmann)
-    policy = TensorDictSequential(learner.actor, explore)
     threshold, active = THRESHOLDS[task], torch.ones(n, dtype=torch.bool)
     curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
     error, frame, wall = None, 0, 0.0
+    stopped, errors = torch.zeros(n, dtype=torch.bool), [None] * n  # learners that diverged, and why
+
+    def stop(err, learners) -> None:
+        for i in learners:
+            errors[i] = f"frame {frame}: " + " ".join(str(err).split())[:300]
+        stopped[learners], active[learners] = True, False
     bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} x{n}", disable=not progress, mininterval=1.0, leave=False)
     td = env.reset()
     t0 = time.perf_counter()
@@ -229,9 +262,16 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
         while frame < budget and bool(active.any()):
             frame += 1
             with torch.no_grad():
-                td = policy(td)
+                td = _act(learner.actor, explore, td, stopped, stop)
             transition, td = env.step_and_maybe_reset(td)
-            learner.updater.step(transition, active)
+            try:
+                learner.updater.step(transition, active)
+            except DivergenceError as err:  # the robust refit's: the step was not applied, for any learner
+                if algo != "rnql-robust" or not _new_learners(err, stopped):
+                    raise
+                stop(err, err.learners)
+                if bool(active.any()):
+                    learner.updater.step(transition, active)
             explore.step(1, active)
             bar.update(1)
             if frame % eval_every == 0 or frame == budget:
@@ -245,7 +285,7 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
                         active[i] = protocol == "v2"  # v2: a solved learner keeps learning
                 bar.set_postfix(solved=sum(s is not None for s in solved_at))
                 t0 = time.perf_counter()
-    except (ValueError, RuntimeError) as err:  # a diverged fit: the unsolved learners end here
+    except (ValueError, RuntimeError) as err:  # a diverged gradient step: the unsolved learners end here
         error = " ".join(str(err).split())[:300]
     bar.close()
     env.close()
@@ -254,12 +294,12 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
             wall += time.perf_counter() - t0
         batch = dict(seeds=seeds, n=n, wall_s=round(wall, 3))
         return [v2_record(task, algo, seed, curve=curves[i], threshold=threshold, wall_s=wall, budget=budget,
-                          frames=frame, alone=alone, batch=batch, options=options, error=error,
+                          frames=frame, alone=alone, batch=batch, options=options, error=errors[i] or error,
                           final_score=final_score(GreedyQPolicy(learner.net.learner(i)), task, seed))
                 for i, seed in enumerate(seeds)]
     batch = dict(seeds=seeds, wall_s=round(max(walls), 3))  # the whole batch's training wall time
     return [record(task, algo, seed, solved=solved_at[i] is not None, frames_to_solve=solved_at[i],
                    final=curves[i][-1][1] if curves[i] else None, threshold=threshold, wall_s=walls[i],
                    curve=curves[i], budget=budget, frames=frames[i], options=options,
-                   error=error if solved_at[i] is None else None, batch=batch)
+                   error=errors[i] or (error if solved_at[i] is None else None), batch=batch)
             for i, seed in enumerate(seeds)]
