@@ -304,7 +304,7 @@ def test_run_record_holds_every_units_exact_configuration():
         del cfg["seed"]
         assert u["config"] == cfg and u["seeds"] == [0, 1] and "configs_by_seed" not in u
     assert run["protocol"] == vars(proto) and run["tuning"] is None
-    assert run["rules"]["tasks"]["avoidance"]["stall_rule"] and not run["rules"]["tasks"]["goal_seeking"]["stall_rule"]
+    assert run["rules"]["tasks"]["avoidance"]["stall_rule"] and run["rules"]["tasks"]["goal_seeking"]["stall_rule"]
     json.dumps(run, allow_nan=False)
 
 

@@ -271,7 +271,8 @@ def test_trial_records_carry_the_curve_and_outcomes_and_reuse_exactly_the_checks
             monkeypatch.setattr(checkpoints, "load_module", real_load)
     goal = P.evaluate_trial(P.train_trial_batch("goal_seeking", "rnql", [0], TINY_PROTO, str(tmp_path))[0],
                             TINY_PROTO, str(tmp_path))
-    assert all(set(t) == {"steps", "collision", "reached"} for t in goal["tests"].values())
+    assert all(set(t) - {"orbit"} == {"steps", "collision", "stalled", "track", "reached"}
+               for t in goal["tests"].values())
     assert goal["learning_curve"]
 
 
@@ -287,5 +288,57 @@ def _count_runs(monkeypatch) -> list:
     return runs
 
 
-def test_stall_detector_is_the_avoidance_end_condition():
-    assert AVOIDANCE.make_until is StallDetector and GOAL_SEEKING.make_until is None
+def test_stall_detector_is_the_end_condition_of_both_tasks():
+    assert AVOIDANCE.make_until is StallDetector and GOAL_SEEKING.make_until is StallDetector
+
+
+# ----------------------------------------------------------------- goal seeking and navigation stall
+def _spinner(kind: str, path):
+    """The shipped ``kind`` module with its output weights changed so that its greedy action is SPIN
+    everywhere (hidden outputs are sigmoids, in (0, 1)), saved to ``path``."""
+    net, meta = load_module(shipped_checkpoint(kind))
+    with torch.no_grad():
+        net.beta.zero_()
+        net.beta[:, SPIN] = 1.0
+    checkpoints.save_module(path, net, task=meta["task"], algo=meta["algo"], config=meta["config"])
+    return net
+
+
+def test_a_goal_seeking_run_that_spins_ends_as_a_stall_and_fails_the_stop_rule(tmp_path):
+    from torchrl_rnql.experiments.behaviours import OpenLoop, make_check_env, reached_goal, steps_to_goal
+    from torchrl_rnql.experiments.greedy_tests import greedy_tests
+
+    r = GOAL_SEEKING.greedy(make_check_env(GOAL_SEEKING, "open"), OpenLoop([SPIN]), 1000)
+    assert r.outcome == "stall" and r.ending == "stall" and r.terminated and 100 < r.steps < 1000
+    cfg = make_config(**TINY, task="goal_seeking")
+    assert not reached_goal(r, cfg) and steps_to_goal(r, cfg) == cfg.success_steps  # terminated, but not the goal
+    proto = dataclasses.replace(TINY_PROTO, goal_check_steps=300)
+    tests = greedy_tests("goal_seeking", _spinner("goal_seeking", tmp_path / "g.pt"), cfg, proto)
+    for start, t in tests.items():
+        assert t["stalled"] and not t["reached"] and not t["collision"] and t["steps"] < 300, start
+        assert t["track"] and all(len(p) == 2 for p in t["track"]), start  # every 50 steps
+
+
+def test_navigation_ends_a_spinning_run_as_a_stall_on_both_paths(tmp_path):
+    from torchrl_rnql.experiments.navigation import navigate, navigate_lean, verdict
+
+    avoid, goal = _spinner("avoidance", tmp_path / "a.pt"), _spinner("goal_seeking", tmp_path / "g.pt")
+    lean, reached = navigate_lean(avoid, goal, "simple", None, "nav_1", max_steps=600, record="pose")
+    assert lean.outcome == "stall" and lean.ending == "stall" and not reached and 100 < lean.steps < 600
+    assert lean.track is not None
+    (run,) = navigate("simple", None, ["nav_1"], avoidance=tmp_path / "a.pt", goal_seeking=tmp_path / "g.pt",
+                      max_steps=600)
+    assert run.stop == "stall" and verdict(run) == "stall" and not run.success and run.steps == lean.steps
+    np.testing.assert_allclose(lean.trajectory, run.trajectory, atol=1e-4)
+
+
+def test_reproduction_navigation_rows_say_how_each_run_ended(tmp_path):
+    rec = dict(algo="rnql", seed=0, checkpoint="a.pt")
+    _spinner("avoidance", tmp_path / "a.pt"), _spinner("goal_seeking", tmp_path / "g.pt")
+    proto = dataclasses.replace(TINY_PROTO, nav_steps=300)
+    rows = P.navigate_trial(dict(rec, checkpoint="a.pt"), dict(rec, checkpoint="g.pt"), proto, str(tmp_path))
+    assert len(rows) == len(P.NAV_CASES) * len(P.NAV_STARTS)
+    for row in rows:
+        assert row["stalled"] and not row["reached"] and not row["collision"] and row["steps"] < 300, row
+        assert set(row) - {"orbit"} == {"algo", "seed", "world", "goal", "start", "reached", "collision", "stalled",
+                                         "steps", "track"}

@@ -198,6 +198,7 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False, algo: s
     from torchrl_rnql.evaluation import GreedyQPolicy
     from torchrl_rnql.experiments.behaviours import TASKS
     from torchrl_rnql.experiments.checkpoints import save_module
+    from torchrl_rnql.experiments.greedy_tests import compact_tracks
     from torchrl_rnql.experiments.protocol import _train_config
 
     require_sb3(algo)
@@ -262,6 +263,6 @@ def train_sb3(kind: str, seed: int, proto, root, progress: bool = False, algo: s
     return dict(kind=kind, algo="dqn", seed=seed, init_failed=False, failure="", converged=state["converged"],
                 train_steps=int(model.num_timesteps), train_time_s=wall, check_time_s=state["check_time"],
                 collisions=state["collisions"], lsqi_lambda=float("nan"), checkpoint=str(rel),
-                learning_curve=state["curve"], check_tracks=state["tracks"], tests={},
+                learning_curve=state["curve"], check_tracks=compact_tracks(state["tracks"], kind), tests={},
                 sb3_options={k: v for k, v in options.items() if k != "policy_kwargs"},
                 net_arch=[m.out_features for m in mlp if hasattr(m, "weight")][:-1])

@@ -24,7 +24,8 @@ __all__ = ["AVOIDANCE", "GOAL_SEEKING", "TASKS", "BehaviourTask", "CheckResult",
 
 
 class StallDetector:
-    """The avoidance run's stop rule besides a collision: True once the robot stalls or orbits.
+    """A greedy run's stop rule besides a collision (avoidance, goal seeking and navigation): True
+    once the robot stalls or orbits.
 
     - **Stall**: its net displacement over the last ``window`` steps is under ``min_displacement``
       map units (it spins or circles on the spot). Asked every step; the C avoidance step applies
@@ -134,8 +135,9 @@ def survived(rollout: Rollout, cfg) -> bool:
 
 
 def reached_goal(rollout: Rollout, cfg) -> bool:
-    """Goal-seeking stop rule: the greedy policy reached the goal from the training start."""
-    return rollout.terminated and not rollout.info["collision"]
+    """Goal-seeking stop rule: the greedy policy reached the goal from the training start (not a
+    collision, a stall or an orbit, which also end the run as terminated: :attr:`Rollout.outcome`)."""
+    return rollout.outcome == "reached"
 
 
 def moved_steps(rollout: Rollout, cfg) -> int:
@@ -285,9 +287,11 @@ GOAL_SEEKING = BehaviourTask(
     train_start="train",
     check_start="train",
     succeeded=reached_goal,
+    make_until=StallDetector,
     curve=steps_to_goal,
 )
-"""Goal seeking: training and checks from (49, 52, 0) in ``open`` (the paper's Fig. 8)."""
+"""Goal seeking: training and checks from (49, 52, 0) in ``open`` (the paper's Fig. 8); a greedy run
+that stalls or orbits ends there, as a failure (the same :class:`StallDetector` as avoidance's)."""
 
 TASKS = {task.name: task for task in (AVOIDANCE, GOAL_SEEKING)}
 """The tasks by name (``rnql-train --task``)."""

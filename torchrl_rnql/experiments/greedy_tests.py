@@ -1,35 +1,41 @@
 """The greedy tests of a trained trial (:mod:`~torchrl_rnql.experiments.protocol`) and their compact trajectories.
 
-Every avoidance test record keeps the run's compact trajectory, ``track``: the positions that the
-stop rule's :class:`~torchrl_rnql.experiments.behaviours.StallDetector` sampled (whole map units),
-thinned to one every :data:`TRACK_EVERY` steps, so that a "converged" module can be looked at
-afterwards (docs/experiments.md, "The stop rules").
+Every test record keeps the run's compact trajectory, ``track``: the positions that the stop rule's
+:class:`~torchrl_rnql.experiments.behaviours.StallDetector` sampled (whole map units), thinned to one
+every :data:`TRACK_EVERY` steps for an avoidance run (up to 50,000 steps) and kept every
+:data:`SHORT_TRACK_EVERY` steps for the short goal-seeking and navigation runs, so that a "converged"
+module can be looked at afterwards (docs/experiments.md, "The stop rules").
 """
 from __future__ import annotations
 
 from typing import Optional
 
-__all__ = ["TRACK_EVERY", "compact_track", "compact_tracks", "greedy_tests"]
+__all__ = ["SHORT_TRACK_EVERY", "TRACK_EVERY", "compact_track", "compact_tracks", "greedy_tests"]
 
 TRACK_EVERY = 500
-"""steps between two points of a record's ``track`` (about 200 characters per 10,000 steps)"""
+"""steps between two points of an avoidance record's ``track`` (about 200 characters per 10,000 steps)"""
+
+SHORT_TRACK_EVERY = 50
+"""steps between two points of a goal-seeking or navigation record's ``track`` (runs of at most a few
+thousand steps: every sample of the stop rule)"""
 
 
-def compact_track(track: Optional[list], sample_every: Optional[int] = None) -> list:
+def compact_track(track: Optional[list], sample_every: Optional[int] = None, every: int = TRACK_EVERY) -> list:
     """``track`` (a :class:`StallDetector`'s samples, one every ``sample_every`` steps: by default
-    the rule's) thinned to the points at multiples of :data:`TRACK_EVERY` steps; [] for None."""
+    the rule's) thinned to the points at multiples of ``every`` steps; [] for None."""
     from torchrl_rnql.experiments.behaviours import StallDetector
 
-    every = StallDetector().sample_every if sample_every is None else sample_every
-    if TRACK_EVERY % every:
-        raise ValueError(f"compact_track: TRACK_EVERY={TRACK_EVERY} is not a multiple of sample_every={every}")
-    k = TRACK_EVERY // every
+    sample = StallDetector().sample_every if sample_every is None else sample_every
+    if every % sample:
+        raise ValueError(f"compact_track: every={every} is not a multiple of sample_every={sample}")
+    k = every // sample
     return [list(p) for p in (track or [])[k - 1::k]]
 
 
-def compact_tracks(tracks: Optional[dict]) -> dict:
-    """:func:`compact_track` of each run of a check (``{start: track}``)."""
-    return {start: compact_track(track) for start, track in (tracks or {}).items()}
+def compact_tracks(tracks: Optional[dict], kind: str = "avoidance") -> dict:
+    """:func:`compact_track` of each run of a check of task ``kind`` (``{start: track}``)."""
+    every = TRACK_EVERY if kind == "avoidance" else SHORT_TRACK_EVERY
+    return {start: compact_track(track, every=every) for start, track in (tracks or {}).items()}
 
 
 def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
@@ -37,9 +43,10 @@ def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
     """The frozen greedy policy of ``net`` from every test start (the lean numpy path), for the
     protocol ``proto``.
 
-    Each record has ``steps``, ``collision`` and ``stalled`` (the run ended by the stall rule, a
-    stall or an orbit; only for a task with one: avoidance), avoidance's also ``track``
-    (:func:`compact_track`) and, where the orbit test ended it, ``orbit``; goal seeking's ``reached``.
+    Each record has ``steps``, ``collision``, ``stalled`` (the run ended by the stall rule, a stall
+    or an orbit), ``track`` (:func:`compact_track`: every :data:`TRACK_EVERY` steps for avoidance,
+    :data:`SHORT_TRACK_EVERY` for goal seeking) and, where the orbit test ended it, ``orbit``; goal
+    seeking's also ``reached``.
 
     ``passed_check``: the module's last stop-rule check passed (a converged avoidance trial). That
     check's runs were the tests "<world>/<start>" of the training world for each of its starts
@@ -55,14 +62,12 @@ def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
     task = TASKS[kind]
     policy = GreedyQPolicy(net)
     env_kwargs = task.env_options(cfg)
-    stall_rule = task.make_until is not None
+    every = TRACK_EVERY if kind == "avoidance" else SHORT_TRACK_EVERY
 
     def record(r) -> dict:
-        out = dict(steps=r.steps, collision=r.outcome == "collision")
-        if not stall_rule:
-            return out
         orbit = {"orbit": True} if r.ending == "orbit" else {}
-        return dict(out, stalled=r.outcome == "stall", **orbit, track=compact_track(r.track))
+        return dict(steps=r.steps, collision=r.outcome == "collision", stalled=r.outcome == "stall", **orbit,
+                    track=compact_track(r.track, every=every))
 
     tests = {}
     if kind == "avoidance":

@@ -2,13 +2,15 @@
 
 Two paths make the same decisions: :func:`navigate` runs the TorchRL :class:`BehaviourSwitch` through a
 ``GymEnv`` (for a few runs and their figures), :func:`navigate_lean` the numpy switch (for tables of
-many runs); ``tests/test_evaluation.py`` checks that they agree.
+many runs); ``tests/test_experiments.py`` checks that they agree. Both end a run that stalls or orbits
+(the greedy runs' stall rule, :class:`~torchrl_rnql.experiments.behaviours.StallDetector`) as a failure.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import pathlib
+from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -37,6 +39,8 @@ class NavigationResult:
     min_clearance: float
     avoidance_share: float
     trajectory: np.ndarray
+    stop: Optional[str] = None
+    """``"stall"`` or ``"orbit"`` where the stall rule ended the run, else None"""
 
 
 def load_behaviours(avoidance_path, goal_path):
@@ -65,35 +69,55 @@ def navigate(world: str, goal: str | None, starts, *, avoidance=None, goal_seeki
         env.set_seed(0)
         with torch.no_grad():
             td = env.rollout(max_steps, policy=switch, break_when_any_done=True)
+        steps, stop = _stall_cut(td["next", "pose"].double().numpy(), bool(td["next", "terminated"][-1]))
+        td = td[:steps]
         nxt = td["next"]
         poses = torch.cat([td["pose"][:1], nxt["pose"]]).numpy()
         collision = bool(nxt["collision"].any())
-        reached = bool(nxt["terminated"][-1].item()) and not collision
+        reached = stop is None and bool(nxt["terminated"][-1].item()) and not collision
         results.append(NavigationResult(
-            world=world, goal=goal or "default", start=start, success=reached, steps=int(td.shape[0]),
+            world=world, goal=goal or "default", start=start, success=reached, steps=steps,
             collision=collision, min_clearance=float(torch.cat([td["min_range"][:1], nxt["min_range"]]).min()),
-            avoidance_share=float(td["behaviour"].float().mean()), trajectory=poses,
+            avoidance_share=float(td["behaviour"].float().mean()), trajectory=poses, stop=stop,
         ))
         env.close()
     return results
 
 
+def _stall_cut(poses: np.ndarray, terminated_last: bool) -> tuple[int, Optional[str]]:
+    """Where the stall rule ends a run whose poses after each step are ``poses`` (its last step
+    terminal if ``terminated_last``): ``(steps, "stall" or "orbit")``, or ``(len(poses), None)``. The
+    rule is asked after each step that did not reach a terminal state, as in :func:`greedy_rollout`."""
+    from torchrl_rnql.experiments.behaviours import StallDetector
+
+    detector, n = StallDetector(), len(poses)
+    for t, pose in enumerate(poses, start=1):
+        if not (t == n and terminated_last) and detector({"pose": pose}):
+            return t, detector.ending
+    return n, None
+
+
 def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, record=None):
     """One switched greedy run on the lean numpy path (for tables of many runs); ``(rollout, reached)``.
 
-    The same decisions as :func:`navigate` (``tests/test_evaluation.py`` checks that the numpy switch
-    matches the TorchRL one), without the per-step tensordicts.
+    The same decisions as :func:`navigate` (``tests/test_experiments.py`` checks that the numpy switch
+    matches the TorchRL one), without the per-step tensordicts; the run ends as a stall
+    (``rollout.outcome == "stall"``, ``rollout.ending`` ``"stall"`` or ``"orbit"``) where the stall rule
+    fires, and ``rollout.track`` is its compact trajectory (every 50 steps).
     """
+    from torchrl_rnql.experiments.behaviours import StallDetector
+
     env = gym.make("RNQL/Navigation-v0", world=world, goal=goal_name, start=start).unwrapped
     switch = BehaviourSwitch(avoid, goal, Categorical(env.action_space.n), num_ranges=len(env.sensor),
                              sensor_range=env.sensor_range, safe_distance=env.safe_distance)
-    rollout = greedy_rollout(env, switch.numpy_policy(), max_steps=max_steps, record=record)
-    return rollout, bool(rollout.terminated and not rollout.info["collision"])
+    rollout = greedy_rollout(env, switch.numpy_policy(), max_steps=max_steps, record=record, until=StallDetector())
+    return rollout, rollout.outcome == "reached"
 
 
 def verdict(result: NavigationResult) -> str:
-    """How a run ended, as the figures' titles say it: reached, collision or not reached."""
-    return "reached" if result.success else ("collision" if result.collision else "not reached")
+    """How a run ended, as the figures' titles say it: reached, collision, stall, orbit or not reached
+    (the step cap)."""
+    return "reached" if result.success else ("collision" if result.collision else (result.stop or "not reached"))
 
 
 def draw_panels(results: list[NavigationResult], *, panel: tuple[float, float] = (3.2, 4.0), trajectories: bool = True):
@@ -135,9 +159,9 @@ def plot_results(results: list[NavigationResult], path, *, title: str = "") -> p
 
 
 def results_table(results: list[NavigationResult]) -> str:
-    lines = ["| world | goal | start | reached | steps | collision | min clearance | avoidance steps |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| world | goal | start | ended | steps | min clearance | avoidance steps |",
+             "|---|---|---|---|---|---|---|"]
     for r in results:
-        lines.append(f"| {r.world} | {r.goal} | {r.start} | {'yes' if r.success else 'no'} | {r.steps} | "
-                     f"{'yes' if r.collision else 'no'} | {r.min_clearance:.1f} | {100 * r.avoidance_share:.0f}% |")
+        lines.append(f"| {r.world} | {r.goal} | {r.start} | {verdict(r)} | {r.steps} | "
+                     f"{r.min_clearance:.1f} | {100 * r.avoidance_share:.0f}% |")
     return "\n".join(lines)

@@ -34,7 +34,8 @@ import pathlib
 import re
 from typing import IO, Callable, Optional
 
-from torchrl_rnql.experiments.greedy_tests import TRACK_EVERY, compact_tracks, greedy_tests
+from torchrl_rnql.experiments.greedy_tests import (SHORT_TRACK_EVERY, TRACK_EVERY, compact_track, compact_tracks,
+                                                   greedy_tests)
 
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
@@ -145,7 +146,7 @@ def _trained_record(kind: str, algo: str, seed: int, result) -> dict:
                 collisions=result.collisions, lsqi_lambda=result.lsqi_lambda,
                 checkpoint=str(_rel_dir(algo) / f"{result.config.run_name}.pt"),
                 learning_curve=[[int(step), int(value)] for step, value in result.learning_curve], tests={},
-                check_tracks=compact_tracks(result.check_tracks))
+                check_tracks=compact_tracks(result.check_tracks, kind))
 
 
 def run_trial(kind: str, algo: str, seed: int, proto: Protocol, root: str) -> dict:
@@ -397,8 +398,10 @@ def navigate_trial(avoidance: dict, goal_seeking: dict, proto: Protocol, root) -
     for world, goal_name in NAV_CASES:
         for start in NAV_STARTS:
             r, reached = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
+            orbit = {"orbit": True} if r.ending == "orbit" else {}
             rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start,
-                             reached=reached, collision=bool(r.info["collision"]), steps=r.steps))
+                             reached=reached, collision=r.outcome == "collision", stalled=r.outcome == "stall",
+                             **orbit, steps=r.steps, track=compact_track(r.track, every=SHORT_TRACK_EVERY)))
     return rows
 
 

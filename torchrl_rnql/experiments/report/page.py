@@ -78,7 +78,8 @@ def _protocol(run: dict) -> str:
               "Training time counts collection and learning, not the checks."]
     for kind, t in sorted(tasks.items()):
         rule = ("`success_steps` greedy steps without a collision" + (" or a stall" if t.get("stall_rule") else "")
-                if kind == "avoidance" else "the goal reached within `success_steps` greedy steps")
+                if kind == "avoidance" else "the goal reached within `success_steps` greedy steps"
+                + (" (a stall ends the run first, as a failure)" if t.get("stall_rule") else ""))
         modes = {u["config"].get("check_starts", "first") for u in units if u["kind"] == kind}
         every = t.get("check_starts_all") or [t["check_start"]]
         if modes == {"all"} and len(every) > 1:
@@ -91,7 +92,9 @@ def _protocol(run: dict) -> str:
                      + (f"; environment options {_v(t['env_kwargs'])}" if t.get("env_kwargs") else "") + ".")
     stall = rules.get("stall")
     if stall:
-        lines += ["", "A greedy run with the stall rule (`StallDetector`) also ends, as a stall, when the robot's "
+        lines += ["", "A greedy run with the stall rule (`StallDetector`: the avoidance and goal-seeking checks and "
+                  "tests, and the combined-navigation runs where the records carry `stalled`) also ends, as a "
+                  "stall, when the robot's "
                   "net displacement over the last " + f"{stall.get('window')} steps is under "
                   f"{stall.get('min_displacement')} map units (it spins on the spot)."]
         if stall.get("orbit_window"):
