@@ -254,7 +254,7 @@ def test_a_diverging_learner_stops_alone_and_the_others_run_as_without_it(monkey
     three = gym_runs.run_gym_batch("CartPole-v1", "bpql", [10, 11, 12], **kw)
     two = gym_runs.run_gym_batch("CartPole-v1", "bpql", [10, 12], **kw)
     assert three[1]["error"].startswith("frame 1: the Q-values of learners [1] became NaN or inf")
-    assert three[1]["curve"] == []
+    assert three[1]["curve"] == [] and three[1]["frames"] == 0  # it never learned from a frame
     for a, b in zip([three[0], three[2]], two):
         assert a["error"] is None and a["frames"] == 200 and a["curve"] == b["curve"] and len(a["curve"]) == 2
         assert a["final_score"] == b["final_score"]
@@ -278,6 +278,7 @@ def test_a_robust_learner_whose_refit_diverges_stops_and_the_step_is_taken_witho
     three = gym_runs.run_gym_batch("CartPole-v1", "rnql-robust", [10, 11, 12], **kw)
     two = gym_runs.run_gym_batch("CartPole-v1", "rnql-robust", [10, 12], **kw)
     assert calls == [1] and three[1]["error"].startswith("frame ") and "learner 1's refit" in three[1]["error"]
+    assert three[1]["frames"] == int(three[1]["error"].split()[1].rstrip(":")) - 1 < 300
     for a, b in zip([three[0], three[2]], two):
         assert a["error"] is None and a["frames"] == 300 and a["curve"] == b["curve"] and len(a["curve"]) == 3
         assert a["final_score"] == b["final_score"]

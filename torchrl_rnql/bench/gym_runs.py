@@ -250,10 +250,12 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
     curves, solved_at, walls, frames = [[] for _ in seeds], [None] * n, [0.0] * n, [0] * n
     error, frame, wall = None, 0, 0.0
     stopped, errors = torch.zeros(n, dtype=torch.bool), [None] * n  # learners that diverged, and why
+    ended = [None] * n  # (frames, wall) where a diverged learner stopped
 
     def stop(err, learners) -> None:
         for i in learners:
             errors[i] = f"frame {frame}: " + " ".join(str(err).split())[:300]
+            ended[i] = (frame - 1, wall + time.perf_counter() - t0)  # its last step was frame - 1
         stopped[learners], active[learners] = True, False
     bar = tqdm.tqdm(total=budget, desc=f"{task} {algo} x{n}", disable=not progress, mininterval=1.0, leave=False)
     td = env.reset()
@@ -293,8 +295,9 @@ def run_gym_batch(task, algo, seeds, budget, eval_every, progress=True, robust=N
         if error:  # a diverged fit stopped the batch: its training since the last evaluation counts
             wall += time.perf_counter() - t0
         batch = dict(seeds=seeds, n=n, wall_s=round(wall, 3))
-        return [v2_record(task, algo, seed, curve=curves[i], threshold=threshold, wall_s=wall, budget=budget,
-                          frames=frame, alone=alone, batch=batch, options=options, error=errors[i] or error,
+        return [v2_record(task, algo, seed, curve=curves[i], threshold=threshold, wall_s=(ended[i] or (0, wall))[1],
+                          budget=budget, frames=(ended[i] or (frame,))[0], alone=alone, batch=batch, options=options,
+                          error=errors[i] or error,
                           final_score=final_score(GreedyQPolicy(learner.net.learner(i)), task, seed))
                 for i, seed in enumerate(seeds)]
     batch = dict(seeds=seeds, wall_s=round(max(walls), 3))  # the whole batch's training wall time
