@@ -282,3 +282,15 @@ def test_a_robust_learner_whose_refit_diverges_stops_and_the_step_is_taken_witho
     for a, b in zip([three[0], three[2]], two):
         assert a["error"] is None and a["frames"] == 300 and a["curve"] == b["curve"] and len(a["curve"]) == 3
         assert a["final_score"] == b["final_score"]
+
+
+def test_a_record_cut_short_by_another_learners_divergence_is_run_again():
+    from torchrl_rnql.bench.suite import cut_by_another
+
+    batch = dict(seeds=[2000, 2001, 2002])
+    base = dict(frames=900, budget=1000, batch=batch, error="the Q-values of learners [1] became NaN or inf")
+    assert cut_by_another(dict(base, seed=2000)) and cut_by_another(dict(base, seed=2002))
+    assert not cut_by_another(dict(base, seed=2001))  # its own divergence: done
+    assert not cut_by_another(dict(base, seed=2000, frames=1000))  # trained its whole budget
+    assert not cut_by_another(dict(base, seed=2000, error=None)) and not cut_by_another(dict(base, seed=2000, alone=True))
+    assert not cut_by_another(dict(base, seed=2001, error="frame 12: the Q-values of learners [1] became NaN or inf"))

@@ -165,6 +165,19 @@ def batched_fields(pairs, algos) -> dict:
     return out
 
 
+def cut_by_another(r: dict) -> bool:
+    """Whether the record ``r`` is a batched learner's that ended short of its budget because *another*
+    learner of its batch diverged (before a diverged learner stopped alone, one ended the whole batch): such
+    a record is run again, not counted as done. Its error names the batch's learners by index."""
+    import re
+
+    seeds = (r.get("batch") or {}).get("seeds")
+    m = re.search(r"learners \[([\d, ]+)\]", r.get("error") or "")
+    if not seeds or not m or r.get("frames", 0) >= r.get("budget", 0) or r.get("alone"):
+        return False
+    return r["seed"] not in {seeds[int(i)] for i in m.group(1).split(",") if int(i) < len(seeds)}
+
+
 def _say(r: dict) -> None:
     solved = f"solved at {r['frames_to_solve']}" if r["solved"] else "not solved"
     if r.get("protocol") == "v2":
@@ -188,7 +201,7 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
     def done(task, algo, seed):  # v2: a batched algorithm's record is "alone" with --alone; the others' always
         alone = o.protocol == "v2" and (o.alone or algo not in BATCHED_GYM and (algo != "rnql-robust" or o.per_seed))
         alone = alone or (o.alone and task in ROBOT_KINDS)
-        return any(key(r) == run_key(task, algo, seed, o.protocol, alone) for r in records)
+        return any(key(r) == run_key(task, algo, seed, o.protocol, alone) and not cut_by_another(r) for r in records)
 
     def keep(new):
         nonlocal records
