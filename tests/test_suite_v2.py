@@ -285,7 +285,7 @@ def test_a_robust_learner_whose_refit_diverges_stops_and_the_step_is_taken_witho
 
 
 def test_a_record_cut_short_by_another_learners_divergence_is_run_again():
-    from torchrl_rnql.bench.suite import cut_by_another
+    from torchrl_rnql.bench.records import cut_by_another
 
     batch = dict(seeds=[2000, 2001, 2002])
     base = dict(frames=900, budget=1000, batch=batch, error="the Q-values of learners [1] became NaN or inf")
@@ -294,3 +294,15 @@ def test_a_record_cut_short_by_another_learners_divergence_is_run_again():
     assert not cut_by_another(dict(base, seed=2000, frames=1000))  # trained its whole budget
     assert not cut_by_another(dict(base, seed=2000, error=None)) and not cut_by_another(dict(base, seed=2000, alone=True))
     assert not cut_by_another(dict(base, seed=2001, error="frame 12: the Q-values of learners [1] became NaN or inf"))
+
+
+def test_the_rerun_of_a_cut_record_is_appended_beside_it(tmp_path):
+    path = tmp_path / "r.jsonl"
+    cut = v2_record("CartPole-v1", "bpql", 2000, curve=[(100, 20.0)], threshold=475.0, wall_s=1.0, budget=1000,
+                    frames=900, alone=False, batch=dict(seeds=[2000, 2001], n=2, wall_s=1.0), options={},
+                    error="the Q-values of learners [1] became NaN or inf", final_score=20.0)
+    records.append_records(path, [cut])
+    full = dict(cut, frames=1000, error=None, curve=[[100, 20.0], [1000, 30.0]])
+    assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # the rerun counts
+    assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # held now: not appended again
+    assert len(path.read_text().splitlines()) == 2  # the cut record stays in the file

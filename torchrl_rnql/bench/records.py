@@ -82,29 +82,46 @@ def v2_record(task, algo, seed, *, curve, final_score, threshold, wall_s, budget
 
 
 def load_records(path) -> list[dict]:
-    """The runs of ``path`` in file order, each once (its first record); [] if there is no file.
-    BenchError if a line is not a run record."""
+    """The runs of ``path`` in file order, each once (its first record, but a record :func:`cut_by_another`
+    gives way to a later one of the same run); [] if there is no file. BenchError if a line is not a run record."""
     from torchrl_rnql.experiments.jsonlines import read_records
 
     path = pathlib.Path(path)
     if path.is_dir():
         raise BenchError(f"{path}: a folder, not a record file")
-    out, seen = [], set()
+    out, at = [], {}
     for number, r in read_records(path, numbered=True):  # a torn line: skipped with a warning naming it
         if not (isinstance(r, dict) and {"task", "algo", "seed"} <= set(r)):
             raise BenchError(f"{path}: line {number} is not a run record (a JSON object with task, algo and seed)")
-        if key(r) not in seen:
-            seen.add(key(r))
+        k = key(r)
+        if k not in at:
+            at[k] = len(out)
             out.append(r)
+        elif cut_by_another(out[at[k]]):  # its rerun takes its place
+            out[at[k]] = r
     return out
+
+
+def cut_by_another(r: dict) -> bool:
+    """Whether the record ``r`` is a batched learner's that ended short of its budget because *another*
+    learner of its batch diverged (before a diverged learner stopped alone, one ended the whole batch): such
+    a record is run again, not counted as done. Its error names the batch's learners by index."""
+    import re
+
+    seeds = (r.get("batch") or {}).get("seeds")
+    m = re.search(r"learners \[([\d, ]+)\]", r.get("error") or "")
+    if not seeds or not m or r.get("frames", 0) >= r.get("budget", 0) or r.get("alone"):
+        return False
+    return r["seed"] not in {seeds[int(i)] for i in m.group(1).split(",") if int(i) < len(seeds)}
 
 
 def append_records(path, new: list[dict]) -> list[dict]:
     """Append the runs of ``new`` that ``path`` does not hold yet (read again first), one line each;
-    return all the runs of ``path``."""
+    return all the runs of ``path``. A record :func:`cut_by_another` does not count as held: its rerun is
+    appended beside it (the report counts the one that trained its whole budget)."""
     from torchrl_rnql.experiments.jsonlines import append_record
 
-    seen = {key(r) for r in load_records(path)}
+    seen = {key(r) for r in load_records(path) if not cut_by_another(r)}  # a cut record gives way to its rerun
     for r in new:
         if key(r) not in seen:  # a run already there (or twice in new) is kept once, the first
             seen.add(key(r))

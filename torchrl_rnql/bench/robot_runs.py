@@ -25,7 +25,8 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
     """The seeds of ``(task, algo)`` as one batch of learners (the protocol's train_batch units and
     configuration, stop rule check_starts="all"); goal seeking then tests the train and test starts.
     An avoidance record keeps its last check's compact trajectories, ``tracks`` (``{start: [[x, y],
-    ...]}``, one point every ``greedy_tests.TRACK_EVERY`` steps)."""
+    ...]}``, one point every ``greedy_tests.TRACK_EVERY`` steps); a goal-seeking record its tests' ``stalled``
+    and ``tracks`` (a point every ``greedy_tests.SHORT_TRACK_EVERY`` steps), by start."""
     from torchrl_rnql.experiments.protocol import GOAL_TEST_STARTS, evaluate_trial, train_trial_batch
 
     kind, proto = ROBOT_KINDS[task], robot_protocol(budget, success_steps)
@@ -59,7 +60,9 @@ def run_robot(task, algo, seeds, budget, success_steps, modules, robust=None) ->
         solved = all(reached.values())
         out.append(record(task, algo, trial["seed"], solved=solved,
                           frames_to_solve=trial["train_steps"] if solved else None,
-                          final=sum(reached.values()) / len(reached), threshold=1.0, reached=reached, **common))
+                          final=sum(reached.values()) / len(reached), threshold=1.0, reached=reached,
+                          stalled={s: bool(t.get("stalled")) for s, t in tests.items()},
+                          tracks={s: t.get("track", []) for s, t in tests.items()}, **common))
     return out
 
 
@@ -67,7 +70,7 @@ def run_navigation(task, algo, seed, avoid, goal, modules, nav_steps=2000) -> di
     """The avoidance and goal-seeking modules of ``(algo, seed)`` switched by eq. 9 from every nav_* start
     (protocol.navigate_trial's runs, for one world); solved when every start reaches the goal."""
     from torchrl_rnql.experiments.checkpoints import load_module
-    from torchrl_rnql.experiments.navigation import navigate_lean
+    from torchrl_rnql.experiments.navigation import navigate_lean, run_fields
     from torchrl_rnql.experiments.protocol import NAV_STARTS
 
     runs = []
@@ -76,9 +79,8 @@ def run_navigation(task, algo, seed, avoid, goal, modules, nav_steps=2000) -> di
         g, _ = load_module(pathlib.Path(modules) / goal["module"], task="goal_seeking")
         for world, goal_name in NAV_WORLDS[task.split(":")[1]]:
             for start in NAV_STARTS:
-                r, reached = navigate_lean(a, g, world, goal_name, start, max_steps=nav_steps)
-                runs.append(dict(world=world, goal=goal_name or "goal", start=start, reached=reached,
-                                 collision=bool(r.info["collision"]), steps=r.steps))
+                r, _ = navigate_lean(a, g, world, goal_name, start, max_steps=nav_steps)
+                runs.append(dict(world=world, goal=goal_name or "goal", start=start, **run_fields(r)))
     frames = avoid["frames"] + goal["frames"]
     batch = {}  # both modules trained in batches: the two batches' wall times (the seeds of the avoidance one)
     if avoid.get("batch") and goal.get("batch"):

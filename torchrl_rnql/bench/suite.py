@@ -15,7 +15,7 @@ import pathlib
 from typing import Optional
 
 from torchrl_rnql.bench import protocol_v2
-from torchrl_rnql.bench.records import BenchError, append_records, key, load_records, meta, run_key
+from torchrl_rnql.bench.records import BenchError, append_records, cut_by_another, key, load_records, meta, run_key
 from torchrl_rnql.bench.tasks import (ALGOS, BATCHED_FIELDS, BATCHED_GYM, BOLTZMANN, GYM_TASKS,
                                       ROBOT_KINDS, TASKS, THRESHOLDS, default_frames)
 
@@ -163,19 +163,6 @@ def batched_fields(pairs, algos) -> dict:
             except (ValueError, TypeError) as err:
                 raise BenchError(f"--set ({algo}): {err}") from None
     return out
-
-
-def cut_by_another(r: dict) -> bool:
-    """Whether the record ``r`` is a batched learner's that ended short of its budget because *another*
-    learner of its batch diverged (before a diverged learner stopped alone, one ended the whole batch): such
-    a record is run again, not counted as done. Its error names the batch's learners by index."""
-    import re
-
-    seeds = (r.get("batch") or {}).get("seeds")
-    m = re.search(r"learners \[([\d, ]+)\]", r.get("error") or "")
-    if not seeds or not m or r.get("frames", 0) >= r.get("budget", 0) or r.get("alone"):
-        return False
-    return r["seed"] not in {seeds[int(i)] for i in m.group(1).split(",") if int(i) < len(seeds)}
 
 
 def _say(r: dict) -> None:

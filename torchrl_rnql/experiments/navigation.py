@@ -25,7 +25,7 @@ from torchrl_rnql.experiments.checkpoints import atomic_write_bytes, load_module
 from torchrl_rnql.switch import BehaviourSwitch
 
 __all__ = ["NavigationResult", "draw_panels", "load_behaviours", "navigate", "navigate_lean", "plot_results",
-           "results_table", "verdict"]
+           "results_table", "run_fields", "verdict"]
 
 
 @dataclasses.dataclass
@@ -112,6 +112,18 @@ def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, 
                              sensor_range=env.sensor_range, safe_distance=env.safe_distance)
     rollout = greedy_rollout(env, switch.numpy_policy(), max_steps=max_steps, record=record, until=StallDetector())
     return rollout, rollout.outcome == "reached"
+
+
+def run_fields(rollout) -> dict:
+    """How a :func:`navigate_lean` run ended, as the records keep it: ``reached``, ``collision``, ``stalled``
+    (``orbit`` where the orbit test fired), ``steps`` and ``track`` (its compact trajectory, a point every
+    ``greedy_tests.SHORT_TRACK_EVERY`` steps)."""
+    from torchrl_rnql.experiments.greedy_tests import SHORT_TRACK_EVERY, compact_track
+
+    orbit = {"orbit": True} if rollout.ending == "orbit" else {}
+    return dict(reached=rollout.outcome == "reached", collision=rollout.outcome == "collision",
+                stalled=rollout.outcome == "stall", **orbit, steps=rollout.steps,
+                track=compact_track(rollout.track, every=SHORT_TRACK_EVERY))
 
 
 def verdict(result: NavigationResult) -> str:

@@ -34,8 +34,7 @@ import pathlib
 import re
 from typing import IO, Callable, Optional
 
-from torchrl_rnql.experiments.greedy_tests import (SHORT_TRACK_EVERY, TRACK_EVERY, compact_track, compact_tracks,
-                                                   greedy_tests)
+from torchrl_rnql.experiments.greedy_tests import TRACK_EVERY, compact_tracks, greedy_tests
 
 __all__ = ["ALGORITHMS", "AVOIDANCE_ALGOS", "AVOIDANCE_TEST_WORLDS", "GOAL_ALGOS", "GOAL_TEST_STARTS",
            "NAV_ALGOS", "NAV_CASES", "NAV_STARTS", "QUICK", "Protocol", "checkpoint_path", "navigate_all",
@@ -386,7 +385,7 @@ def navigate_trial(avoidance: dict, goal_seeking: dict, proto: Protocol, root) -
     import torch
 
     from torchrl_rnql.experiments.checkpoints import load_module
-    from torchrl_rnql.experiments.navigation import navigate_lean
+    from torchrl_rnql.experiments.navigation import navigate_lean, run_fields
 
     if not (avoidance["checkpoint"] and goal_seeking["checkpoint"]):
         return []
@@ -397,11 +396,8 @@ def navigate_trial(avoidance: dict, goal_seeking: dict, proto: Protocol, root) -
     rows = []
     for world, goal_name in NAV_CASES:
         for start in NAV_STARTS:
-            r, reached = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
-            orbit = {"orbit": True} if r.ending == "orbit" else {}
-            rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start,
-                             reached=reached, collision=r.outcome == "collision", stalled=r.outcome == "stall",
-                             **orbit, steps=r.steps, track=compact_track(r.track, every=SHORT_TRACK_EVERY)))
+            r, _ = navigate_lean(avoid, goal, world, goal_name, start, max_steps=proto.nav_steps)
+            rows.append(dict(algo=algo, seed=seed, world=world, goal=goal_name or "goal", start=start, **run_fields(r)))
     return rows
 
 
