@@ -173,8 +173,10 @@ def test_the_committed_results_page_shows_the_table_of_the_committed_records():
     page = (root / "docs" / "unknown_worlds_results.md").read_text()
     assert table(records) in page, ("docs/unknown_worlds_results.md is stale: rnql-bench worlds --records "
                                     "benchmarks/results/worlds/reported.jsonl --page docs/unknown_worlds_results.md")
-    runs = [r for r in records if r["kind"] == "run"]
-    # every unit ran every pair of the reported set once
+    from torchrl_rnql.bench.world_bench import current_runs
+
+    runs = current_runs(records)
+    # every unit ran every pair of the reported set once (a unit run again counts its latest runs)
     pairs = sum(len(line["pairs"]) for line in W.read_manifest()["reported"])
     units = {(r["algo"], r["seed"]) for r in runs}
     assert len(runs) == pairs * len(units) and len({(r["algo"], r["seed"], r["world"], r["start"]) for r in runs}) == len(runs)
@@ -213,3 +215,34 @@ def test_tune_switch_refuses_reported_seeds():
 
     with pytest.raises(BenchError, match="reported seeds"):
         tune_switch(WorldBenchOptions(records="x.jsonl", suite_records="s.jsonl", algos=("rnql",), seeds=(1000, 2003)))
+
+
+def test_a_unit_whose_modules_changed_is_run_again_and_its_new_runs_count(tmp_path, monkeypatch):
+    from torchrl_rnql.bench import world_bench as WB
+    from torchrl_rnql.bench.world_runs import learned_controller
+    from torchrl_rnql.experiments.checkpoints import shipped_checkpoint
+    from torchrl_rnql.experiments.jsonlines import read_records
+    from torchrl_rnql.experiments.navigation import load_behaviours
+
+    paths = [shipped_checkpoint("avoidance"), shipped_checkpoint("goal_seeking")]
+    config = dict(modules=["a.pt", "g.pt"], solved=[True, True], train_frames=750, train_wall_s=1.0)
+
+    def units(cfg):
+        return lambda o: [dict(algo="rnql", seed=2000, config=cfg,
+                               make=lambda: learned_controller(*load_behaviours(*paths)))]
+
+    def outcomes(runs):
+        return [{k: v for k, v in r.items() if k != "eval_wall_s"} for r in runs]
+
+    o = WB.WorldBenchOptions(records=str(tmp_path / "r.jsonl"), levels=("sparse",), limit=1, progress=False)
+    monkeypatch.setattr(WB, "controller_units", units(config))
+    first = WB.run_world_bench(o)
+    assert first and len(read_records(o.records)) == 1 + len(first)
+    monkeypatch.setattr(WB, "controller_units", units(dict(config, train_wall_s=2.0)))  # a timing: nothing to run
+    assert WB.run_world_bench(o) == first and len(read_records(o.records)) == 1 + len(first)
+    monkeypatch.setattr(WB, "controller_units", units(dict(config, train_frames=1000)))  # retrained to another end
+    again = WB.run_world_bench(o)
+    held = read_records(o.records)
+    assert len(held) == 2 * (1 + len(first)) and held[1 + len(first)]["replaces"] is True
+    assert outcomes(again) == outcomes(first) and again == held[2 + len(first):]  # the new runs, the same modules
+    assert WB.run_world_bench(o) == again  # run again once only

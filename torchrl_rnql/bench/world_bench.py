@@ -19,8 +19,8 @@ from torchrl_rnql.bench.records import BenchError, meta
 from torchrl_rnql.bench.worlds import LEVELS
 from torchrl_rnql.experiments.jsonlines import append_record, read_records
 
-__all__ = ["SHIPPED", "WorldBenchOptions", "append_trajectories", "controller_units", "read_trajectories",
-           "run_world_bench", "trajectories_path"]
+__all__ = ["SHIPPED", "SIGNATURE", "WorldBenchOptions", "append_trajectories", "controller_units", "current_runs",
+           "read_trajectories", "run_world_bench", "trajectories_path"]
 
 SHIPPED = {"rnql-shipped": "rnql", "bpql-shipped": "bpql"}
 """The paper's modules shipped with the package (``rnql-navigate``'s defaults), by controller name."""
@@ -237,10 +237,11 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
     units = controller_units(o)
     set_hash, worlds = check_set(o.set, o.levels, o.limit)  # the regenerated worlds are those of the manifest
     pairs = [(bw.name, p.start) for bw in worlds for p in bw.pairs]
+    held = read_records(o.records)
+    heads = {(r["algo"], r["seed"]): r for r in held if r.get("kind") == "unit"}  # each unit's latest
     done = {}
-    for r in read_records(o.records):
-        if r.get("kind") == "run":
-            done.setdefault((r["algo"], r["seed"]), set()).add((r["world"], r["start"]))
+    for r in current_runs(held):
+        done.setdefault((r["algo"], r["seed"]), set()).add((r["world"], r["start"]))
     m = meta(argv)
     bar = None
     if o.progress:
@@ -248,14 +249,17 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
 
         bar = tqdm(total=len(units) * len(pairs), desc="rnql-bench worlds", unit="run")
     for unit in units:
-        have = done.get((unit["algo"], unit["seed"]), set())
+        last = heads.get((unit["algo"], unit["seed"]))
+        changed = last is not None and _signature(last["config"]) != _signature(unit["config"])
+        have = set() if changed else done.get((unit["algo"], unit["seed"]), set())
         todo = [bw for bw in worlds if any((bw.name, p.start) not in have for p in bw.pairs)]
         if bar is not None:
             bar.update(len(pairs) - sum(len(bw.pairs) for bw in todo))
         if not todo:
             continue
         head = dict(kind="unit", algo=unit["algo"], seed=unit["seed"], set=o.set, set_hash=set_hash,
-                    levels=list(o.levels), limit=o.limit, max_steps=o.max_steps, config=unit["config"], meta=m)
+                    levels=list(o.levels), limit=o.limit, max_steps=o.max_steps, config=unit["config"], meta=m,
+                    **({"replaces": True} if changed else {}))
         append_record(o.records, head)
         base = dict(kind="run", algo=unit["algo"], seed=unit["seed"])
         pending: list = []  # the trajectories of the world being run
@@ -284,5 +288,25 @@ def run_world_bench(o: WorldBenchOptions, argv=None) -> list:
         flush()
     if bar is not None:
         bar.close()
-    return [r for r in read_records(o.records) if r.get("kind") == "run"]
+    return current_runs(read_records(o.records))
+
+
+SIGNATURE = ("modules", "solved", "train_frames", "safe_distance", "error")
+"""The fields of a unit's ``config`` that say what it drives: a unit whose modules were trained again to
+another outcome (or switched at another safe distance) is run again (its timings may differ freely)."""
+
+
+def _signature(config: dict) -> tuple:
+    return tuple(repr(config.get(k)) for k in SIGNATURE)
+
+
+def current_runs(records) -> list:
+    """The run records that count, in file order: those of each unit after its latest head that
+    ``replaces`` (a unit run again because what it drives changed, :data:`SIGNATURE`); the earlier runs
+    stay in the file, for the record, but no longer count. A unit resumed after a kill keeps its runs."""
+    cut: dict = {}
+    for i, r in enumerate(records):
+        if r.get("kind") == "unit" and r.get("replaces"):
+            cut[(r["algo"], r["seed"])] = i
+    return [r for i, r in enumerate(records) if r.get("kind") == "run" and i > cut.get((r["algo"], r["seed"]), -1)]
 

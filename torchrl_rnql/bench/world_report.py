@@ -24,7 +24,9 @@ def _units(records) -> dict:
 
 
 def _runs(records) -> list:
-    return [r for r in records if r.get("kind") == "run"]
+    from torchrl_rnql.bench.world_bench import current_runs
+
+    return current_runs(records)
 
 
 def _fmt(x, spec=".1f", none="-"):
