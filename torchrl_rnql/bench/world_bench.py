@@ -3,7 +3,8 @@
 A *unit* is one controller with one training seed (reactive controllers and the shipped modules have
 no seed). Its runs are appended to ``--records`` as they end (JSON Lines, one atomic line each), after
 one ``unit`` line holding the command, the commit, the machine and the controller's configuration; a
-unit whose runs are all in the file is not run again, so the command resumes. The compact
+unit whose runs are all in the file is not run again, so the command resumes; one whose modules were
+trained again to another end (:data:`SIGNATURE`) is, and its new runs replace the old (:func:`current_runs`). The compact
 trajectories go to ``<records stem>_trajectories.jsonl.gz`` beside it, one gzip member (JSON Lines)
 appended per world once its runs are recorded (a killed run loses at most one world's trajectories;
 :func:`read_trajectories` reads the members whole and warns at a torn last one). The set is regenerated from its
