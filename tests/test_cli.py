@@ -111,7 +111,7 @@ def test_navigate_main_job_writes_a_figure(tmp_path, capsys):
     out = capsys.readouterr().out
     figure = tmp_path / "navigate_simple.png"
     assert figure.stat().st_size > 10_000 and f"wrote {figure}" in out
-    assert "| simple | default | nav_1 | yes |" in out
+    assert "| simple | default | nav_1 | reached |" in out
 
 
 @pytest.mark.integration
