@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Optional
 
-__all__ = ["SHORT_TRACK_EVERY", "TRACK_EVERY", "compact_track", "compact_tracks", "greedy_tests"]
+__all__ = ["SHORT_TRACK_EVERY", "TRACK_EVERY", "compact_track", "compact_tracks", "greedy_tests", "run_record"]
 
 TRACK_EVERY = 500
 """steps between two points of an avoidance record's ``track`` (about 200 characters per 10,000 steps)"""
@@ -30,6 +30,14 @@ def compact_track(track: Optional[list], sample_every: Optional[int] = None, eve
         raise ValueError(f"compact_track: every={every} is not a multiple of sample_every={sample}")
     k = every // sample
     return [list(p) for p in (track or [])[k - 1::k]]
+
+
+def run_record(rollout, every: int) -> dict:
+    """How a greedy run ended, as the records keep it: ``steps``, ``collision``, ``stalled`` (a stall or an
+    orbit; ``orbit`` where the orbit test fired) and ``track`` (:func:`compact_track` every ``every`` steps)."""
+    orbit = {"orbit": True} if rollout.ending == "orbit" else {}
+    return dict(steps=rollout.steps, collision=rollout.outcome == "collision", stalled=rollout.outcome == "stall",
+                **orbit, track=compact_track(rollout.track, every=every))
 
 
 def compact_tracks(tracks: Optional[dict], kind: str = "avoidance") -> dict:
@@ -64,11 +72,6 @@ def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
     env_kwargs = task.env_options(cfg)
     every = TRACK_EVERY if kind == "avoidance" else SHORT_TRACK_EVERY
 
-    def record(r) -> dict:
-        orbit = {"orbit": True} if r.ending == "orbit" else {}
-        return dict(steps=r.steps, collision=r.outcome == "collision", stalled=r.outcome == "stall", **orbit,
-                    track=compact_track(r.track, every=every))
-
     tests = {}
     if kind == "avoidance":
         same_cap = cfg.success_steps == proto.success_steps
@@ -84,12 +87,12 @@ def greedy_tests(kind: str, net, cfg, proto, *, passed_check: bool = False,
                     tests[f"{world}/{start}"] = dict(steps=proto.success_steps, collision=False, stalled=False,
                                                      track=(check_tracks or {}).get(start, []))
                 else:
-                    tests[f"{world}/{start}"] = record(done[(world, start)])
+                    tests[f"{world}/{start}"] = run_record(done[(world, start)], every)
     else:
         starts = ["train", *GOAL_TEST_STARTS]
         ended = task.greedy_runs([make_check_env(task, "open", start=s, **env_kwargs) for s in starts], policy,
                                  proto.goal_check_steps)
         for start, r in zip(starts, ended):
-            tests[start] = dict(record(r), reached=task.succeeded(r, cfg))
+            tests[start] = dict(run_record(r, every), reached=task.succeeded(r, cfg))
     return tests
 

@@ -115,15 +115,12 @@ def navigate_lean(avoid, goal, world: str, goal_name, start, *, max_steps: int, 
 
 
 def run_fields(rollout) -> dict:
-    """How a :func:`navigate_lean` run ended, as the records keep it: ``reached``, ``collision``, ``stalled``
-    (``orbit`` where the orbit test fired), ``steps`` and ``track`` (its compact trajectory, a point every
+    """How a :func:`navigate_lean` run ended, as the records keep it: ``reached`` and
+    :func:`~torchrl_rnql.experiments.greedy_tests.run_record`'s fields (its track a point every
     ``greedy_tests.SHORT_TRACK_EVERY`` steps)."""
-    from torchrl_rnql.experiments.greedy_tests import SHORT_TRACK_EVERY, compact_track
+    from torchrl_rnql.experiments.greedy_tests import SHORT_TRACK_EVERY, run_record
 
-    orbit = {"orbit": True} if rollout.ending == "orbit" else {}
-    return dict(reached=rollout.outcome == "reached", collision=rollout.outcome == "collision",
-                stalled=rollout.outcome == "stall", **orbit, steps=rollout.steps,
-                track=compact_track(rollout.track, every=SHORT_TRACK_EVERY))
+    return dict(reached=rollout.outcome == "reached", **run_record(rollout, SHORT_TRACK_EVERY))
 
 
 def verdict(result: NavigationResult) -> str:
