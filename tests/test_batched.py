@@ -159,6 +159,35 @@ def test_boltzmann_samples_the_softmax_and_is_greedy_when_deterministic():
         BatchedBoltzmann([0, 1], temperature=[1.0, 0.01], temperature_min=0.02)
 
 
+def test_boltzmann_module_is_the_batched_exploration_at_one_learner():
+    """BoltzmannModule (the TorchRL module of one learner) is BatchedBoltzmann at N = 1: the same
+    schedule, probabilities and samples from the same seed, for Q-values of any batch shape."""
+    from torchrl.data import OneHot
+    from torchrl_rnql import BoltzmannModule
+
+    g = torch.Generator().manual_seed(5)
+    single = BoltzmannModule(Categorical(4), temperature=2.0, decay=0.99, seed=8)
+    batched = BatchedBoltzmann([8], temperature=2.0, decay=0.99)
+    assert isinstance(single, BatchedBoltzmann)
+    for t in range(30):
+        q = torch.randn(3, 5, 4, generator=g)  # a [3, 5] batch of Q-values for one learner
+        with set_exploration_type(ExplorationType.RANDOM):
+            got = single(TensorDict(action_value=q, batch_size=[3, 5]))["action"]
+        assert got.shape == (3, 5) and torch.equal(got, batched.sample(q.reshape(1, 15, 4))[0].reshape(3, 5))
+        torch.testing.assert_close(single.probabilities(q), batched.probabilities(q.reshape(1, 15, 4))[0].reshape(3, 5, 4),
+                                   rtol=0, atol=0)
+        single.step(7)
+        batched.step(7)
+        assert single.temperature == float(batched.temperature[0])
+    # a mask: the masked action is never drawn, in either
+    masked = BoltzmannModule(OneHot(3), temperature=5.0, action_mask_key="mask", seed=1)
+    td = TensorDict(action_value=torch.zeros(2000, 3), mask=torch.tensor([True, False, True]).expand(2000, 3),
+                    batch_size=[2000])
+    with set_exploration_type(ExplorationType.RANDOM):
+        onehot = masked(td)["action"]
+    assert onehot.shape == (2000, 3) and onehot[:, 1].sum() == 0 and onehot[:, 0].sum() > 800
+
+
 # -- BPQL's gradients ---------------------------------------------------------------------------
 @pytest.mark.parametrize("activation", ["sigmoid", "tanh", "rbf"])
 def test_bpql_step_is_the_autograd_step(activation):

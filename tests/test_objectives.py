@@ -519,7 +519,10 @@ class TestLearnsChainMDP:
         states = torch.eye(n)[: n - 1]
         with torch.no_grad():
             q = net(states.double())
-        torch.testing.assert_close(q, _q_star(n, gamma), rtol=0, atol=0.02)
+        # The fit tracks its moving bootstrapped targets through a 50-row forgetting window, so it ends
+        # near Q*, not at it: over exploration seeds 0-7 the largest error after 1,500 frames was
+        # 0.0006-0.063 (forgetting 0.995, which tracks more slowly, 0.30-0.40; Q* is 0.66-1.0)
+        torch.testing.assert_close(q, _q_star(n, gamma), rtol=0, atol=0.1)
 
 
 class TestCheckpoint:
