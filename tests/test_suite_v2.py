@@ -58,6 +58,19 @@ def _lines(path):
 
 
 @pytest.mark.integration
+def test_v2_default_budgets_are_the_targets_budgets():
+    from torchrl_rnql.bench.protocol_v2 import TARGETS
+    from torchrl_rnql.bench.tasks import default_frames
+
+    for task, _, budget in TARGETS:
+        if budget is not None:
+            for algo in ("rnql", "rnql-robust", "bpql", "dqn"):
+                assert default_frames(task, algo, "v2") == budget, (task, algo)
+    assert default_frames("Acrobot-v1", "rnql-robust", "v2") == 50_000
+    assert default_frames("Acrobot-v1", "rnql-robust") == 100_000  # v1 history keeps its budget
+    assert default_frames("Acrobot-v1", "sb3-dqn", "v2") == 100_000  # the peers keep the zoo's
+
+
 def test_a_tiny_v2_batch_trains_its_whole_budget_after_a_solve(tmp_path, monkeypatch):
     # a threshold every greedy CartPole episode reaches: each learner is solved at its first evaluation
     monkeypatch.setattr(gym_runs, "THRESHOLDS", dict(THRESHOLDS, **{"CartPole-v1": 5.0}))

@@ -7,18 +7,16 @@ the constants here and in :mod:`torchrl_rnql.bench.tasks`, so the page and the c
 from __future__ import annotations
 
 from torchrl_rnql.bench.gym_runs import EVAL_SEED_BASE, EVAL_SEED_BLOCK, FINAL_SEED_OFFSET, reset_seeds
-from torchrl_rnql.bench.tasks import (EVAL_EPISODES, FINAL_EPISODES, GYM_TASKS, PPO_FRAME_CAP, THRESHOLDS, ZOO_COMMIT,
-                                      ZOO_DQN, ZOO_PPO, default_frames, zoo_url)
+from torchrl_rnql.bench.tasks import (EVAL_EPISODES, FINAL_EPISODES, GYM_TASKS, OUR_FRAMES_V2, PPO_FRAME_CAP, THRESHOLDS,
+                                      ZOO_COMMIT, ZOO_DQN, ZOO_PPO, default_frames, zoo_url)
 
 REPORTED_SEEDS = tuple(range(2000, 2020))
 """The v2 reported seeds: never run or looked at before the v2 runs."""
 TUNING_SEEDS = tuple(range(1000, 1010))
 """The v2 tuning seeds: every choice is made on these."""
 TARGETS = (  # (task, runs of 20 solved, rnql-robust's budget in frames or None: the stop rule)
-    ("CartPole-v1", 19, 25_000),
-    ("Acrobot-v1", 18, 50_000),
-    ("MountainCar-v0", 16, 120_000),
-    ("LunarLander-v3", 16, 200_000),
+    *((t, need, OUR_FRAMES_V2[t]) for t, need in (("CartPole-v1", 19), ("Acrobot-v1", 18), ("MountainCar-v0", 16),
+                                                  ("LunarLander-v3", 16))),
     ("RNQL/Avoidance-v0", 20, None),
 )
 

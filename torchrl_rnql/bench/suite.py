@@ -202,7 +202,7 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
 
         todo = [s for s in seeds if not done(task, algo, s)]
         for batch in ([[s] for s in todo] if o.alone else [todo] if todo else []):  # --alone: one seed at a time
-            new = run_robot(task, algo, batch, o.frames or default_frames(task, algo), o.success_steps, modules, o.robust)
+            new = run_robot(task, algo, batch, o.frames or default_frames(task, algo, o.protocol), o.success_steps, modules, o.robust)
             keep([dict(r, alone=True) for r in new] if o.alone else new)
 
     for task in o.tasks:
@@ -218,7 +218,7 @@ def run_suite(o: SuiteOptions, argv=None) -> list[dict]:
 
                 if gym.spec(task).reward_threshold != THRESHOLDS[task]:  # pragma: no cover - a gymnasium change
                     raise BenchError(f"{task}: gymnasium's reward_threshold is no longer {THRESHOLDS[task]}")
-                budget = o.frames or default_frames(task, algo)
+                budget = o.frames or default_frames(task, algo, o.protocol)
                 if (algo in BATCHED_GYM or algo == "rnql-robust" and not o.per_seed) and todo:  # one batch
                     for batch in ([[s] for s in todo] if o.alone else [todo]):  # --alone: batches of one
                         keep(gym_runs.run_gym_batch(task, algo, batch, budget, o.eval_every, o.progress, o.robust,

@@ -73,7 +73,11 @@ ZOO_ALGOS = {"sb3-dqn": ZOO_DQN, "sb3-ppo": ZOO_PPO}
 
 OUR_FRAMES = {"CartPole-v1": 25_000, "Acrobot-v1": 100_000, "MountainCar-v0": 120_000, "LunarLander-v3": 200_000,
               "RNQL/Avoidance-v0": 15_000, "RNQL/GoalSeeking-v0": 5_000}
-"""Default budgets (frames; learning steps on the robot tasks: the protocol's caps) of rnql/rnql-robust/bpql/dqn."""
+"""Default budgets (frames; learning steps on the robot tasks: the protocol's caps) of rnql/rnql-robust/bpql/dqn
+under the v1 protocol."""
+OUR_FRAMES_V2 = dict(OUR_FRAMES, **{"Acrobot-v1": 50_000})
+"""The same under suite v2: the budgets of its targets (:data:`~torchrl_rnql.bench.protocol_v2.TARGETS`;
+Acrobot-v1 50,000 frames, was 100,000)."""
 EVAL_EPISODES = 10
 FINAL_EPISODES = 20
 """Episodes of the held-out final score (:func:`~torchrl_rnql.bench.gym_runs.final_score`)."""
@@ -98,11 +102,12 @@ BATCHED_FIELDS = {
 """The ``make_batched_learner`` options of each algorithm that ``--set`` may change (with :data:`BOLTZMANN`'s)."""
 
 
-def default_frames(task: str, algo: str) -> int:
+def default_frames(task: str, algo: str, protocol: str = "v1") -> int:
     """The budget of ``(task, algo)`` when ``--frames`` is not given (sb3-dqn: the zoo's ``n_timesteps``;
-    sb3-ppo: the zoo's up to :data:`PPO_FRAME_CAP`)."""
+    sb3-ppo: the zoo's up to :data:`PPO_FRAME_CAP`; ours: :data:`OUR_FRAMES`, under ``protocol="v2"``
+    :data:`OUR_FRAMES_V2`)."""
     if algo == "sb3-dqn" and task in ZOO_DQN:
         return ZOO_DQN[task]["n_timesteps"]
     if algo == "sb3-ppo" and task in ZOO_PPO:
         return min(ZOO_PPO[task]["n_timesteps"], PPO_FRAME_CAP)
-    return OUR_FRAMES.get(task, 0)
+    return (OUR_FRAMES_V2 if protocol == "v2" else OUR_FRAMES).get(task, 0)
