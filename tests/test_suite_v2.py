@@ -201,6 +201,12 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
     versus = next(ln for ln in lines if "against sb3-dqn" in ln)
     assert "success **missed** (50% against 100%)" in versus and "frames met (median 1,000 against 2,000)" in versus
     assert "wall alone met (median 5.0 s against 60.0 s (0.08x))" in versus
+    # the machine's speed per cell: only records that carry meta.speed_ref_s count (none here)
+    assert "- CartPole-v1 rnql-robust: alone 0/1 recorded; batched 0/4 recorded" in lines
+    runs[4]["meta"] = {"speed_ref_s": 0.04}
+    speed = report_v2.speed_lines({("CartPole-v1", "rnql-robust"): runs[:5]})
+    assert speed == ["- CartPole-v1 rnql-robust: alone 1/1 recorded, median 0.0400 s [0.0400, 0.0400]; "
+                     "batched 0/4 recorded"]
     assert "No v2 record yet" in "\n".join(report_v2.section([v1]))
     assert not any(ln.startswith("| task |") for ln in report_v2.section([v1]))
     # the learning-curve quartiles: at each frame at least half the seeds evaluated at, over those seeds
@@ -319,3 +325,9 @@ def test_the_rerun_of_a_cut_record_is_appended_beside_it(tmp_path):
     assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # the rerun counts
     assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # held now: not appended again
     assert len(path.read_text().splitlines()) == 2  # the cut record stays in the file
+
+
+def test_every_record_carries_the_machine_speed_of_its_day():
+    m = records.meta(["run"])
+    assert m["command"] == "rnql-bench run" and 0 < m["speed_ref_s"] < 10
+    assert records.speed_reference(repeats=1) > 0

@@ -8,6 +8,8 @@ reads as its first record.
 """
 from __future__ import annotations
 
+import statistics
+
 import contextlib
 import pathlib
 import sys
@@ -142,6 +144,34 @@ def drop_records(path, algos, tasks=None) -> list[dict]:
     return keep
 
 
+def speed_reference(repeats: int = 5) -> float:
+    """Seconds of one fixed single-threaded workload on this machine now (the median of ``repeats``): a
+    Python loop and small float64 torch products, the two costs of a learner's step. Stored in each
+    record's ``meta.speed_ref_s``, it tells how fast the machine ran when the record's wall time was
+    measured: a shared machine runs at different speeds on different days (docs/benchmarks.md)."""
+    import time
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a = torch.linspace(-1, 1, 64 * 64, dtype=torch.float64).reshape(64, 64) / 64
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            x = 0.0
+            for i in range(20_000):
+                x += i * 0.5
+            m = a
+            for _ in range(200):
+                m = torch.tanh(m @ a)
+            times.append(time.perf_counter() - t0)
+        return round(statistics.median(times), 5)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def meta(argv=None) -> dict:
     """The command, the machine and the commit of a run (stored in each record; the report lists them).
 
@@ -171,6 +201,6 @@ def meta(argv=None) -> dict:
     with contextlib.suppress(OSError):
         cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), cpu)
     argv = sys.argv[1:] if argv is None else list(argv)
-    return dict(command=" ".join(["rnql-bench", *argv]), commit=commit,
+    return dict(command=" ".join(["rnql-bench", *argv]), commit=commit, speed_ref_s=speed_reference(),
                 machine=f"{cpu}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, "
                         f"Python {platform.python_version()}")

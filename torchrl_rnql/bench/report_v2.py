@@ -114,6 +114,21 @@ def cell_row(task: str, algo: str, runs, full_scale: int) -> str:
             f"{sum(bool(r.get('error')) for r in seeds)} |")
 
 
+def speed_lines(cells: dict) -> list[str]:
+    """How fast the machine ran when each cell's wall times were measured: the records' ``meta.speed_ref_s``
+    (:func:`~torchrl_rnql.bench.records.speed_reference`), alone and batched, per ``(task, algo)``."""
+    out = []
+    for (task, algo), runs in cells.items():
+        parts = []
+        for what, rs in (("alone", [r for r in runs if r.get("alone")]), ("batched", [r for r in runs if not r.get("alone")])):
+            refs = sorted(r["meta"]["speed_ref_s"] for r in rs if r.get("meta", {}).get("speed_ref_s") is not None)
+            if rs:
+                parts.append(f"{what} {len(refs)}/{len(rs)} recorded" + (
+                    f", median {statistics.median(refs):.4f} s [{refs[0]:.4f}, {refs[-1]:.4f}]" if refs else ""))
+        out.append(f"- {task} {algo}: " + "; ".join(parts))
+    return out
+
+
 def targets(cells: dict, full_scale: int = 20) -> list[str]:
     """The protocol's targets for rnql-robust (``protocol_v2.TARGETS``), each judged from the v2 records of
     ``cells`` (``(task, algo) -> runs``): the solved count within the budget, then against every peer with
@@ -179,6 +194,13 @@ def section(records, full_scale: int = 20, figures=None, page_dir=None) -> list[
     for (task, algo), cell in sorted(cells.items(), key=lambda kv: tuple(order.get(x, len(order)) for x in kv[0])):
         lines.append(cell_row(task, algo, cell, full_scale))
     lines.append("")
+    lines += ["**Machine speed.** This shared machine runs at different speeds on different days (a whole "
+              "reproduction's `--quick` took 20 s on one day and 47-54 s on others), so wall times of records made "
+              "on different days compare only with care. A record made since the speed reference was added "
+              "carries `meta.speed_ref_s`: the seconds of one fixed single-threaded workload measured when its "
+              "command started (`records.speed_reference`; lower is faster). Per cell, the records that carry it:",
+              "", *speed_lines(dict(sorted(cells.items(), key=lambda kv: tuple(order.get(x, len(order)) for x in kv[0])))),
+              ""]
     goals = targets(cells, full_scale)
     if goals:
         lines += ["**Targets** (the protocol's, judged from these records; a peer's frames and wall time are its "
