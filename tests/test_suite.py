@@ -334,6 +334,15 @@ def test_drop_removes_an_algorithms_records_on_the_given_tasks_only(tmp_path):
     assert _lines(path) == left
     assert bench_main(["drop", "dqn", "--records", str(path)]) == 0
     assert [r["algo"] for r in _lines(path)] == ["rnql", "rnql"]
+    # --protocol: only one protocol's records (a record without the field is v1)
+    append_record(path, dict(task="CartPole-v1", algo="rnql", seed=0, protocol="v2"))
+    assert bench_main(["drop", "rnql", "--records", str(path), "--tasks", "CartPole-v1", "--protocol", "v1"]) == 0
+    assert [(r["task"], r.get("protocol")) for r in _lines(path)] == [("Acrobot-v1", None), ("CartPole-v1", "v2")]
+    before = path.read_bytes()
+    with pytest.raises(SystemExit) as info:
+        bench_main(["drop", "rnql", "--records", str(path), "--protocol", "v3"])
+    assert info.value.code == 2
+    assert path.read_bytes() == before
 
 
 def test_robust_tuning_table_sums_up_a_robot_configuration(tmp_path, capsys):

@@ -94,6 +94,8 @@ def _drop_parser() -> ArgumentParser:
     p.add_argument("algos", nargs="+", type=str, help="the algorithms whose records go")
     _records(p, "the record file")
     p.add_argument("--tasks", nargs="*", type=str, default=[], help="only on these tasks (default: every task)")
+    p.add_argument("--protocol", type=Optional[str], default=None,
+                   help="only the records of this protocol, v1 or v2 (default: both)")
     return p
 
 
@@ -243,9 +245,12 @@ def _dispatch(command: str, ns, argv) -> None:
     elif command == "drop":
         _known(ns.algos, "algos")
         _known(ns.tasks, "tasks")
+        if ns.protocol not in (None, "v1", "v2"):
+            raise records.BenchError(f"--protocol: must be v1 or v2, got {ns.protocol!r}")
         _check_files([ns.records])
-        left = records.drop_records(ns.records, ns.algos, ns.tasks)
-        print(f"{ns.records}: {len(left)} records after dropping {ns.algos}" + (f" on {ns.tasks}" if ns.tasks else ""))
+        left = records.drop_records(ns.records, ns.algos, ns.tasks, ns.protocol)
+        print(f"{ns.records}: {len(left)} records after dropping {ns.algos}" + (f" on {ns.tasks}" if ns.tasks else "")
+              + (f" ({ns.protocol} only)" if ns.protocol else ""))
     elif command == "tune":
         unknown = [t for t in ns.tasks if t not in tuning.TASKS] + [a for a in ns.algos if a not in tuning.BASE]
         if unknown:

@@ -131,15 +131,19 @@ def append_records(path, new: list[dict]) -> list[dict]:
     return load_records(path)
 
 
-def drop_records(path, algos, tasks=None) -> list[dict]:
-    """Remove every record of ``algos`` (on ``tasks`` only, if given) from ``path``, rewritten atomically:
-    a changed algorithm is run again rather than mixed with its old records (they stay in the
-    repository's history). Not while another process appends to ``path``."""
+def drop_records(path, algos, tasks=None, protocol=None) -> list[dict]:
+    """Remove every record of ``algos`` (on ``tasks`` only, if given; of ``protocol``, ``"v1"`` or ``"v2"``, only,
+    if given) from ``path``, rewritten atomically: a changed algorithm is run again rather than mixed with
+    its old records (they stay in the repository's history). Not while another process appends to ``path``."""
     import json
 
     from torchrl_rnql.experiments.checkpoints import atomic_write_bytes
 
-    keep = [r for r in load_records(path) if r["algo"] not in algos or (tasks and r["task"] not in tasks)]
+    def goes(r):
+        return (r["algo"] in algos and (not tasks or r["task"] in tasks)
+                and (protocol is None or r.get("protocol", "v1") == protocol))
+
+    keep = [r for r in load_records(path) if not goes(r)]
     atomic_write_bytes(pathlib.Path(path), lambda f: f.write("".join(json.dumps(r) + "\n" for r in keep).encode()))
     return keep
 
