@@ -414,3 +414,16 @@ def test_tune_runs_each_configuration_of_the_grid_as_one_batch_of_the_tuning_see
                                           for n in tuning.GRIDS["Acrobot-v1"]["dqn"]]
     assert [c.overrides for c in calls] == list(tuning.GRIDS["Acrobot-v1"]["dqn"].values())
     assert all(c.seeds == list(tuning.TUNING_SEEDS) and c.eval_every == 2000 and c.algos == ["dqn"] for c in calls)
+
+
+def test_a_batch_recorded_without_its_batch_field_counts_once_at_its_longest_learner():
+    from torchrl_rnql.bench.report import run_wall
+
+    m = dict(command="rnql-bench run --tasks MountainCar-v0 --algos dqn", commit="abc")
+    batched = [dict(task="MountainCar-v0", algo="dqn", seed=s, wall_s=w, options=dict(batched=True), meta=m)
+               for s, w in ((0, 10.0), (1, 30.0), (2, 30.0))]  # learner 0 solved early: the batch ran 30 s
+    assert run_wall(batched) == pytest.approx(10.0)  # 30 s for three runs, not their 70 s
+    per_seed = [dict(task="MountainCar-v0", algo="dqn", seed=3, wall_s=50.0, options={}, meta=m)]  # a run alone
+    assert run_wall(batched + per_seed) == pytest.approx((30.0 + 50.0) / 4)
+    other = dict(batched[0], seed=4, meta=dict(m, commit="def"))  # another command or commit: another batch
+    assert run_wall(batched + [other]) == pytest.approx((30.0 + 10.0) / 4)

@@ -57,12 +57,30 @@ def _scaled(status: str, n: int) -> str:
     return status if n >= FULL_SCALE else f"{status} (smoke: N={n})"
 
 
+def _unrecorded_batch(r: dict):
+    """The batch of a batched gym record made before records carried ``batch`` (``options.batched``, no
+    ``batch``): its learners are the records of the same command and commit; None for any other record."""
+    options = r.get("options") if isinstance(r.get("options"), dict) else {}
+    if r.get("batch") or not options.get("batched") or r["task"] not in GYM_TASKS:
+        return None
+    return (r["task"], r["algo"], r.get("meta", {}).get("command"), r.get("meta", {}).get("commit"))
+
+
 def run_wall(runs) -> float:
     """Training wall time per run: the batches' wall times (each counted once) plus those of the runs
-    made alone, over the number of runs; what a user waits per seed when the seeds run as batches."""
+    made alone, over the number of runs; what a user waits per seed when the seeds run as batches.
+
+    A batched record made before records carried ``batch`` holds its learner's wall, the batch's until
+    that learner was solved: its batch (the records of its command and commit) counts once, at the
+    longest of its learners' walls."""
     batches = {tuple(r["batch"]["seeds"]): r["batch"]["wall_s"] for r in runs if r.get("batch")}
-    alone = [r["wall_s"] for r in runs if not r.get("batch")]
-    return (sum(batches.values()) + sum(alone)) / len(runs)
+    unrecorded: dict = {}
+    for r in runs:
+        b = _unrecorded_batch(r)
+        if b is not None:
+            unrecorded[b] = max(unrecorded.get(b, 0.0), r["wall_s"])
+    alone = [r["wall_s"] for r in runs if not r.get("batch") and _unrecorded_batch(r) is None]
+    return (sum(batches.values()) + sum(unrecorded.values()) + sum(alone)) / len(runs)
 
 
 HISTORY_ZOO = f"zoo {ZOO_OLD_COMMIT[:7]} (June 2020 settings), history"
