@@ -202,11 +202,11 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
     assert "success **missed** (50% against 100%)" in versus and "frames met (median 1,000 against 2,000)" in versus
     assert "wall alone met (median 5.0 s against 60.0 s (0.08x))" in versus
     # the machine's speed per cell: only records that carry meta.speed_ref_s count (none here)
-    assert "- CartPole-v1 rnql-robust: alone 0/1 recorded; batched 0/4 recorded" in lines
+    assert "- 6 records were made before the reference was recorded." in lines
     runs[4]["meta"] = {"speed_ref_s": 0.04}
     speed = report_v2.speed_lines({("CartPole-v1", "rnql-robust"): runs[:5]})
-    assert speed == ["- CartPole-v1 rnql-robust: alone 1/1 recorded, median 0.0400 s [0.0400, 0.0400]; "
-                     "batched 0/4 recorded"]
+    assert speed == ["- CartPole-v1 rnql-robust: alone 1/1 records, median 0.0400 s [0.0400, 0.0400]",
+                     "- 4 records were made before the reference was recorded."]
     assert "No v2 record yet" in "\n".join(report_v2.section([v1]))
     assert not any(ln.startswith("| task |") for ln in report_v2.section([v1]))
     # the learning-curve quartiles: at each frame at least half the seeds evaluated at, over those seeds

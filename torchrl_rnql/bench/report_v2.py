@@ -117,16 +117,18 @@ def cell_row(task: str, algo: str, runs, full_scale: int) -> str:
 def speed_lines(cells: dict) -> list[str]:
     """How fast the machine ran when each cell's wall times were measured: the records' ``meta.speed_ref_s``
     (:func:`~torchrl_rnql.bench.records.speed_reference`), alone and batched, per ``(task, algo)``."""
-    out = []
+    out, without = [], 0
     for (task, algo), runs in cells.items():
         parts = []
         for what, rs in (("alone", [r for r in runs if r.get("alone")]), ("batched", [r for r in runs if not r.get("alone")])):
             refs = sorted(r["meta"]["speed_ref_s"] for r in rs if r.get("meta", {}).get("speed_ref_s") is not None)
-            if rs:
-                parts.append(f"{what} {len(refs)}/{len(rs)} recorded" + (
-                    f", median {statistics.median(refs):.4f} s [{refs[0]:.4f}, {refs[-1]:.4f}]" if refs else ""))
-        out.append(f"- {task} {algo}: " + "; ".join(parts))
-    return out
+            without += len(rs) - len(refs)
+            if refs:
+                parts.append(f"{what} {len(refs)}/{len(rs)} records, median {statistics.median(refs):.4f} s "
+                             f"[{refs[0]:.4f}, {refs[-1]:.4f}]")
+        if parts:
+            out.append(f"- {task} {algo}: " + "; ".join(parts))
+    return out + [f"- {without} records were made before the reference was recorded."] if without else out
 
 
 def targets(cells: dict, full_scale: int = 20) -> list[str]:
