@@ -325,6 +325,13 @@ def test_the_rerun_of_a_cut_record_is_appended_beside_it(tmp_path):
     assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # the rerun counts
     assert [r["frames"] for r in records.append_records(path, [full])] == [1000]  # held now: not appended again
     assert len(path.read_text().splitlines()) == 2  # the cut record stays in the file
+    # dropping another algorithm's records keeps both lines (the cut one is hidden from load_records, not gone)
+    records.append_records(path, [dict(full, algo="dqn")])
+    records.drop_records(path, ["dqn"])
+    assert [(r["algo"], r["frames"]) for r in map(json.loads, path.read_text().splitlines())] == [
+        ("bpql", 900), ("bpql", 1000)]
+    records.drop_records(path, ["bpql"], protocol="v1")  # v2 records: a v1-only drop keeps them
+    assert len(path.read_text().splitlines()) == 2
 
 
 def test_every_record_carries_the_machine_speed_of_its_day():

@@ -143,7 +143,11 @@ def drop_records(path, algos, tasks=None, protocol=None) -> list[dict]:
         return (r["algo"] in algos and (not tasks or r["task"] in tasks)
                 and (protocol is None or r.get("protocol", "v1") == protocol))
 
-    keep = [r for r in load_records(path) if not goes(r)]
+    # every line, not load_records' view: a record it hides (cut short, then run again) stays in the file
+    from torchrl_rnql.experiments.jsonlines import read_records
+
+    load_records(path)  # BenchError, before anything is written, if a line is not a run record
+    keep = [r for r in read_records(pathlib.Path(path)) if not goes(r)]
     atomic_write_bytes(pathlib.Path(path), lambda f: f.write("".join(json.dumps(r) + "\n" for r in keep).encode()))
     return keep
 
