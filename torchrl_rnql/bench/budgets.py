@@ -9,8 +9,9 @@ The sources (paths relative to the repository root; a missing one is skipped):
   (``rnql-bench tune``; objective: most solved at the first solve, then fewest frames);
 - ``benchmarks/results/robust_tune_round{1,2}.jsonl``, ``benchmarks/results/robust_tune/*.jsonl``: the
   robust preset's rounds (docs/robust.md; v1 objective);
-- ``benchmarks/results/{input_scale,stays_solved}/*.jsonl``: the preset's suite v2 studies (objective:
-  solved by the held-out final score; ``scripts/v2_table.py``);
+- ``benchmarks/results/{v2_first_look,input_scale,stays_solved,acrobot_v2}/*.jsonl``: the preset's suite v2
+  looks and studies (objective: solved by the held-out final score; ``scripts/v2_table.py``); a record
+  copied into a second study counts once;
 - ``docs/results/tuning_cells.jsonl``: the reproduction's tuning of rnql (shared and per-action P), bpql
   and dqn on avoidance, 24 configurations x 5 seeds (docs/experiments.md, "Tuning").
 """
@@ -24,6 +25,8 @@ from torchrl_rnql.experiments.jsonlines import read_records
 __all__ = ["count", "table"]
 
 V1, V2, REPRO = "v1: first solve", "v2: final score", "reproduction: stop rule + tests"
+V2_STUDIES = ("v2_first_look", "input_scale", "stays_solved", "acrobot_v2")
+"""The folders of ``benchmarks/results`` that hold suite v2 runs on the tuning seeds (``scripts/v2_table.py``)."""
 
 
 def _rows(root: pathlib.Path):
@@ -39,10 +42,14 @@ def _rows(root: pathlib.Path):
     for path in sorted((res / "robust_tune").glob("*.jsonl")):
         for r in read_records(path):
             yield r["task"], r["algo"], path.stem, r["seed"], V1, "robust_tune/"
-    for study in ("input_scale", "stays_solved"):
+    seen = set()  # a record copied into a second study (a study's baseline) is one run
+    for study in V2_STUDIES:
         for path in sorted((res / study).glob("*.jsonl")):
             for r in read_records(path):
-                yield r["task"], r["algo"], f"{study}:{path.stem}", r["seed"], V2, f"{study}/"
+                run = json.dumps(r, sort_keys=True)
+                if run not in seen:
+                    seen.add(run)
+                    yield r["task"], r["algo"], f"{study}:{path.stem}", r["seed"], V2, f"{study}/"
     cells = root / "docs" / "results" / "tuning_cells.jsonl"
     for r in read_records(cells) if cells.exists() else []:
         algo = "rnql" if r["algo"].startswith("rnql") else r["algo"]  # rnql-pa: rnql's per-action P, in its space
