@@ -125,16 +125,17 @@ class BatchedBoltzmann(UniformStreams, KeepBufferDtypes, TensorDictModuleBase):
         if action_value.shape[0] != self.num_learners or action_value.ndim not in (2, 3):
             raise ValueError(f"action_value must be ({self.num_learners}, [B,] A), got {tuple(action_value.shape)}")
         cdf = self.probabilities(action_value, action_mask).cumsum(-1)
-        if not bool(torch.isfinite(cdf[..., -1]).all()):  # else every NaN row would pick action 0
+        total = cdf[..., -1]  # about 1 per row: their sum is finite exactly when every row's is
+        if not math.isfinite(float(total.sum())):  # else every NaN row would pick action 0
             from torchrl_rnql.errors import DivergenceError
 
-            bad = (~torch.isfinite(cdf[..., -1]).reshape(self.num_learners, -1).all(1)).nonzero().flatten().tolist()
+            bad = (~torch.isfinite(total).reshape(self.num_learners, -1).all(1)).nonzero().flatten().tolist()
             what = f"the Q-values of learners {bad}"
             raise DivergenceError(f"{what} became NaN or inf: the weights overflowed", what=what, learners=bad)
-        u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(cdf.shape[:-1]).to(cdf.device)
-        v = (u * cdf[..., -1]).unsqueeze(-1)
-        # a masked action adds nothing to the CDF: "<=" skips it even for a uniform of exactly 0
-        index = (cdf < v if action_mask is None else cdf <= v).sum(-1)
+        u = self.uniforms(cdf[0].numel() // cdf.shape[-1]).reshape(total.shape).to(cdf.device)
+        # the number of CDF entries below u * total: the sampled action (a masked action adds nothing to
+        # the CDF, so with a mask the entries at it count too, which skips it even for a uniform of 0)
+        index = torch.searchsorted(cdf, (u * total).unsqueeze(-1), right=action_mask is not None).squeeze(-1)
         return index.clamp_max(cdf.shape[-1] - 1)
 
     def _mask(self, tensordict: TensorDictBase) -> Optional[Tensor]:
