@@ -30,6 +30,7 @@ STUDIES = {
         "polyak0.2": "polyak 0.2", "sweeps1": "sweeps 1", "sweeps10": "sweeps 10", "L1024": "num_hidden 1024",
         "eps0.01": "eps_end 0.01", "refit100": "refit_fraction 0 (a refit every 100 frames)",
         "combined": "the best two together (see the text)"}),
+    "mountaincar_v2": dict(column="remedy", choose=True, labels={"base": "the preset (input_scale auto)"}),
     "acrobot_v2": dict(column="remedy", choose=True, labels={
         "base": "the preset (input_scale auto)", "eps25k": "eps_frames 25,000", "hscale2": "hidden_scale 2",
         "L1024": "num_hidden 1024"}),

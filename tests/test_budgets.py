@@ -21,12 +21,14 @@ def test_budgets_count_configurations_runs_and_seeds_from_the_records(tmp_path):
            [dict(algo=a, point=dict(lr=0.1), seed=1000) for a in ("rnql-pa", "rnql", "dqn")])
     # a study's baseline copied from a first look counts once; the study's own configuration counts
     look = [dict(task="MountainCar-v0", algo="rnql-robust", seed=s, options={}) for s in range(1000, 1003)]
-    _write(res / "v2_first_look" / "mc.jsonl", look)
+    _write(res / "stays_solved" / "mc.jsonl", look)
     _write(res / "acrobot_v2" / "base.jsonl", look)
+    _write(res / "v2_first_look" / "alone.jsonl", [dict(task="MountainCar-v0", algo="dqn", seed=1000)])  # a look
     _write(res / "acrobot_v2" / "eps25k.jsonl", [dict(r, options={"eps_frames": 25000}) for r in look])
     cells = budgets.count(tmp_path)
     mc = cells[("MountainCar-v0", "rnql-robust")]
-    assert (len(mc["configs"]), mc["runs"]) == (2, 6) and mc["sources"] == {"v2_first_look/", "acrobot_v2/"}
+    assert (len(mc["configs"]), mc["runs"]) == (2, 6) and mc["sources"] == {"stays_solved/", "acrobot_v2/"}
+    assert ("MountainCar-v0", "dqn") not in cells
     dqn = cells[("CartPole-v1", "dqn")]
     assert (len(dqn["configs"]), dqn["runs"], sorted(dqn["seeds"])) == (2, 4, [1000, 1001])
     robust = cells[("CartPole-v1", "rnql-robust")]

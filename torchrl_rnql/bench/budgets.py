@@ -9,9 +9,10 @@ The sources (paths relative to the repository root; a missing one is skipped):
   (``rnql-bench tune``; objective: most solved at the first solve, then fewest frames);
 - ``benchmarks/results/robust_tune_round{1,2}.jsonl``, ``benchmarks/results/robust_tune/*.jsonl``: the
   robust preset's rounds (docs/robust.md; v1 objective);
-- ``benchmarks/results/{v2_first_look,input_scale,stays_solved,acrobot_v2}/*.jsonl``: the preset's suite v2
-  looks and studies (objective: solved by the held-out final score; ``scripts/v2_table.py``); a record
-  copied into a second study counts once;
+- ``benchmarks/results/{input_scale,stays_solved,acrobot_v2,mountaincar_v2}/*.jsonl``: the preset's suite v2
+  studies on the tuning seeds (objective: solved by the held-out final score; ``scripts/v2_table.py``); a
+  record copied into a second study (its baseline, from ``v2_first_look/``) counts once (``v2_first_look/``
+  itself holds first looks, not tuning: the wall-alone look of every algorithm on CartPole-v1);
 - ``docs/results/tuning_cells.jsonl``: the reproduction's tuning of rnql (shared and per-action P), bpql
   and dqn on avoidance, 24 configurations x 5 seeds (docs/experiments.md, "Tuning").
 """
@@ -25,7 +26,7 @@ from torchrl_rnql.experiments.jsonlines import read_records
 __all__ = ["count", "table"]
 
 V1, V2, REPRO = "v1: first solve", "v2: final score", "reproduction: stop rule + tests"
-V2_STUDIES = ("v2_first_look", "input_scale", "stays_solved", "acrobot_v2")
+V2_STUDIES = ("input_scale", "stays_solved", "acrobot_v2", "mountaincar_v2")
 """The folders of ``benchmarks/results`` that hold suite v2 runs on the tuning seeds (``scripts/v2_table.py``)."""
 
 
