@@ -6,7 +6,7 @@ from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule
 
-from torchrl_rnql.testing import assert_rel_close, cond
+from torchrl_rnql.testing import assert_rel_close
 from torchrl_rnql import make_learner
 from torchrl_rnql.batched_robust import BatchedEGreedy, BatchedFittedQUpdater, make_batched_robust_learner
 from torchrl_rnql.robust import ROBUST, refit_due
@@ -58,8 +58,8 @@ def test_batched_equals_single_bit_for_bit_when_the_single_takes_the_same_chunks
 
 
 def test_batched_equals_single_with_a_wrapped_ring_and_thinning_refits():
-    """One transition at a time, capacity 300 (the ring wraps), refit_fraction 0.2: the same refits,
-    and beta within rounding (the Gram matrices are summed in another order)."""
+    """One transition at a time, capacity 300 (the ring wraps), refit_fraction 0.2: FittedQUpdater is the
+    N = 1 case of the batched updater, so the refits, the Gram matrices and beta are the same bit for bit."""
     seeds = [1, 2]
     batched, singles = pair(seeds, refit_every=20, refit_fraction=0.2, capacity=300, sweeps=2)
     for td in transitions(2, 2000, seed=1):
@@ -67,13 +67,11 @@ def test_batched_equals_single_with_a_wrapped_ring_and_thinning_refits():
         for i, s in enumerate(singles):
             s.updater.step(td[i:i + 1].clone())
     for i, s in enumerate(singles):
-        assert s.updater.num_refits == int(batched.updater.num_refits[i])
+        assert s.updater.num_refits == int(batched.updater.num_refits[i]) > 30
         batched.updater._flush(i)  # the rows since the last refit join the Gram matrices at the next one
-        # sums of the ring's (<= 300) outer products in another order: cond 1, one term a row; beta solves
-        # each action's regularised Gram matrix
-        assert_rel_close(batched.updater.gram[i], s.updater.gram, 1.0, 300, what="gram")
-        G = s.updater.gram + s.updater.ridge * torch.eye(s.updater.gram.shape[-1], dtype=torch.float64)
-        assert_rel_close(batched.net.beta[i], s.net.beta, cond(G), G.shape[-1], what="beta")
+        s.updater.core._flush(0)
+        assert torch.equal(batched.updater.gram[i], s.updater.gram)
+        assert torch.equal(batched.net.beta[i], s.net.beta)
     # the Gram matrices are those of the ring's rows, recomputed
     up = batched.updater
     H = up._features(0, up.obs[0])
@@ -131,8 +129,6 @@ def test_invalid_options_raise():
         make_batched_robust_learner(D, A, [0], refit_evry=10)
     with pytest.raises(ValueError, match="input_scale"):
         make_batched_robust_learner(D, A, [0], input_scale=(1.0, 2.0))
-    with pytest.raises(ValueError, match="must not exceed capacity"):
-        make_batched_robust_learner(D, A, [0], refit_every=200, capacity=100)
     with pytest.raises(ValueError, match="refit_fraction"):
         make_batched_robust_learner(D, A, [0], refit_fraction=1.5)
     with pytest.raises(ValueError, match="polyak"):
@@ -233,3 +229,31 @@ def test_rnql_train_preset_robust_resumes_through_train_batch(tmp_path, capsys):
     cfg = make_config(preset="robust", max_train_steps=60, check_every=30, progress=False, tensorboard=False)
     alone, (batch,) = train(cfg, tmp_path / "a"), train_batch([cfg], tmp_path / "b")  # train: train_batch, N = 1
     assert torch.equal(alone.net.beta, batch.net.beta) and alone.train_steps == batch.train_steps == 60
+
+
+def test_rls_between_is_batched_and_the_single_is_its_n1_case():
+    """rls_between: RLS steps from P_a between refits, per learner; two singles fed the same rows one at a
+    time compute the same P and beta bit for bit, and P stays SPD."""
+    seeds = [3, 4]
+    batched, singles = pair(seeds, refit_every=40, refit_fraction=0.0, capacity=500, sweeps=1, rls_between=True)
+    for td in transitions(2, 300, seed=2):
+        batched.updater.step(td)
+        for i, s in enumerate(singles):
+            s.updater.step(td[i:i + 1].clone())
+    up = batched.updater
+    assert up.P.shape == (2, A, 16, 16) and bool(up.initialized.all())
+    for i, s in enumerate(singles):
+        assert torch.equal(up.P[i], s.updater.P) and torch.equal(batched.net.beta[i], s.net.beta)
+        assert torch.linalg.eigvalsh(up.P[i]).min() > 0
+
+
+def test_the_single_sets_the_target_beta_at_each_refit():
+    lr = make_learner("rnql", D, Categorical(A), preset="robust", seed=0, delay_value=True,
+                      preset_options=dict(input_scale=SCALE, num_hidden=16, refit_every=30))
+    target = lr.loss.target_value_network_params
+    key = [k for k, v in target.items(True, True) if v.shape == lr.net.beta.shape][0]
+    for td in transitions(1, 29):
+        lr.updater.step(td)
+    assert float(target.get(key).abs().max()) == 0 and lr.updater.num_refits == 0
+    lr.updater.step(next(transitions(1, 1, seed=5)))
+    assert lr.updater.num_refits == 1 and torch.equal(target.get(key), lr.net.beta.detach())

@@ -96,11 +96,18 @@ def test_a_ridge_that_grows_with_the_replay_and_polyak_averaging():
             learner(**bad)
 
 
-def test_incremental_gram_equals_recomputed_including_a_wrapped_ring():
+@pytest.mark.parametrize("big", [False, True])
+def test_incremental_gram_equals_recomputed_including_a_wrapped_ring(big):
     up = learner(capacity=50).updater
     for i in range(7):  # 7 x 13 = 91 rows through a ring of 50
         up.step(batch(13, seed=i))
+    if big:  # one batch larger than the ring: its newest 50 rows stay, in ring order
+        data, start = batch(80, seed=99), int(up.core.counters[0, 0])
+        up.step(data)
+        slots = (torch.arange(start + 30, start + 80) % 50).tolist()
+        assert torch.equal(up.obs[slots], data["observation"][30:].double())
     assert up.replay_size == 50
+    up.core._flush(0)  # the rows stored since the last refit join the Gram matrices at the next one
     H = features(up, up.obs)
     for a in range(A):
         rows = H[up.action == a]  # sums of the same outer products in another order: cond 1, one term a row
@@ -115,6 +122,7 @@ def test_rls_between_refits_keeps_P_the_inverse_of_the_regularised_gram():
     for i in range(3):
         up.step(batch(5, seed=i + 1))  # RLS steps
     assert up.num_refits == 1
+    up.core._flush(0)  # the Gram matrices of every stored row, as P has taken them
     eye = torch.eye(16, dtype=torch.float64)
     for a in range(A):
         G = up.gram[a] + up.ridge * eye

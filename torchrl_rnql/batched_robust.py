@@ -1,14 +1,16 @@
 """The robust RNQL preset for ``N`` learners at once (docs/robust.md, docs/batched.md).
 
-- :class:`BatchedFittedQUpdater`: :class:`~torchrl_rnql.robust.FittedQUpdater` for the learners of a
+- :class:`BatchedFittedQUpdater`: the fitted-Q refits of the robust preset for the learners of a
   :class:`~torchrl_rnql.batched.BatchedOSELMQNet`: a replay ring and per-action Gram matrices per
   learner, one transition per learner and step, and each learner's refits on its own schedule.
+  :class:`~torchrl_rnql.robust.FittedQUpdater` is its ``N = 1`` case, over a TorchRL loss's
+  parameters (:class:`~torchrl_rnql.robust.OneLearnerView`).
 - :class:`BatchedEGreedy`: the preset's epsilon-greedy schedule per learner, from its own generator.
 - :func:`make_batched_robust_learner`: the preset's network (input scale folded into the hidden
   weights), updater and exploration for a list of seeds.
 
 A learner of the batch computes what :class:`~torchrl_rnql.robust.FittedQUpdater` computes when it is
-given the same transitions one at a time, within rounding (``tests/test_batched_robust.py``).
+given the same transitions one at a time, bit for bit (``tests/test_batched_robust.py``).
 """
 from __future__ import annotations
 
@@ -24,7 +26,9 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_rnql.batched import BatchedLearner, BatchedOSELMQNet, _BatchedUpdater
 from torchrl_rnql.batched_common import UniformStreams, per_learner_values
+from torchrl_rnql.oselm._checks import check_state_tensor
 from torchrl_rnql.oselm._dtype import KeepBufferDtypes
+from torchrl_rnql.oselm.batched import batched_hidden_features, batched_q_values
 from torchrl_rnql.oselm.hidden import hidden_features
 from torchrl_rnql.robust import (ROBUST, RobustPreset, check_refit_options, fitted_q_sweeps, input_scale_tensor,
                                  next_features, preset_with, refit_due)
@@ -135,7 +139,7 @@ def bounds_scale(low, high) -> torch.Tensor:
 
 
 class BatchedFittedQUpdater(_BatchedUpdater):
-    """:class:`~torchrl_rnql.robust.FittedQUpdater` for ``N`` learners, one transition per learner and step.
+    """The robust preset's fitted-Q refits for ``N`` learners, one transition per learner and step.
 
     Each learner keeps its own replay ring of ``capacity`` transitions (observations, float64) and
     its per-action Gram matrices ``G_a = H_a^T H_a`` (float64, ``(N, A, L, L)``). A learner's stored
@@ -156,31 +160,34 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         net (BatchedOSELMQNet): the learners' network (fixed hidden layers, sigmoid or tanh nodes).
 
     Keyword Args:
-        gamma, ridge, refit_every, refit_fraction, sweeps, capacity: as :class:`~torchrl_rnql.robust.FittedQUpdater`
-            (``gamma`` is rounded to float32, as that updater reads it from TorchRL's TD(0) estimator).
+        gamma, ridge, refit_every, refit_fraction, sweeps, capacity, ridge_per_row, polyak, rls_between: the
+            fields of :data:`~torchrl_rnql.robust.ROBUST` (``gamma`` is rounded to float32, as TorchRL's TD(0)
+            estimator holds it for :class:`~torchrl_rnql.robust.FittedQUpdater`). ``rls_between``: after a
+            learner's first refit, each of its transitions also takes a recursive least-squares step on its
+            action's column from ``P_a = (G_a + ridge I)^-1`` of the last refit (``P``, ``(N, A, L, L)``).
         observation_key: the observation entry of a batch.
 
     :meth:`step` returns ``td_error`` (the TD error of the transition before it is stored), ``q_value``,
     ``initialized`` (refitted at least once) and ``refit`` (refitted at this step), each ``(N,)``.
     """
 
-    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "input_scale")
+    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "P", "input_scale")
 
     def __init__(self, net: BatchedOSELMQNet, *, gamma: float = ROBUST.gamma, ridge: float = ROBUST.ridge,
                  refit_every: int = ROBUST.refit_every, refit_fraction: float = ROBUST.refit_fraction,
                  sweeps: int = ROBUST.sweeps, capacity: int = ROBUST.capacity,
                  ridge_per_row: float = ROBUST.ridge_per_row, polyak: float = ROBUST.polyak,
-                 observation_key: NestedKey = "observation") -> None:
+                 rls_between: bool = ROBUST.rls_between, observation_key: NestedKey = "observation") -> None:
         super().__init__(net, gamma, observation_key)
         if net.trainable_hidden:
             raise ValueError("robust RNQL keeps the hidden layer fixed: build the net with trainable_hidden=False")
         check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
-                            capacity=capacity, deferred_gram=True, ridge_per_row=ridge_per_row, polyak=polyak)
+                            capacity=capacity, ridge_per_row=ridge_per_row, polyak=polyak)
         # gamma as FittedQUpdater reads it from TorchRL's TD(0) estimator, which holds it in float32
         self.gamma = float(torch.tensor(self.gamma, dtype=torch.float32))
         self.ridge, self.refit_every, self.refit_fraction = float(ridge), int(refit_every), float(refit_fraction)
         self.sweeps, self.capacity = int(sweeps), int(capacity)
-        self.ridge_per_row, self.polyak = float(ridge_per_row), float(polyak)
+        self.ridge_per_row, self.polyak, self.rls_between = float(ridge_per_row), float(polyak), bool(rls_between)
         N, L, A, d, dev = net.num_learners, net.num_hidden, net.num_actions, net.in_features, net.beta.device
         f64 = dict(dtype=torch.float64, device=dev)
         self.register_buffer("obs", torch.zeros(N, self.capacity, d, **f64))
@@ -189,6 +196,9 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         self.register_buffer("action", torch.zeros(N, self.capacity, dtype=torch.int64, device=dev))
         self.register_buffer("terminated", torch.zeros(N, self.capacity, dtype=torch.bool, device=dev))
         self.register_buffer("gram", torch.zeros(N, A, L, L, **f64))
+        # rls_between: per learner and action, P_a = (G_a + ridge I)^-1 of the last refit, then RLS-updated
+        P = torch.eye(L, **f64).expand(N, A, L, L) / self.ridge if self.rls_between else torch.zeros(0, **f64)
+        self.register_buffer("P", P.clone())
         # the scale folded into each learner's hidden weights, per input entry (1: none); NaN until the
         # learner's first refit, which takes it from its replay (input_scale="auto", :meth:`_scale_from_replay`)
         self.register_buffer("input_scale", torch.ones(N, d, **f64))
@@ -213,29 +223,45 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         return hidden_features(x, h.weight[i].detach(), h.bias[i].detach(), h.activation).to(torch.float64)
 
     def _update(self, obs, nxt, a, r, term, active) -> TensorDict:
-        N = self.net.num_learners
-        _, Q, Qn = self._forward_both(obs, nxt)
+        """Store one transition per learner (``obs (N, d)``), or ``B`` in order (``obs (N, B, d)``, the
+        :class:`~torchrl_rnql.robust.FittedQUpdater` view); then refit the learners due."""
+        rows = obs.ndim == 3
+        if not rows:
+            obs, nxt, a, r, term = obs.unsqueeze(1), nxt.unsqueeze(1), a.unsqueeze(1), r.unsqueeze(1), term.unsqueeze(1)
+        N, B = obs.shape[:2]
+        H, Q, Qn = self._forward_rows(obs, nxt)
         q, delta = self._td(Q, Qn, a, r, term)
         learners = torch.arange(N, device=obs.device) if active is None else active.nonzero().flatten()
         refit = torch.zeros(N, dtype=torch.bool)
         if learners.numel():
             stored = self.counters[learners, 0]
-            slots, full = stored % self.capacity, stored >= self.capacity
-            due = refit_due(self.counters[learners, 2] + 1, (stored + 1).clamp_max(self.capacity), self.refit_every,
+            keep = min(B, self.capacity)  # of more rows than the ring holds, only the newest stay
+            pos = stored.unsqueeze(1) + torch.arange(B - keep, B, device=stored.device)  # (n, keep): all-time index
+            slots, ring = pos % self.capacity, learners.unsqueeze(1)
+            due = refit_due(self.counters[learners, 2] + B, (stored + B).clamp_max(self.capacity), self.refit_every,
                             self.refit_fraction)
+            rls = self.rls_between & self.initialized[learners]
             # a step that refits is applied whole or not at all (a refit can fail on a non-finite beta; the
             # other writes of a step cannot fail, so a step without a refit needs no snapshot)
-            undo = self._snapshot(learners[due | full].tolist(), learners, slots) if bool(due.any()) else None
+            # the row each kept one overwrites (its all-time index; < 0: none), which left the Gram matrices
+            # if it had joined them
+            occ = stored.unsqueeze(1) - self.capacity + (pos - stored.unsqueeze(1)) % self.capacity
+            touched = learners[due | rls | (occ >= 0).any(1)].tolist()
+            undo = self._snapshot(touched, ring, slots) if bool(due.any()) else None
             try:
-                for i, slot in zip(learners[full].tolist(), slots[full].tolist()):
-                    old = self._features(i, self.obs[i, slot])            # pushed out of the full ring
-                    self.gram[i, int(self.action[i, slot])].sub_(torch.outer(old, old))
-                self.obs[learners, slots] = obs[learners].to(torch.float64)
-                self.next_obs[learners, slots] = nxt[learners].to(torch.float64)
-                self.reward[learners, slots], self.action[learners, slots] = r[learners], a[learners]
-                self.terminated[learners, slots] = term[learners]
-                self.counters[learners, 0] += 1
-                self.counters[learners, 2] += 1
+                old = (occ >= 0) & (occ < self.counters[learners, 1].unsqueeze(1))
+                for k, j in old.nonzero().tolist():
+                    i, slot = int(learners[k]), int(slots[k, j])
+                    h = self._features(i, self.obs[i, slot])
+                    self.gram[i, int(self.action[i, slot])].sub_(torch.outer(h, h))
+                self.obs[ring, slots] = obs[learners, B - keep:].to(torch.float64)
+                self.next_obs[ring, slots] = nxt[learners, B - keep:].to(torch.float64)
+                self.reward[ring, slots], self.action[ring, slots] = r[learners, B - keep:], a[learners, B - keep:]
+                self.terminated[ring, slots] = term[learners, B - keep:]
+                self.counters[learners, 0] += B
+                self.counters[learners, 2] += B
+                for i in learners[rls].tolist():
+                    self._rls(i, H[i], a[i], q[i] + delta[i])
                 for i in learners[due].tolist():
                     self._refit(i)
                     refit[i] = True
@@ -243,32 +269,63 @@ class BatchedFittedQUpdater(_BatchedUpdater):
                 if undo is not None:
                     undo()
                 raise
+        if not rows:
+            delta, q = delta.squeeze(1), q.squeeze(1)
         return TensorDict(td_error=delta, q_value=q, initialized=self.initialized.clone(), refit=refit,
                           batch_size=[N])
 
-    def _snapshot(self, touched, learners, slots):
-        """What a step may change for learners ``touched`` (Gram, beta) and all ``learners`` (their slot
-        rows, counters), and a function that puts it back."""
+    def _forward_rows(self, obs: Tensor, nxt: Tensor):
+        """``(H, Q, Q')`` of ``(N, B, d)`` rows: features of ``s``, Q-values of ``s`` and ``s'``, ``(N, B, .)``."""
+        if obs.shape[1] == 1:  # one transition per learner: the shared one-pass path (and its feature memo)
+            H, Q, Qn = self._forward_both(obs[:, 0], nxt[:, 0])
+            return H.unsqueeze(1), Q.unsqueeze(1), Qn.unsqueeze(1)
+        net, B = self.net, obs.shape[1]
+        H2 = batched_hidden_features(torch.cat([obs, nxt], 1), net.hidden.weight.detach(), net.hidden.bias.detach(),
+                                     net.hidden.activation)
+        Q2 = batched_q_values(H2, net.beta.detach()).to(torch.float64)
+        return H2[:, :B], Q2[:, :B], Q2[:, B:]
+
+    def _rls(self, i: int, H: Tensor, act: Tensor, y: Tensor) -> None:
+        """``rls_between``: learner ``i``'s recursive least-squares steps on the taken actions' columns of
+        beta from ``P_a = (G_a + lambda I)^-1`` (the covariance of its last refit), one row after another
+        with the targets ``y`` the step computed before it changed anything (float64; P kept symmetric)."""
+        beta = self.net.beta.data[i]
+        for h, a, t in zip(H.to(torch.float64), act.tolist(), y):
+            P = self.P[i, a]
+            Ph = P @ h
+            k = Ph / (1.0 + h @ Ph)
+            col = beta[:, a].to(torch.float64)
+            beta[:, a] = (col + k * (t - h @ col)).to(beta.dtype)
+            P -= torch.outer(k, Ph)
+            self.P[i, a] = 0.5 * (P + P.T)
+
+    def _snapshot(self, touched, ring, slots):
+        """What a step may change for learners ``touched`` (Gram, beta, P) and at the rows ``ring, slots``
+        of the replay (and the counters), and a function that puts it back."""
         grams = {i: self.gram[i].clone() for i in touched}
         beta, counters = self.net.beta.data[touched].clone(), self.counters.clone()
         weight, scale = self.net.hidden.weight.data[touched].clone(), self.input_scale[touched].clone()
-        rows = [(t, t[learners, slots].clone()) for t in (self.obs, self.next_obs, self.reward, self.action,
-                                                           self.terminated)]
+        P = self.P[touched].clone() if self.rls_between else None
+        rows = [(t, t[ring, slots].clone()) for t in (self.obs, self.next_obs, self.reward, self.action,
+                                                       self.terminated)]
 
         def undo() -> None:
             for i, g in grams.items():
                 self.gram[i].copy_(g)
             self.net.beta.data[touched] = beta
             self.net.hidden.weight.data[touched], self.input_scale[touched] = weight, scale
+            if P is not None:
+                self.P[touched] = P
             self.counters.copy_(counters)
             for t, old in rows:
-                t[learners, slots] = old
+                t[ring, slots] = old
         return undo
 
     def _flush(self, i: int) -> None:
         """Add the rows stored since the last refit to learner ``i``'s Gram matrices."""
         stored, in_gram = int(self.counters[i, 0]), int(self.counters[i, 1])
-        slots = torch.arange(in_gram, stored, device=self.gram.device) % self.capacity
+        first = max(in_gram, stored - self.capacity)  # rows overwritten before they joined never join
+        slots = torch.arange(first, stored, device=self.gram.device) % self.capacity
         H, act = self._features(i, self.obs[i, slots]), self.action[i, slots]
         for a in act.unique().tolist():
             rows = H[act == a]
@@ -299,7 +356,7 @@ class BatchedFittedQUpdater(_BatchedUpdater):
         H = self._features(i, obs)
         Hn = next_features(H, obs, nxt, lambda x: self._features(i, x))
         cont = self.gamma * (~self.terminated[i, :size]).to(torch.float64)
-        beta, _ = fitted_q_sweeps(H, Hn, self.action[i, :size], self.reward[i, :size], cont, self.gram[i],
+        beta, chol = fitted_q_sweeps(H, Hn, self.action[i, :size], self.reward[i, :size], cont, self.gram[i],
                                   self.ridge, self.net.beta[i].detach().to(torch.float64), self.sweeps,
                                   ridge_per_row=self.ridge_per_row, polyak=self.polyak)
         if not bool(torch.isfinite(beta).all()):
@@ -308,6 +365,8 @@ class BatchedFittedQUpdater(_BatchedUpdater):
             raise DivergenceError(f"BatchedFittedQUpdater: learner {i}'s refit produced a non-finite beta; "
                                   "its beta was left as it was.", learners=[i])
         self.net.beta.data[i] = beta.to(self.net.beta.dtype)
+        if self.rls_between:
+            self.P[i] = torch.cholesky_inverse(chol)
         self.counters[i, 2] = 0
         self.counters[i, 3] += 1
 
@@ -318,10 +377,16 @@ class BatchedFittedQUpdater(_BatchedUpdater):
                 with torch.no_grad():
                     self._refit(int(i))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
+        # a checkpoint's replay and Gram matrices must be what the refits compute with: same shape, finite
+        for name in ("obs", "next_obs", "reward", "gram", "P"):  # (input_scale is NaN where still to be read)
+            check_state_tensor(state_dict, prefix + name, getattr(self, name).shape)
+        super()._load_from_state_dict(state_dict, prefix, *args)
+
     def extra_repr(self) -> str:
         return (f"ridge={self.ridge}, ridge_per_row={self.ridge_per_row}, polyak={self.polyak}, "
                 f"refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, sweeps={self.sweeps}, "
-                f"capacity={self.capacity}")
+                f"capacity={self.capacity}, rls_between={self.rls_between}")
 
 
 def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: Sequence[int], *,
@@ -344,8 +409,6 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
         ('BatchedFittedQUpdater', 512, 10000)
     """
     p = preset_with(options, preset)
-    if p.rls_between:
-        raise ValueError("rls_between is not batched: use FittedQUpdater (make_learner) for it")
     auto = isinstance(p.input_scale, str)
     if auto and p.input_scale != "auto":
         raise ValueError(f"input_scale: numbers, None or 'auto', got {p.input_scale!r}")
@@ -362,7 +425,8 @@ def make_batched_robust_learner(observation_size: int, num_actions: int, seeds: 
             net.hidden.weight.div_(torch.nan_to_num(scale, nan=1.0).to(net.hidden.weight))
     updater = BatchedFittedQUpdater(net, gamma=p.gamma, ridge=p.ridge, refit_every=p.refit_every,
                                     refit_fraction=p.refit_fraction, sweeps=p.sweeps, capacity=p.capacity,
-                                    ridge_per_row=p.ridge_per_row, polyak=p.polyak, observation_key=in_key)
+                                    ridge_per_row=p.ridge_per_row, polyak=p.polyak, rls_between=p.rls_between,
+                                    observation_key=in_key)
     updater.input_scale.copy_(scale.to(updater.input_scale).expand_as(updater.input_scale))
     explore = BatchedEGreedy(seeds, eps_init=p.eps_init, eps_end=p.eps_end, eps_frames=p.eps_frames, device=device)
     actor = TensorDictModule(net, in_keys=[in_key], out_keys=["action_value"])

@@ -3,8 +3,10 @@
 - :class:`FittedQUpdater`: keeps every transition it is given; every ``refit_every`` frames it solves
   beta per action by ridge regression over the whole replay, ``sweeps`` times, each sweep with TD(0)
   targets bootstrapped from the previous beta and frozen for that sweep (fitted Q iteration, Ernst et
-  al. 2005). The per-action Gram matrices H_a^T H_a are kept up to date row by row, in float64.
-  Between refits it can also take recursive least-squares steps from the refit's covariance.
+  al. 2005), from the per-action Gram matrices H_a^T H_a (float64). Between refits it can also take
+  recursive least-squares steps from the refit's covariance. It is the ``N = 1`` case of
+  :class:`~torchrl_rnql.batched_robust.BatchedFittedQUpdater` over a TorchRL loss's parameters
+  (:class:`OneLearnerView`).
 - :class:`ScaledOSELMQNet`: an :class:`~torchrl_rnql.OSELMQNet` whose inputs are divided by a fixed
   scale, folded into the random hidden weights (so every consumer of the net sees the same h(s)).
 - :data:`ROBUST` (:class:`RobustPreset`): the measured preset, ``make_learner("rnql", ...,
@@ -25,16 +27,14 @@ from torchrl.data import TensorSpec
 from torchrl.objectives.value import TD0Estimator
 from torchrl.trainers import OptimizationStepper
 
+from torchrl_rnql.batched import BatchedOSELMQNet
 from torchrl_rnql.loss import RNQLLoss, action_index, validate_transitions
 from torchrl_rnql.modules import OSELMQNet, find_oselm_net
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict, all_or_nothing
-from torchrl_rnql.oselm._checks import check_state_tensor
-from torchrl_rnql.oselm._dtype import KeepBufferDtypes
-from torchrl_rnql.oselm.hidden import hidden_features
 
 __all__ = ["FittedQUpdater", "ROBUST", "RobustPreset", "ScaledOSELMQNet", "robust_exploration", "INPUT_SCALES",
-           "check_refit_options", "fitted_q_sweeps", "input_scale_tensor", "next_features", "preset_with",
-           "refit_due"]
+           "OneLearnerView", "check_refit_options", "fitted_q_sweeps", "input_scale_tensor", "next_features",
+           "preset_with", "refit_due"]
 
 #: Fixed input scales (each observation entry is divided by it) for a few gymnasium tasks: the range
 #: the states that matter span (CartPole: cart position limit, velocity, pole-angle limit, angular
@@ -106,10 +106,9 @@ def input_scale_tensor(input_scale, in_features: int, activation: str) -> torch.
     return scale
 
 
-def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, deferred_gram=False,
-                        ridge_per_row=0.0, polyak=1.0) -> None:
-    """Raise :class:`ValueError` naming the first invalid refit option (``deferred_gram``: the Gram
-    matrices take a refit's new rows at the refit, so no more than a ring may wait)."""
+def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity, ridge_per_row=0.0,
+                        polyak=1.0) -> None:
+    """Raise :class:`ValueError` naming the first invalid refit option."""
     for name, value, ok, what in (
             ("ridge", ridge, ridge > 0 and math.isfinite(ridge), "a positive finite number"),
             ("ridge_per_row", ridge_per_row, ridge_per_row >= 0 and math.isfinite(ridge_per_row), "a finite number >= 0"),
@@ -119,8 +118,6 @@ def check_refit_options(*, ridge, refit_every, refit_fraction, sweeps, capacity,
     for name, value in (("refit_every", refit_every), ("sweeps", sweeps), ("capacity", capacity)):
         if isinstance(value, bool) or int(value) != value or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    if deferred_gram and refit_every > capacity:
-        raise ValueError(f"refit_every ({refit_every}) must not exceed capacity ({capacity}).")
 
 
 def refit_due(since, size, refit_every: int, refit_fraction: float):
@@ -207,82 +204,121 @@ class ScaledOSELMQNet(OSELMQNet):
         self._fold()
 
 
-class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
+class OneLearnerView(BatchedOSELMQNet):
+    """An :class:`~torchrl_rnql.OSELMQNet` held by a TorchRL loss, seen as a batch of one learner.
+
+    ``beta`` ``(1, L, A)`` and ``hidden.weight``, ``hidden.bias`` are views of the tensors ``weights()``
+    returns (the loss's own parameters, looked up at each use), so what :class:`~torchrl_rnql.batched_robust.BatchedFittedQUpdater`
+    writes through them is the loss's: this is how :class:`FittedQUpdater` is
+    the ``N = 1`` case of that updater rather than a second implementation.
+    """
+
+    def __init__(self, weights, net) -> None:
+        nn.Module.__init__(self)
+        object.__setattr__(self, "_weights", weights)  # () -> (beta (L, A), weight (L, in), bias (L,))
+        self.in_features, self.num_actions, self.num_hidden = net.in_features, net.num_actions, net.num_hidden
+        self.num_learners, self.seeds, self.trainable_hidden = 1, [net.hidden.seed], False
+        self.activation, self._memo = net.hidden.activation, None
+
+    @property
+    def beta(self) -> torch.Tensor:
+        return self._weights()[0].unsqueeze(0)
+
+    @property
+    def hidden(self):
+        import types
+
+        _, weight, bias = self._weights()
+        return types.SimpleNamespace(weight=weight.unsqueeze(0), bias=bias.unsqueeze(0), activation=self.activation)
+
+    def remember_features(self, observation: torch.Tensor, H: torch.Tensor) -> None:
+        """No memo: the loss's actor computes its own features."""
+
+
+#: The options of :class:`FittedQUpdater` that are its :class:`~torchrl_rnql.batched_robust.BatchedFittedQUpdater`'s.
+_CORE_OPTIONS = ("ridge", "refit_every", "refit_fraction", "sweeps", "capacity", "rls_between", "ridge_per_row",
+                 "polyak")
+#: Its state, the core's of its one learner (``gram[a]``, ``obs[j]``, ...; ``P`` empty without ``rls_between``).
+_CORE_STATE = ("obs", "next_obs", "reward", "action", "terminated", "gram", "P")
+
+
+class FittedQUpdater(AtomicLoadStateDict, nn.Module, OptimizationStepper):
     """Closed-form fitted-Q refits of an :class:`~torchrl_rnql.OSELMQNet`'s beta over a replay.
+
+    The ``N = 1`` case of :class:`~torchrl_rnql.batched_robust.BatchedFittedQUpdater` (its ``core``),
+    over the loss's own parameters (:class:`OneLearnerView`): one
+    implementation of the refit, the replay and the Gram bookkeeping for one learner and for many.
 
     ``step(batch)`` takes the transitions of a Collector batch (any batch shape), as
     :class:`~torchrl_rnql.OSELMUpdater` does, and stores them in its own replay (observation,
     action, reward, next observation, terminated; a ring of ``capacity``). Feed it every collected
     batch once: it is its own replay buffer (replaying a sample of a TorchRL buffer into it would
-    store those transitions twice). Each stored row adds h(s) h(s)^T to the Gram matrix G_a of its
-    action (a row pushed out of a full ring subtracts its own), in float64.
+    store those transitions twice). The per-action Gram matrices ``G_a = H_a^T H_a`` (float64) take the
+    rows stored since the last refit at the next refit.
 
-    When the frames since the last refit reach ``max(refit_every, ceil(refit_fraction * replay size))``
-    (``refit_fraction = 0``: every ``refit_every`` frames), ``sweeps`` fitted-Q sweeps (Ernst et al. 2005): the TD(0) targets
+    When, after a batch is stored, the frames since the last refit reach
+    ``max(refit_every, ceil(refit_fraction * replay size))`` (``refit_fraction = 0``: every ``refit_every``
+    frames), ``sweeps`` fitted-Q sweeps (Ernst et al. 2005): the TD(0) targets
     ``y = r + gamma (1 - terminated) max_a' h(s') beta_prev`` from the previous beta (frozen for the
     sweep), then per action the ridge solution ``beta_a = (G_a + ridge I)^-1 H_a^T y_a`` by Cholesky
     (G_a + ridge I is SPD for ridge > 0). Old targets are recomputed at every refit, which plain RLS
     never does (it keeps every stale bootstrapped target forever). gamma is read from the loss's
-    TD(0) value estimator (``loss.make_value_estimator(gamma=...)``). With ``rls_between=True``, each
-    transition after the first refit also takes a recursive least-squares step on its action's
-    column from P_a = (G_a + ridge I)^-1 (the covariance of the refit, float64, SPD). With
-    ``loss.delay_value`` the target copy of beta is set to each refit's beta.
+    TD(0) value estimator (``loss.make_value_estimator(gamma=...)``) at each step. With
+    ``rls_between=True``, each transition after the first refit also takes a recursive least-squares
+    step on its action's column from P_a = (G_a + ridge I)^-1 (the covariance of the refit, float64,
+    SPD), with the target the step computed before it changed anything. With ``loss.delay_value``
+    the target copy of beta is set to each refit's beta.
 
     A batch is validated whole before anything changes (the checks of OSELMUpdater: missing keys,
     shapes, dtypes, devices, NaN/inf observations or rewards, invalid actions, an empty batch):
     :class:`ValueError` names the key and the replay, the Gram matrices and beta stay as they were.
-    A step that refits is applied whole or not at all.
+    A step that refits is applied whole or not at all (a non-finite refit raises
+    :class:`~torchrl_rnql.errors.DivergenceError`, a ValueError).
 
     Args:
         loss (RNQLLoss): the loss whose value network holds the OSELMQNet; beta is written there.
 
     Keyword Args:
-        ridge (float): the ridge lambda > 0. refit_every (int): frames between refits.
-        sweeps (int): fitted-Q sweeps per refit. capacity (int): replay size (a ring).
-        refit_fraction (float): in [0, 1]; refits at least this fraction of the replay apart.
-        rls_between (bool): recursive least-squares steps between refits.
+        ridge, refit_every, refit_fraction, sweeps, capacity, rls_between, ridge_per_row, polyak: the
+            fields of :data:`ROBUST` (its values are the defaults).
 
     Metrics of :meth:`step` (0-d float64): ``td_loss`` and ``q_values`` of the batch before it is
     absorbed, ``replay_size``, ``num_refits``, ``refit`` (1.0 when this step refitted), ``initialized``.
     """
 
-    _keep_dtype_buffers = ("obs", "next_obs", "reward", "gram", "P")
+    def __init__(self, loss: RNQLLoss, *, ridge: float = ROBUST.ridge, refit_every: int = ROBUST.refit_every,
+                 sweeps: int = ROBUST.sweeps, capacity: int = ROBUST.capacity, rls_between: bool = ROBUST.rls_between,
+                 refit_fraction: float = ROBUST.refit_fraction, ridge_per_row: float = ROBUST.ridge_per_row,
+                 polyak: float = ROBUST.polyak) -> None:
+        from torchrl_rnql.batched_robust import BatchedFittedQUpdater
 
-    def __init__(self, loss: RNQLLoss, *, ridge: float = 1.0, refit_every: int = 500, sweeps: int = 3,
-                 capacity: int = 100_000, rls_between: bool = False, refit_fraction: float = 0.0,
-                 ridge_per_row: float = 0.0, polyak: float = 1.0) -> None:
         nn.Module.__init__(self)
         if not isinstance(loss, RNQLLoss):
             raise TypeError(f"FittedQUpdater needs an RNQLLoss, got {type(loss).__name__}.")
-        check_refit_options(ridge=ridge, refit_every=refit_every, refit_fraction=refit_fraction, sweeps=sweeps,
-                            capacity=capacity, ridge_per_row=ridge_per_row, polyak=polyak)
-        self.ridge_per_row, self.polyak = float(ridge_per_row), float(polyak)
         object.__setattr__(self, "loss", loss)
         self.net, self.observation_key = find_oselm_net(loss.value_network)
-        self.ridge, self.refit_every, self.sweeps = float(ridge), int(refit_every), int(sweeps)
-        self.refit_fraction = float(refit_fraction)
-        self.capacity, self.rls_between = int(capacity), bool(rls_between)
-        L, A = self.net.beta.shape
-        d, device = self.net.in_features, self.net.beta.device
-        f64 = dict(dtype=torch.float64, device=device)
-        self.register_buffer("obs", torch.zeros(self.capacity, d, **f64))
-        self.register_buffer("next_obs", torch.zeros(self.capacity, d, **f64))
-        self.register_buffer("reward", torch.zeros(self.capacity, **f64))
-        self.register_buffer("action", torch.zeros(self.capacity, dtype=torch.int64, device=device))
-        self.register_buffer("terminated", torch.zeros(self.capacity, dtype=torch.bool, device=device))
-        self.register_buffer("gram", torch.zeros(A, L, L, **f64))
-        self.register_buffer("P", torch.eye(L, **f64).expand(A, L, L).clone() / self.ridge)
-        # frames seen (all time), frames since the last refit, refits done
-        self.register_buffer("counters", torch.zeros(3, dtype=torch.int64, device=device))
         params = loss.value_network_params
         self._keys = [self._find_param_key(params, p) for p in (self.net.beta, self.net.hidden.weight,
                                                                  self.net.hidden.bias)]
+        self._device = self.net.beta.device
+        self.core = BatchedFittedQUpdater(
+            OneLearnerView(self._weights, self.net), gamma=ROBUST.gamma, ridge=ridge, refit_every=refit_every,
+            refit_fraction=refit_fraction, sweeps=sweeps, capacity=capacity, ridge_per_row=ridge_per_row,
+            polyak=polyak, rls_between=rls_between, observation_key=self.observation_key)
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in ("loss", "net"):
             object.__setattr__(self, name, value)
         else:
             super().__setattr__(name, value)
+
+    def __getattr__(self, name: str):
+        if name in _CORE_OPTIONS:
+            return getattr(self.core, name)
+        if name in _CORE_STATE:
+            value = getattr(self.core, name)
+            return value[0] if value.numel() else value
+        return super().__getattr__(name)
 
     @staticmethod
     def _find_param_key(params: TensorDictBase, parameter: torch.Tensor):
@@ -294,11 +330,11 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
     # -- state ----------------------------------------------------------------------------------
     @property
     def replay_size(self) -> int:
-        return min(int(self.counters[0]), self.capacity)
+        return self.core.replay_size(0)
 
     @property
     def num_refits(self) -> int:
-        return int(self.counters[2])
+        return int(self.core.counters[0, 3])
 
     @property
     def initialized(self) -> bool:
@@ -307,14 +343,12 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
 
     def _weights(self):
         beta, weight, bias = (self.loss.value_network_params.get(k) for k in self._keys)
-        if not (beta.device == weight.device == bias.device == self.gram.device):
+        state = self.core.gram.device if "core" in self._modules else self._device
+        if not (beta.device == weight.device == bias.device == state):
             raise RuntimeError(f"FittedQUpdater: beta is on {beta.device}, the hidden weights on {weight.device} "
-                               f"and the updater's state on {self.gram.device}: move the loss and the updater "
+                               f"and the updater's state on {state}: move the loss and the updater "
                                "together (loss.to(device), updater.to(device)).")
         return beta, weight, bias
-
-    def _features(self, x: torch.Tensor, weights) -> torch.Tensor:
-        return hidden_features(x, weights[1], weights[2], self.net.hidden.activation).to(torch.float64)
 
     def _gamma(self) -> float:
         estimator = self.loss.value_estimator
@@ -323,9 +357,12 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
                              f"{type(estimator).__name__}: call loss.make_value_estimator(gamma=...) (TD0).")
         return float(estimator.gamma)
 
+    def _targets(self) -> list[torch.Tensor]:
+        return [self.loss.target_value_network_params.get(self._keys[0])] if self.loss.delay_value else []
+
     # -- the update -----------------------------------------------------------------------------
     def step(self, trainer_or_batch: Any, sub_batch: TensorDictBase | None = None) -> TensorDict:
-        """Store a batch of transitions; refit when ``refit_every`` frames have passed. Returns metrics."""
+        """Store a batch of transitions; refit when it is due. Returns metrics."""
         batch = trainer_or_batch if sub_batch is None else sub_batch
         if not isinstance(batch, TensorDictBase):
             raise TypeError(f"step expects a TensorDict of transitions, got {type(batch).__name__}.")
@@ -333,118 +370,41 @@ class FittedQUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, Optimizat
         if batch.shape[0] == 0:
             raise ValueError(f"step got an empty batch (batch size {list(batch.batch_size)}): pass at least one "
                              "transition.")
-        weights = self._weights()
+        beta = self._weights()[0]
         validate_transitions(batch, self.loss, observation_key=self.observation_key,
-                             in_features=self.net.in_features, num_actions=self.net.num_actions,
-                             device=weights[0].device)
-        gamma = self._gamma()
-        keys = self.loss.tensor_keys
-        n = batch.shape[0]
-        obs = batch.get(self.observation_key).to(torch.float64)
-        next_obs = batch.get(("next", self.observation_key)).to(torch.float64)
-        reward = batch.get(("next", keys.reward)).reshape(n).to(torch.float64)
-        term = batch.get(("next", keys.terminated)).reshape(n).to(torch.bool)
-        act = action_index(self.loss.action_space, batch.get(keys.action), batch.shape)
+                             in_features=self.net.in_features, num_actions=self.net.num_actions, device=beta.device)
+        self.core.gamma = self._gamma()
+        keys, n = self.loss.tensor_keys, batch.shape[0]
+        rows = (batch.get(self.observation_key).to(torch.float64), batch.get(("next", self.observation_key)).to(torch.float64),
+                action_index(self.loss.action_space, batch.get(keys.action), batch.shape),
+                batch.get(("next", keys.reward)).reshape(n).to(torch.float64),
+                batch.get(("next", keys.terminated)).reshape(n).to(torch.bool))
         with torch.no_grad():
-            beta = weights[0].detach().to(torch.float64)
-            H, Hn = self._features(obs, weights), self._features(next_obs, weights)
-            q = (H @ beta).gather(-1, act.unsqueeze(-1)).squeeze(-1)
-            y = reward + gamma * (~term) * (Hn @ beta).max(-1).values
-            td_loss, q_mean = (y - q).pow(2).mean(), q.mean()
-            refit = bool(refit_due(int(self.counters[1]) + n, min(int(self.counters[0]) + n, self.capacity),
-                                   self.refit_every, self.refit_fraction))
-            guard = all_or_nothing(self, *self._betas(weights)) if refit or self.rls_between else _nothing()
-            with guard:
-                self._store(obs, next_obs, reward, term, act, H, weights)
-                if self.rls_between and self.initialized:
-                    self._rls(weights[0], H, act, y)
-                if refit:
-                    self._refit(weights, gamma)
-        f64 = dict(dtype=torch.float64, device=self.gram.device)
-        return TensorDict(td_loss=td_loss, q_values=q_mean, replay_size=torch.tensor(float(self.replay_size), **f64),
+            out = self.core._update(*(t.unsqueeze(0) for t in rows), None)
+            refit = bool(out["refit"][0])
+            if refit:
+                self._copy_to_targets(beta)
+        td, q = out["td_error"][0], out["q_value"][0]
+        f64 = dict(dtype=torch.float64, device=self.core.gram.device)
+        return TensorDict(td_loss=td.pow(2).mean(), q_values=q.mean(),
+                          replay_size=torch.tensor(float(self.replay_size), **f64),
                           num_refits=torch.tensor(float(self.num_refits), **f64),
                           refit=torch.tensor(float(refit), **f64),
                           initialized=torch.tensor(float(self.initialized), **f64))
 
-    def _betas(self, weights) -> list[torch.Tensor]:
-        target = [self.loss.target_value_network_params.get(self._keys[0])] if self.loss.delay_value else []
-        return [weights[0], *target]
-
-    def _store(self, obs, next_obs, reward, term, act, H, weights) -> None:
-        """Write the rows into the ring and keep the Gram matrices equal to H_a^T H_a of the replay."""
-        n = frames = obs.shape[0]
-        if n > self.capacity:  # only the newest `capacity` rows can stay
-            obs, next_obs, reward, term, act, H = (t[-self.capacity:] for t in (obs, next_obs, reward, term, act, H))
-            n = self.capacity
-        start = int(self.counters[0])
-        occupied = min(start, self.capacity)  # the ring fills slots 0, 1, ... in order
-        slots = torch.arange(start + frames - n, start + frames, device=self.gram.device) % self.capacity
-        full = slots[slots < occupied]
-        if full.numel():  # rows pushed out of the ring leave the Gram matrices
-            old = self._features(self.obs[full], weights)
-            self._add_gram(old, self.action[full], sign=-1.0)
-        self._add_gram(H, act, sign=1.0)
-        self.obs[slots], self.next_obs[slots], self.reward[slots] = obs, next_obs, reward
-        self.terminated[slots], self.action[slots] = term, act
-        self.counters[0] += frames
-        self.counters[1] += frames
-
-    def _add_gram(self, H: torch.Tensor, act: torch.Tensor, sign: float) -> None:
-        for a in act.unique().tolist():
-            rows = H[act == a]
-            self.gram[a].addmm_(rows.T, rows, alpha=sign)
-
-    def _rls(self, beta: torch.Tensor, H, act, y) -> None:
-        """Recursive least squares (Woodbury) on each taken action's column, from P_a."""
-        for a in act.unique().tolist():
-            h, t, P = H[act == a], y[act == a], self.P[a]
-            PH = P @ h.T                                             # L x k
-            S = torch.eye(h.shape[0], dtype=P.dtype, device=P.device) + h @ PH
-            K = torch.linalg.solve(S, PH.T).T                        # L x k
-            col = beta[:, a].to(torch.float64)
-            beta[:, a] = (col + K @ (t - h @ col)).to(beta.dtype)
-            P -= K @ PH.T
-            self.P[a] = 0.5 * (P + P.T)
-
-    def _refit(self, weights, gamma: float) -> None:
-        """``sweeps`` fitted-Q sweeps of per-action ridge regression over the whole replay."""
-        size = self.replay_size
-        H = self._features(self.obs[:size], weights)
-        Hn = next_features(H, self.obs[:size], self.next_obs[:size], lambda x: self._features(x, weights))
-        cont = gamma * (~self.terminated[:size]).to(torch.float64)
-        beta, chol = fitted_q_sweeps(H, Hn, self.action[:size], self.reward[:size], cont, self.gram, self.ridge,
-                                     weights[0].detach().to(torch.float64), self.sweeps,
-                                     ridge_per_row=self.ridge_per_row, polyak=self.polyak)
-        if not bool(torch.isfinite(beta).all()):
-            raise ValueError("FittedQUpdater: the refit produced a non-finite beta; nothing was changed.")
-        if self.rls_between:
-            self.P.copy_(torch.cholesky_inverse(chol))
-        for b in self._betas(weights):
-            b.data.copy_(beta.to(b.dtype))
-        self.counters[1] = 0
-        self.counters[2] += 1
+    def _copy_to_targets(self, beta: torch.Tensor) -> None:
+        for target in self._targets():
+            target.data.copy_(beta)
 
     def refit(self) -> None:
         """Refit now, over the replay as it is (e.g. at the end of training)."""
         if self.replay_size == 0:
             raise ValueError("FittedQUpdater.refit: the replay is empty.")
-        with torch.no_grad(), all_or_nothing(self, *self._betas(self._weights())):
-            self._refit(self._weights(), self._gamma())
-
-    def _load_from_state_dict(self, state_dict, prefix, *args) -> None:
-        for name in ("obs", "next_obs", "reward", "gram", "P"):
-            check_state_tensor(state_dict, prefix + name, getattr(self, name).shape)
-        super()._load_from_state_dict(state_dict, prefix, *args)
+        beta = self._weights()[0]
+        self.core.gamma = self._gamma()
+        with torch.no_grad(), all_or_nothing(self.core, beta, *self._targets()):
+            self.core._refit(0)
+            self._copy_to_targets(beta)
 
     def extra_repr(self) -> str:
-        return (f"ridge={self.ridge}, ridge_per_row={self.ridge_per_row}, polyak={self.polyak}, "
-                f"refit_every={self.refit_every}, refit_fraction={self.refit_fraction}, sweeps={self.sweeps}, "
-                f"capacity={self.capacity}, rls_between={self.rls_between}")
-
-
-class _nothing:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
+        return ""

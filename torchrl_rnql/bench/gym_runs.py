@@ -78,7 +78,7 @@ def _gym_agent(task, algo, seed, spec, n_obs):
 
 
 def run_gym(task, algo, seed, budget, eval_every, fpb, progress=True, protocol="v1") -> dict:
-    """One run of rnql-robust (its FittedQUpdater has no batched version): :func:`collector_run` of the
+    """One run of rnql-robust through TorchRL's Collector (``--per_seed``): :func:`collector_run` of the
     preset with the task's input scale; stops when solved or at ``budget`` (``protocol="v2"``: trains
     the whole ``budget``, then :func:`final_score`; a :func:`~torchrl_rnql.bench.records.v2_record`)."""
     import torch

@@ -129,7 +129,7 @@ def robust_fields(pairs) -> dict:
     p = dataclasses.replace(ROBUST, **out)
     try:
         check_refit_options(ridge=p.ridge, refit_every=p.refit_every, refit_fraction=p.refit_fraction, sweeps=p.sweeps,
-                            capacity=p.capacity, deferred_gram=True, ridge_per_row=p.ridge_per_row, polyak=p.polyak)
+                            capacity=p.capacity, ridge_per_row=p.ridge_per_row, polyak=p.polyak)
     except (ValueError, TypeError) as err:
         raise BenchError(f"--robust: {err}") from None
     return out
