@@ -29,6 +29,23 @@ def test_rnql_signatures_read_the_table(fn):
         assert given[k] == v, (fn.__qualname__, k)
 
 
+def test_bpql_dqn_and_robust_signatures_read_their_tables():
+    from torchrl_rnql import FittedQUpdater, ROBUST, make_bpql
+    from torchrl_rnql.batched import BatchedBPQLUpdater
+    from torchrl_rnql.batched_dqn import BatchedDQNUpdater
+    from torchrl_rnql.batched_robust import BatchedFittedQUpdater
+
+    for algo, fns in (("bpql", [make_bpql, BatchedBPQLUpdater.__init__]), ("dqn", [BatchedDQNUpdater.__init__])):
+        for fn in fns:
+            given = _signature_defaults(fn)
+            shared = {k: v for k, v in LEARNERS[algo].items() if k in given}
+            assert shared and all(given[k] == v for k, v in shared.items()), (fn.__qualname__, shared, given)
+    for fn in (FittedQUpdater.__init__, BatchedFittedQUpdater.__init__):
+        given = _signature_defaults(fn)
+        fields = {f.name for f in dataclasses.fields(ROBUST)} & set(given)
+        assert len(fields) >= 8 and all(given[k] == getattr(ROBUST, k) for k in fields), fn.__qualname__
+
+
 @pytest.mark.parametrize("cls", [BoltzmannModule.__init__, BatchedBoltzmann.__init__])
 def test_exploration_signatures_read_the_table(cls):
     given = _signature_defaults(cls)

@@ -30,7 +30,7 @@ from torchrl_rnql.modules import OSELMQNet
 from torchrl_rnql.oselm.batched import (BatchedRandomHiddenLayer, BatchedRLS, batched_hidden_features,
                                         batched_q_values)
 
-_RNQL, _DQN = LEARNERS["rnql"], LEARNERS["dqn"]
+_RNQL, _BPQL, _DQN = LEARNERS["rnql"], LEARNERS["bpql"], LEARNERS["dqn"]
 __all__ = ["BatchedBPQLUpdater", "BatchedBoltzmann", "BatchedDQNUpdater", "BatchedLearner", "BatchedMLPQNet",
            "BatchedOSELMQNet", "BatchedRNQLUpdater", "exploration_seed", "make_batched_learner"]
 
@@ -273,7 +273,7 @@ class BatchedBPQLUpdater(_BatchedUpdater):
         gamma, lr, observation_key: the TD(0) discount, the learning rate, the observation entry.
     """
 
-    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = 0.9, lr: float = 0.1,
+    def __init__(self, net: BatchedOSELMQNet, *, gamma: float = _BPQL["gamma"], lr: float = _BPQL["lr"],
                  observation_key: NestedKey = "observation") -> None:
         super().__init__(net, gamma, observation_key)
         if not net.trainable_hidden or not lr > 0:

@@ -24,6 +24,9 @@ from torch import Tensor, nn
 from torchrl.modules import MLP
 
 from torchrl_rnql.batched_common import check_learners_finite, check_transitions, read_transitions, replay_seed
+from torchrl_rnql.defaults import LEARNERS
+
+_DQN = LEARNERS["dqn"]
 
 __all__ = ["BatchedDQNUpdater", "BatchedMLPQNet", "mlp_q_values", "seeded_mlp"]
 
@@ -151,8 +154,9 @@ class BatchedDQNUpdater(nn.Module):
     and ``initialized`` (learning has started), each of batch ``[N]``.
     """
 
-    def __init__(self, net: BatchedMLPQNet, *, gamma: float = 0.9, lr: float = 1e-3, replay_size: int = 10_000,
-                 batch_size: int = 32, target_update: int = 500, max_grad_norm: Optional[float] = 10.0,
+    def __init__(self, net: BatchedMLPQNet, *, gamma: float = _DQN["gamma"], lr: float = _DQN["lr"],
+                 replay_size: int = _DQN["replay_size"], batch_size: int = _DQN["batch_size"],
+                 target_update: int = _DQN["target_update"], max_grad_norm: Optional[float] = _DQN["max_grad_norm"],
                  betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8,
                  observation_key: NestedKey = "observation") -> None:
         super().__init__()

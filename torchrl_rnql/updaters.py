@@ -33,7 +33,7 @@ from torchrl_rnql.oselm._dtype import KeepBufferDtypes
 from torchrl_rnql.oselm.hidden import hidden_features
 
 __all__ = ["DivergenceError", "OSELMUpdater", "GradientUpdater", "make_bpql"]
-_RNQL = LEARNERS["rnql"]
+_RNQL, _BPQL = LEARNERS["rnql"], LEARNERS["bpql"]
 
 
 class OSELMUpdater(AtomicLoadStateDict, KeepBufferDtypes, nn.Module, OptimizationStepper):
@@ -412,7 +412,7 @@ class GradientUpdater(nn.Module, OptimizationStepper):
 def make_bpql(
     value_network: QValueActor | nn.Module,
     *,
-    lr: float = 0.1,
+    lr: float = _BPQL["lr"],
     action_space: str | TensorSpec | None = None,
 ) -> tuple[DQNLoss, GradientUpdater]:
     """The BPQL baseline of the paper: TorchRL's DQNLoss and plain SGD on every weight.
