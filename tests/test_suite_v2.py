@@ -207,6 +207,9 @@ def test_the_v2_table_from_hand_made_records(tmp_path):
     speed = report_v2.speed_lines({("CartPole-v1", "rnql-robust"): runs[:5]})
     assert speed == ["- CartPole-v1 rnql-robust: alone 1/1 records, median 0.0400 s [0.0400, 0.0400]",
                      "- 4 records were made before the reference was recorded."]
+    runs[4]["meta"]["load_avg"] = [3.2, 2.0, 1.0]  # and the machine's load when the record ended, where recorded
+    assert report_v2.speed_lines({("CartPole-v1", "rnql-robust"): runs[4:5]})[0].endswith(
+        "[0.0400, 0.0400]; 1-min load at the end 3.2 [3.2, 3.2]")
     assert "No v2 record yet" in "\n".join(report_v2.section([v1]))
     assert not any(ln.startswith("| task |") for ln in report_v2.section([v1]))
     # the learning-curve quartiles: at each frame at least half the seeds evaluated at, over those seeds

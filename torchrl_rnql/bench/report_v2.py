@@ -124,8 +124,12 @@ def speed_lines(cells: dict) -> list[str]:
             refs = sorted(r["meta"]["speed_ref_s"] for r in rs if r.get("meta", {}).get("speed_ref_s") is not None)
             without += len(rs) - len(refs)
             if refs:
+                loads = sorted(r["meta"]["load_avg"][0] for r in rs if r["meta"].get("speed_ref_s") is not None
+                               and r["meta"].get("load_avg"))
+                load = f"; 1-min load at the end {statistics.median(loads):.1f} [{loads[0]:.1f}, {loads[-1]:.1f}]" \
+                    if loads else ""
                 parts.append(f"{what} {len(refs)}/{len(rs)} records, median {statistics.median(refs):.4f} s "
-                             f"[{refs[0]:.4f}, {refs[-1]:.4f}]")
+                             f"[{refs[0]:.4f}, {refs[-1]:.4f}]{load}")
         if parts:
             out.append(f"- {task} {algo}: " + "; ".join(parts))
     return out + [f"- {without} records were made before the reference was recorded."] if without else out
@@ -187,8 +191,9 @@ def section(records, full_scale: int = 20, figures=None, page_dir=None) -> list[
               "(frames to threshold over the runs that hit it); wall times are training only (alone: the runs "
               "made alone; batched: a batch's training wall over its runs, for batches that trained the whole "
               "budget). Each seed counts once (its batched record where that trained the whole budget, else its "
-              "record alone: a batch stops when one of its learners diverges). A run alone is one process and one thread; on this 2-core machine up to two "
-              "such processes ran at a time (each record's `meta.load_avg` is the load when it ended).", "",
+              "record alone: a batch stops when one of its learners diverges). A run alone is one process and one thread; on this 2-core machine other jobs often ran beside "
+              "it (each record's `meta.load_avg` is the load when it ended; \"Machine speed\" below gives it per "
+              "cell where recorded: a 1-min load above 2 means more jobs than cores).", "",
               "| task | algorithm | N | solved / N (final) | median final score [IQR] | median frames to threshold "
               "[IQR] | median AUC | median stays solved | median wall alone s [IQR] | median batched wall per run s "
               "| budget | errors |",
