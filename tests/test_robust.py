@@ -247,3 +247,23 @@ def test_next_features_copies_the_next_rows_and_computes_the_rest():
     Hn = next_features(features(obs), obs, nxt, features)
     assert calls == [50, 3]  # the two episode ends and the last row
     torch.testing.assert_close(Hn, hidden_features(nxt, W, b, "sigmoid"), rtol=0, atol=1e-15)
+
+
+def test_a_failed_refit_undoes_the_whole_batch_rls_steps_and_ring_included(monkeypatch):
+    """A Collector batch that wraps the ring, takes RLS steps and ends in a refit whose beta is not finite:
+    DivergenceError (a ValueError), and the replay, the Gram matrices, P, beta and the target beta are as before."""
+    import torchrl_rnql.batched_robust as module
+
+    lr = make_learner("rnql", D, Categorical(A), preset="robust", seed=0, delay_value=True,
+                      preset_options={"num_hidden": 16, "refit_every": 30, "capacity": 40, "rls_between": True})
+    up, target = lr.updater, lr.loss.target_value_network_params
+    up.step(batch(30))  # the first refit: RLS steps from here on
+    up.step(batch(25, seed=1))  # 55 rows through a ring of 40
+    before = {k: v.clone() for k, v in up.state_dict().items()}
+    beta, tgt = lr.net.beta.detach().clone(), target.clone()
+    real = module.fitted_q_sweeps
+    monkeypatch.setattr(module, "fitted_q_sweeps", lambda *a, **k: (real(*a, **k)[0] * float("nan"), None))
+    with pytest.raises(ValueError, match="non-finite beta"):
+        up.step(batch(20, seed=2))  # wraps the ring again, RLS on each row, then the refit that fails
+    assert all(torch.equal(v, before[k]) for k, v in up.state_dict().items())
+    assert torch.equal(lr.net.beta, beta) and all(torch.equal(v, tgt.get(k)) for k, v in target.items(True, True))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 from typing import Any, Sequence
 
 import torch
@@ -226,8 +227,6 @@ class OneLearnerView(BatchedOSELMQNet):
 
     @property
     def hidden(self):
-        import types
-
         _, weight, bias = self._weights()
         return types.SimpleNamespace(weight=weight.unsqueeze(0), bias=bias.unsqueeze(0), activation=self.activation)
 
@@ -300,7 +299,6 @@ class FittedQUpdater(AtomicLoadStateDict, nn.Module, OptimizationStepper):
         params = loss.value_network_params
         self._keys = [self._find_param_key(params, p) for p in (self.net.beta, self.net.hidden.weight,
                                                                  self.net.hidden.bias)]
-        self._device = self.net.beta.device
         self.core = BatchedFittedQUpdater(
             OneLearnerView(self._weights, self.net), gamma=ROBUST.gamma, ridge=ridge, refit_every=refit_every,
             refit_fraction=refit_fraction, sweeps=sweeps, capacity=capacity, ridge_per_row=ridge_per_row,
@@ -343,7 +341,7 @@ class FittedQUpdater(AtomicLoadStateDict, nn.Module, OptimizationStepper):
 
     def _weights(self):
         beta, weight, bias = (self.loss.value_network_params.get(k) for k in self._keys)
-        state = self.core.gram.device if "core" in self._modules else self._device
+        state = self.core.gram.device if "core" in self._modules else beta.device  # (core: built from these)
         if not (beta.device == weight.device == bias.device == state):
             raise RuntimeError(f"FittedQUpdater: beta is on {beta.device}, the hidden weights on {weight.device} "
                                f"and the updater's state on {state}: move the loss and the updater "
@@ -405,6 +403,3 @@ class FittedQUpdater(AtomicLoadStateDict, nn.Module, OptimizationStepper):
         with torch.no_grad(), all_or_nothing(self.core, beta, *self._targets()):
             self.core._refit(0)
             self._copy_to_targets(beta)
-
-    def extra_repr(self) -> str:
-        return ""

@@ -121,11 +121,11 @@ def speed_lines(cells: dict) -> list[str]:
     for (task, algo), runs in cells.items():
         parts = []
         for what, rs in (("alone", [r for r in runs if r.get("alone")]), ("batched", [r for r in runs if not r.get("alone")])):
-            refs = sorted(r["meta"]["speed_ref_s"] for r in rs if r.get("meta", {}).get("speed_ref_s") is not None)
+            measured = [r["meta"] for r in rs if r.get("meta", {}).get("speed_ref_s") is not None]
+            refs = sorted(m["speed_ref_s"] for m in measured)
             without += len(rs) - len(refs)
             if refs:
-                loads = sorted(r["meta"]["load_avg"][0] for r in rs if r["meta"].get("speed_ref_s") is not None
-                               and r["meta"].get("load_avg"))
+                loads = sorted(m["load_avg"][0] for m in measured if m.get("load_avg"))
                 load = f"; 1-min load at the end {statistics.median(loads):.1f} [{loads[0]:.1f}, {loads[-1]:.1f}]" \
                     if loads else ""
                 parts.append(f"{what} {len(refs)}/{len(rs)} records, median {statistics.median(refs):.4f} s "
