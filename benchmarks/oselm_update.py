@@ -5,7 +5,9 @@ layer (sigmoid nodes) and the beta update:
 
 * ours: ``torchrl_rnql.OSELM.partial_fit`` (float64, validated input, in-place rank-1 update);
 * pyoselm: ``pyoselm.OSELMRegressor.partial_fit`` (re-inverts an L x L matrix per row);
-* numpy: a plain Sherman-Morrison loop with no validation (the reference floor).
+* numpy: a plain Sherman-Morrison loop with no validation (the reference floor);
+* torch: the same loop in torch ops (float64, no validation): the floor of torch's dispatch, which
+  ours pays for every call on top of the arithmetic.
 
 All run single-threaded. Run:  python benchmarks/oselm_update.py [--sizes 25 50 100 200 500]
 """
@@ -79,6 +81,26 @@ def bench_numpy(X, T, L, n0, n_rows, budget):
     return _time_per_row(step, n_rows, budget)
 
 
+def bench_torch(X, T, L, n0, n_rows, budget):
+    g = torch.Generator().manual_seed(0)
+    W = torch.rand(L, D_IN, generator=g, dtype=torch.float64) * 2 - 1
+    b = torch.rand(L, generator=g, dtype=torch.float64) * 2 - 1
+    X, T = torch.from_numpy(X), torch.from_numpy(T)
+    H0 = torch.sigmoid(X[:n0] @ W.T + b)
+    P = torch.linalg.inv(H0.T @ H0 + torch.eye(L, dtype=torch.float64))
+    beta = P @ H0.T @ T[:n0]
+    Xs, Ts = X[n0:], T[n0:]
+
+    def step(i):
+        h = torch.sigmoid(torch.mv(W, Xs[i]) + b)
+        Ph = torch.mv(P, h)
+        denom = 1.0 + float(h @ Ph)
+        P.sub_(torch.outer(Ph, Ph).div_(denom))
+        beta.add_(torch.outer(Ph / denom, Ts[i] - h @ beta))
+
+    return _time_per_row(step, n_rows, budget)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 100, 200, 500])
@@ -91,10 +113,12 @@ def main() -> None:
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
                platform.processor() or "unknown CPU") if os.path.exists("/proc/cpuinfo") else platform.processor()
     print(f"commit {commit[:12]}{' (dirty tree)' if dirty else ''}, {cpu}, torch {torch.__version__}, "
-          f"numpy {np.__version__}, 1 thread; per-row update cost in microseconds\n")
-    header = "| L | ours (µs) | pyoselm (µs) | numpy SM loop (µs) | pyoselm / ours | ours / numpy |"
+          f"numpy {np.__version__}, 1 thread, 1-min load {os.getloadavg()[0]:.2f} at the start; "
+          "per-row update cost in microseconds\n")
+    header = ("| L | ours (µs) | pyoselm (µs) | numpy SM loop (µs) | torch SM loop (µs) | pyoselm / ours "
+              "| ours / numpy | ours / torch loop |")
     print(header)
-    print("|" + "---|" * 6)
+    print("|" + "---|" * 8)
     for L in args.sizes:
         n0 = 2 * L
         X = rng.uniform(-1, 1, (n0 + args.rows + 1, D_IN))
@@ -102,7 +126,9 @@ def main() -> None:
         ours = bench_ours(X, T, L, n0, args.rows, args.budget)
         py = bench_pyoselm(X, T, L, n0, args.rows, args.budget)
         ref = bench_numpy(X, T, L, n0, args.rows, args.budget)
-        print(f"| {L} | {ours * 1e6:.1f} | {py * 1e6:.1f} | {ref * 1e6:.1f} | {py / ours:.1f}x | {ours / ref:.2f}x |", flush=True)
+        tl = bench_torch(X, T, L, n0, args.rows, args.budget)
+        print(f"| {L} | {ours * 1e6:.1f} | {py * 1e6:.1f} | {ref * 1e6:.1f} | {tl * 1e6:.1f} | {py / ours:.1f}x "
+              f"| {ours / ref:.2f}x | {ours / tl:.2f}x |", flush=True)
 
 
 if __name__ == "__main__":

@@ -70,10 +70,13 @@ def rank1_terms(P: Tensor, h: Tensor, lf: float, who=None):
     """
     Ph = batched_matvec(P, h)
     q = (h * Ph).sum(-1)
-    if q.ndim == 0:  # one covariance: the same check on the host, one synchronisation
-        qf = float(q)
+    if q.ndim == 0:  # one covariance: the same check on the host, one synchronisation, and the fewest
+        qf = float(q)  # tensor ops with the batched bits (torch's sqrt, not the host's: they can differ)
         if not (qf >= -SAFETY_TOL * (lf + abs(qf)) and math.isfinite(qf)):
             raise _unsafe("h^T P h < 0: P is not positive definite along this row, or not finite", who)
+        d = lf + q
+        g = Ph * d.sqrt().reciprocal()
+        return Ph, d, torch.outer(g, g)
     else:
         safe = (q >= -SAFETY_TOL * (lf + q.abs())) & torch.isfinite(q)
         if not bool(safe.all()):

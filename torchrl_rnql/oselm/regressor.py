@@ -8,7 +8,7 @@ from torch import Tensor, nn
 
 from torchrl_rnql.oselm._atomic import AtomicLoadStateDict
 from torchrl_rnql.oselm._checks import as_float_matrix, check_state_tensor
-from torchrl_rnql.oselm.hidden import RandomHiddenLayer
+from torchrl_rnql.oselm.hidden import RandomHiddenLayer, hidden_features
 from torchrl_rnql.oselm.rls import RecursiveLeastSquares
 
 __all__ = ["OSELM"]
@@ -108,7 +108,9 @@ class OSELM(AtomicLoadStateDict, nn.Module):
 
     def partial_fit(self, X: Tensor, T: Tensor) -> "OSELM":
         """Learn one row (1-D ``X``) or a chunk (2-D) by recursive least squares (eq. 15-16)."""
-        H = self.hidden(X)  # finite: X was validated and every activation is bounded
+        layer = self.hidden_layer  # its forward without the module call: the per-row path is short
+        X = as_float_matrix(X, "X", cols=self.in_features)
+        H = hidden_features(X, layer.weight, layer.bias, layer.activation)  # finite: every activation is bounded
         T = as_float_matrix(T, "T", cols=self.out_features)
         if T.shape[0] != H.shape[0]:
             raise ValueError(f"X has {H.shape[0]} rows but T has {T.shape[0]}")

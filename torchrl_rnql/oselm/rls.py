@@ -32,6 +32,13 @@ def _row_fitted(h: Tensor, beta: Tensor) -> Tensor:
     return (beta.mT.contiguous() * h).sum(-1)
 
 
+def _plain(x: Tensor, dtype: torch.dtype) -> Tensor:
+    """``x.detach().to(dtype)``, skipping each call that would return ``x`` itself (the per-row path)."""
+    if x.requires_grad:
+        x = x.detach()
+    return x if x.dtype == dtype else x.to(dtype)
+
+
 def _fitted(H: Tensor, beta: Tensor) -> Tensor:
     """``H beta`` for rows ``H (k, L)``: one row by :func:`_row_fitted`, a chunk by ``matmul``."""
     return H @ beta if H.shape[0] > 1 else _row_fitted(H[0], beta).unsqueeze(0)
@@ -353,9 +360,9 @@ class RecursiveLeastSquares(AtomicLoadStateDict, KeepBufferDtypes, nn.Module):
         # Work on detached views: the in-place writes reach beta's storage without autograd
         # recording them, which is what a closed-form update of an nn.Parameter needs.
         dtype = P.dtype
-        H = H.detach().to(dtype)
-        Y = Y.detach().to(dtype)
-        b = beta.detach()
+        H = _plain(H, dtype)
+        Y = _plain(Y, dtype)
+        b = beta.detach() if beta.requires_grad else beta
         b64 = b if b.dtype == dtype else b.to(dtype)
         if H.shape[0] == 1:
             h = H[0]
