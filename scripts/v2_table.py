@@ -11,6 +11,7 @@ reached the threshold counts 0), then the highest mean AUC; the preset as it is 
     python scripts/v2_table.py input_scale      # docs/robust.md, "Input scales without a table"
     python scripts/v2_table.py stays_solved     # docs/robust.md, "Staying solved"
     python scripts/v2_table.py acrobot_v2       # docs/robust.md, "Acrobot-v1 under suite v2"
+    python scripts/v2_table.py mountaincar_v2   # docs/robust.md, "MountainCar-v0 on the tuning seeds"
 """
 from __future__ import annotations
 
@@ -30,7 +31,9 @@ STUDIES = {
         "polyak0.2": "polyak 0.2", "sweeps1": "sweeps 1", "sweeps10": "sweeps 10", "L1024": "num_hidden 1024",
         "eps0.01": "eps_end 0.01", "refit100": "refit_fraction 0 (a refit every 100 frames)",
         "combined": "the best two together (see the text)"}),
-    "mountaincar_v2": dict(column="remedy", choose=True, labels={"base": "the preset (input_scale auto)"}),
+    "mountaincar_v2": dict(column="algorithm, configuration", choose=False, labels={
+        "base": "rnql-robust: the preset (input_scale auto)", "base_rnql": "rnql: its defaults",
+        "base_bpql": "bpql: its defaults", "base_dqn": "dqn: its defaults"}),
     "acrobot_v2": dict(column="remedy", choose=True, labels={
         "base": "the preset (input_scale auto)", "eps25k": "eps_frames 25,000", "hscale2": "hidden_scale 2",
         "L1024": "num_hidden 1024"}),

@@ -215,8 +215,9 @@ def section(records, full_scale: int = 20, figures=None, page_dir=None) -> list[
                   "What was tried where rnql-robust misses a v2 target, all on the tuning seeds 1000-1009: "
                   "[robust.md](robust.md), \"Staying solved\" (ridge, a growing ridge, Polyak-averaged beta, "
                   "sweeps, L = 1024, late exploration, refit spacing, on CartPole-v1 and Acrobot-v1) and "
-                  "\"Acrobot-v1 under suite v2\" (longer exploration, smoother features, L = 1024; and a first "
-                  "look at MountainCar-v0).", ""]
+                  "\"Acrobot-v1 under suite v2\" (longer exploration, smoother features, L = 1024) and "
+                  "\"MountainCar-v0 on the tuning seeds\" (every tuned algorithm at its defaults; no remedy "
+                  "tried there yet).", ""]
     for task in sorted({t for t, _ in cells}, key=lambda t: order.get(t, len(order))) if figures is not None else []:
         mine = {a: per_seed(c) for (t, a), c in cells.items() if t == task}
         fig = plot_curves(task, mine, pathlib.Path(figures) / f"v2_{task.replace('/', '_').replace(':', '_')}.png")
